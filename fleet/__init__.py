@@ -1,0 +1,1 @@
+"""The fleet: CLI, scenario schema, launcher and supervisor of robot processes."""

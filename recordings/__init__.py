@@ -1,0 +1,1 @@
+"""MCAP ledger writing/reading, replay and Rerun export."""
