@@ -1,0 +1,50 @@
+"""The configuration one robot process receives from the supervisor (validated on read)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Role = Literal["student", "teacher"]
+
+
+class Timeouts(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    ready_s: float = Field(300.0, gt=0, description="robots must be alive within this")
+    query_s: float = Field(60.0, gt=0, description="one robot-to-robot query")
+    stage_s: float = Field(900.0, gt=0, description="one supervisor -> student stage")
+    shutdown_s: float = Field(5.0, gt=0, description="grace period before SIGKILL")
+
+
+class LearningConfig(BaseModel):
+    """What a robot learns and how (the paper's defaults, Sec. V-A)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    classes_per_robot: int = Field(10, ge=1, le=1000, description="K random classes")
+    hidden: int = Field(4096, ge=8, le=65536, description="MLP hidden units")
+
+
+class RobotConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    run: str
+    robot: str
+    role: Role
+    index: int = Field(ge=0, description="model id i of the paper: 0 = student, 1..3 teachers")
+    hub: str
+    out_dir: str
+    seed: int
+    session: str = Field(description="the NCLT date this robot experienced")
+    world: dict[str, Any] = Field(default_factory=dict)
+    learning: LearningConfig = Field(default_factory=LearningConfig)
+    timeouts: Timeouts = Field(default_factory=Timeouts)
+    parent_pid: int = 0
+
+    @classmethod
+    def load(cls, path: str | Path) -> RobotConfig:
+        return cls.model_validate(json.loads(Path(path).read_text()))

@@ -1,0 +1,178 @@
+"""The Bus every robot talks to: typed request/serve over key expressions, counted in a ledger."""
+
+from __future__ import annotations
+
+import queue
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import msgspec
+
+from protocol import keys
+from protocol.envelope import DEFAULT_MAX_BYTES, Envelope, ProtocolError, decode, encode
+from protocol.messages import KIND_OF, Body, Error
+from recordings.ledger import Ledger
+
+Handler = Callable[[Envelope, Body], Body]
+
+
+class BusUnavailable(ProtocolError):
+    """No reply arrived (peer gone, or timeout)."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__("unavailable", detail)
+
+
+class RemoteError(ProtocolError):
+    """The peer answered with a typed error."""
+
+
+@dataclass
+class IncomingQuery:
+    """A query waiting in the robot's inbox; `respond` sends the reply bytes exactly once."""
+
+    key: str
+    endpoint: str
+    payload: bytes
+    respond: Callable[[bytes], None]
+    discard: Callable[[], None]
+
+
+@dataclass
+class _Service:
+    handler: Handler
+    accept: frozenset[str]
+
+
+class Bus(ABC):
+    """Transport-independent half of the bus: envelopes, sequence numbers, ledger, dispatch.
+
+    Robots are single-threaded: queries land in an inbox (transport threads only enqueue) and
+    `spin_once` handles them on the caller's thread, one at a time.
+    """
+
+    def __init__(self, run: str, robot: str, ledger: Ledger, *,
+                 max_bytes: int = DEFAULT_MAX_BYTES) -> None:
+        self.run = keys.check_id(run, "run id")
+        self.robot = keys.check_id(robot, "robot id")
+        self.ledger = ledger
+        self.max_bytes = max_bytes
+        self.stage = 0  # stage stamped on requests this robot sends
+        self._seq = 0
+        self._services: dict[str, _Service] = {}
+        self._inbox: queue.Queue[IncomingQuery] = queue.Queue()
+
+    # --- transport primitives ----------------------------------------------------------------
+    @abstractmethod
+    def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
+        """Send one query and return the reply payloads ([] when nobody answered)."""
+
+    @abstractmethod
+    def _declare_queryable(self, key: str, endpoint: str) -> None:
+        """Start delivering queries on `key` to `self._inbox`."""
+
+    @abstractmethod
+    def declare_alive(self) -> None:
+        """Announce presence (liveliness token on `fleet/<run>/<robot>/alive`)."""
+
+    @abstractmethod
+    def watch_alive(self, on_change: Callable[[str, bool], None]) -> None:
+        """Call on_change(robot, alive) for every presence change in this run."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Undeclare everything and close the session and the ledger."""
+
+    def _drain_inbox(self) -> None:
+        """Release queries nobody will answer, so their callers do not wait for a timeout."""
+        while True:
+            try:
+                self._inbox.get_nowait().discard()
+            except queue.Empty:
+                return
+
+    # --- messages ------------------------------------------------------------------------------
+    def _envelope(self, body: Body, dst: str, stage: int) -> tuple[bytes, int, int]:
+        seq, self._seq = self._seq, self._seq + 1
+        t = time.time_ns()
+        payload = encode(body, run=self.run, src=self.robot, dst=dst, seq=seq, stage=stage, t=t)
+        return payload, seq, t
+
+    def _send(self, key: str, body: Body, dst: str, stage: int) -> bytes:
+        payload, seq, t = self._envelope(body, dst, stage)
+        self.ledger.on_send(key, payload, kind=KIND_OF[type(body)], dst=dst, seq=seq,
+                            stage=stage, t=t)
+        return payload
+
+    def request(self, robot: str, endpoint: str, body: Body, *, timeout: float,
+                accept: Iterable[str] | None = None) -> tuple[Envelope, Body]:
+        """Query one robot's endpoint; return its validated reply or raise a ProtocolError."""
+        key = keys.key(self.run, robot, endpoint)
+        payload = self._send(key, body, robot, self.stage)
+        replies = self._get(key, payload, timeout)
+        if not replies:
+            raise BusUnavailable(f"no reply from {key} within {timeout:g} s")
+        raw = replies[0]
+        try:
+            env, reply = decode(raw, run=self.run, dst=self.robot, max_bytes=self.max_bytes)
+        except ProtocolError:
+            self.ledger.on_receive(raw, stage=None)
+            raise
+        self.ledger.on_receive(raw, stage=env.stage)
+        if isinstance(reply, Error):
+            raise RemoteError(reply.code, f"{robot}/{endpoint}: {reply.detail}")
+        if accept is not None and env.kind not in set(accept):
+            raise ProtocolError("unexpected_kind", f"{robot} answered {env.kind!r}")
+        return env, reply
+
+    def serve(self, endpoint: str, handler: Handler, accept: Iterable[str]) -> None:
+        """Answer queries on this robot's `endpoint` with `handler` (only the kinds in accept)."""
+        self._services[endpoint] = _Service(handler, frozenset(accept))
+        self._declare_queryable(keys.key(self.run, self.robot, endpoint), endpoint)
+
+    def spin_once(self, timeout: float | None = 0.1) -> bool:
+        """Handle at most one incoming query; return whether one was handled."""
+        try:
+            q = self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            return False
+        self._handle(q)
+        return True
+
+    def _handle(self, q: IncomingQuery) -> None:
+        service = self._services[q.endpoint]
+        src, stage = "unknown", 0
+        try:
+            env, body = decode(q.payload, run=self.run, dst=self.robot, accept=service.accept,
+                               max_bytes=self.max_bytes)
+        except ProtocolError as e:
+            self.ledger.on_receive(q.payload, stage=None)
+            if e.code != "too_large":
+                src, stage = _best_effort_origin(q.payload)
+            reply: Body = Error(code=e.code, detail=e.detail[:2000])
+        else:
+            self.ledger.on_receive(q.payload, stage=env.stage)
+            src, stage = env.src, env.stage
+            try:
+                reply = service.handler(env, body)
+            except ProtocolError as e:
+                reply = Error(code=e.code if e.code != "unavailable" else "internal",
+                              detail=e.detail[:2000])
+            except Exception as e:  # noqa: BLE001 - a failing handler answers, never dies
+                reply = Error(code="internal", detail=f"{type(e).__name__}: {e}"[:2000])
+        q.respond(self._send(q.key, reply, src, stage))
+
+
+def _best_effort_origin(payload: bytes) -> tuple[str, int]:
+    """Sender and stage of a refused message when the envelope itself is readable."""
+    try:
+        v = msgspec.msgpack.decode(payload)
+        if isinstance(v, list) and len(v) >= 7:
+            src = v[3] if isinstance(v[3], str) and len(v[3]) <= 64 else "unknown"
+            stage = v[6] if isinstance(v[6], int) and 0 <= v[6] <= 1000 else 0
+            return src, stage
+    except Exception:  # noqa: BLE001 - garbage in, "unknown" out
+        pass
+    return "unknown", 0

@@ -1,0 +1,89 @@
+"""The Bus over a real Zenoh session (client of the fleet's hub, loopback only)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import zenoh
+
+from bus_sim.bus import Bus, IncomingQuery
+from bus_sim.zenoh_config import robot_config
+from protocol import keys
+from recordings.ledger import Ledger
+
+ENCODING = zenoh.Encoding("application/msgpack")
+
+
+class ZenohBus(Bus):
+    """One Zenoh session per robot; queries go through the hub with reliable transport."""
+
+    def __init__(self, run: str, robot: str, ledger: Ledger, *, hub: str | None = None,
+                 config: zenoh.Config | None = None, **kw: object) -> None:
+        super().__init__(run, robot, ledger, **kw)  # type: ignore[arg-type]
+        if config is None:
+            if hub is None:
+                raise ValueError("ZenohBus needs a hub endpoint or an explicit config")
+            config = robot_config(hub)
+        self.session = zenoh.open(config)
+        self._entities: list[object] = []
+        self._closed = False
+
+    def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
+        out: list[bytes] = []
+        replies = self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout,
+                                   congestion_control=zenoh.CongestionControl.BLOCK)
+        for reply in replies:
+            if reply.ok is not None:
+                out.append(reply.ok.payload.to_bytes())
+            # An error reply from zenoh itself (e.g. "Timeout") means no answer from the robot.
+        return out
+
+    def _declare_queryable(self, key: str, endpoint: str) -> None:
+        inbox = self._inbox
+
+        def on_query(query: zenoh.Query) -> None:
+            # Runs on a zenoh thread: only enqueue; the robot's own thread replies.
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+
+            def respond(data: bytes, _q: zenoh.Query = query) -> None:
+                try:
+                    _q.reply(key, data, encoding=ENCODING)
+                finally:
+                    _q.drop()  # a Query kept alive makes the caller wait for its timeout
+
+            inbox.put(IncomingQuery(key=key, endpoint=endpoint, payload=payload,
+                                    respond=respond, discard=query.drop))
+
+        self._entities.append(self.session.declare_queryable(key, on_query))
+
+    def declare_alive(self) -> None:
+        token = self.session.liveliness().declare_token(
+            keys.key(self.run, self.robot, keys.ALIVE))
+        self._entities.append(token)
+
+    def watch_alive(self, on_change: Callable[[str, bool], None]) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                _, robot, _ = keys.parse(str(sample.key_expr))
+            except ValueError:
+                return
+            on_change(robot, sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self.session.liveliness().declare_subscriber(
+            keys.alive_pattern(self.run), on_sample, history=True)
+        self._entities.append(sub)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._drain_inbox()
+            for e in reversed(self._entities):
+                try:
+                    e.undeclare()  # type: ignore[attr-defined]
+                except Exception:  # noqa: BLE001 - already gone with the session
+                    pass
+            self.session.close()
+        finally:
+            self.ledger.close()

@@ -1,0 +1,87 @@
+"""The versioned envelope and its codec: the whole message lives in one msgpack payload."""
+
+from __future__ import annotations
+
+import msgspec
+
+from protocol import PROTOCOL_VERSION
+from protocol.messages import KIND_OF, REGISTRY, Body
+
+# Receivers refuse anything larger before decoding it (a 100-class, N=100 answer is ~1 MB).
+DEFAULT_MAX_BYTES = 16 * 1024 * 1024
+
+
+class Envelope(msgspec.Struct, array_like=True, frozen=True):
+    """msgpack array `[v, kind, run, src, dst, seq, stage, t, body]` (see docs/protocol.md)."""
+
+    v: int  # protocol version
+    kind: str  # message kind, a key of protocol.messages.REGISTRY
+    run: str  # run id; also the second segment of every key expression
+    src: str  # sender robot id
+    dst: str  # receiver robot id
+    seq: int  # per-sender sequence number, from 0, +1 per message sent
+    stage: int  # experiment stage the message belongs to (0 = set-up, i = i-th encounter)
+    t: int  # send time, ns (the only field allowed to differ between identical runs)
+    body: msgspec.Raw  # the kind's body, an embedded msgpack map
+
+
+class ProtocolError(Exception):
+    """A message that must be refused; `code` is one of protocol.messages.ERROR_CODES."""
+
+    def __init__(self, code: str, detail: str) -> None:
+        super().__init__(f"{code}: {detail}")
+        self.code = code
+        self.detail = detail
+
+
+_encoder = msgspec.msgpack.Encoder()
+_env_decoder = msgspec.msgpack.Decoder(Envelope)
+_body_decoders: dict[type[Body], msgspec.msgpack.Decoder] = {}
+
+
+def encode(
+    body: Body, *, run: str, src: str, dst: str, seq: int, stage: int, t: int
+) -> bytes:
+    """Serialise one message; the kind follows from the body's type."""
+    kind = KIND_OF.get(type(body))
+    if kind is None:
+        raise TypeError(f"{type(body).__name__} is not a registered message body")
+    raw = msgspec.Raw(_encoder.encode(body))
+    env = Envelope(PROTOCOL_VERSION, kind, run, src, dst, seq, stage, t, raw)
+    return _encoder.encode(env)
+
+
+def decode(
+    payload: bytes,
+    *,
+    run: str | None = None,
+    dst: str | None = None,
+    accept: frozenset[str] | set[str] | None = None,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+) -> tuple[Envelope, Body]:
+    """Parse and validate one message, or raise ProtocolError naming what is wrong."""
+    if len(payload) > max_bytes:
+        raise ProtocolError("too_large", f"{len(payload)} bytes > limit {max_bytes}")
+    try:
+        env = _env_decoder.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError) as e:
+        raise ProtocolError("malformed", f"not a protocol envelope: {e}") from None
+    if env.v != PROTOCOL_VERSION:
+        raise ProtocolError("bad_version", f"version {env.v}, expected {PROTOCOL_VERSION}")
+    if run is not None and env.run != run:
+        raise ProtocolError("wrong_run", f"run {env.run!r}, expected {run!r}")
+    if dst is not None and env.dst != dst:
+        raise ProtocolError("wrong_receiver", f"addressed to {env.dst!r}, not {dst!r}")
+    cls = REGISTRY.get(env.kind)
+    if cls is None:
+        raise ProtocolError("unknown_kind", f"unknown message kind {env.kind[:64]!r}")
+    if accept is not None and env.kind not in accept:
+        raise ProtocolError("unexpected_kind", f"kind {env.kind!r} not accepted here")
+    dec = _body_decoders.get(cls)
+    if dec is None:
+        dec = _body_decoders[cls] = msgspec.msgpack.Decoder(cls)
+    try:
+        body = dec.decode(env.body)
+    except (msgspec.DecodeError, msgspec.ValidationError) as e:
+        raise ProtocolError("invalid_body", f"{env.kind}: {e}") from None
+    return env, body

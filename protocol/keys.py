@@ -1,0 +1,56 @@
+"""Key expressions: every key is `fleet/<run>/<robot>/<endpoint>`, so fleets never overlap."""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "fleet"
+
+# Endpoints a robot serves (queryables) or declares (liveliness).
+ALIVE = "alive"  # liveliness token, declared once the robot is ready
+CONTROL = "control"  # supervisor -> robot: evaluate, encounter, shutdown
+CLASSES = "classes"  # student -> teacher: which classes do you know
+CPM = "cpm"  # student -> teacher: explicit queries answered with class probability maps
+PROGRAM = "program"  # student -> teacher: declarative query programs answered with pseudo-samples
+
+ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM)
+
+_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
+
+
+def check_id(value: str, what: str = "id") -> str:
+    """Return `value` if it is a valid run or robot id (no key-expression wildcards or slashes)."""
+    if not isinstance(value, str) or not _ID.match(value):
+        raise ValueError(
+            f"invalid {what} {value!r}: use 1-64 characters of letters, digits, '_' or '-', "
+            "starting with a letter or digit"
+        )
+    return value
+
+
+def key(run: str, robot: str, endpoint: str) -> str:
+    """The concrete key of one robot's endpoint in one run."""
+    check_id(run, "run id")
+    check_id(robot, "robot id")
+    if endpoint not in ENDPOINTS:
+        raise ValueError(f"unknown endpoint {endpoint!r}; known: {', '.join(ENDPOINTS)}")
+    return f"{ROOT}/{run}/{robot}/{endpoint}"
+
+
+def alive_pattern(run: str) -> str:
+    """Key expression matching every liveliness token of a run."""
+    check_id(run, "run id")
+    return f"{ROOT}/{run}/*/{ALIVE}"
+
+
+def parse(k: str) -> tuple[str, str, str]:
+    """Split a concrete key into (run, robot, endpoint); raise ValueError if it is not ours."""
+    parts = str(k).split("/")
+    if len(parts) != 4 or parts[0] != ROOT:
+        raise ValueError(f"not a fleet key: {k!r}")
+    _, run, robot, endpoint = parts
+    check_id(run, "run id")
+    check_id(robot, "robot id")
+    if endpoint not in ENDPOINTS:
+        raise ValueError(f"unknown endpoint in key {k!r}")
+    return run, robot, endpoint

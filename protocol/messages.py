@@ -1,0 +1,173 @@
+"""Typed message bodies, one constant per message kind, and the kind -> body registry."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+
+from protocol.arrays import Array
+
+# --- kinds -----------------------------------------------------------------------------------
+ERROR = "error"
+ACK = "ack"
+CLASSES_QUERY = "classes.query"
+CLASSES_REPLY = "classes.reply"
+CPM_QUERY = "cpm.query"
+CPM_REPLY = "cpm.reply"
+EVALUATE = "control.evaluate"
+ENCOUNTER = "control.encounter"
+STAGE_REPORT = "control.stage_report"
+SHUTDOWN = "control.shutdown"
+
+# Error codes carried by an `error` body; a client can branch on them.
+ERROR_CODES = (
+    "too_large",  # payload over the receiver's size limit; refused before decoding
+    "malformed",  # not a msgpack envelope
+    "bad_version",  # envelope protocol version differs from ours
+    "wrong_run",  # envelope run id is not the receiver's run
+    "wrong_receiver",  # envelope addressed to another robot
+    "unknown_kind",  # kind not in the registry
+    "unexpected_kind",  # known kind, but not accepted on this endpoint
+    "invalid_body",  # body does not match the kind's schema
+    "rejected",  # well-formed request the robot refuses (e.g. unknown teacher)
+    "internal",  # the handler failed; the robot's state is unchanged
+    "unavailable",  # no reply (peer gone) or timeout, raised locally by the caller
+)
+
+MAX_CLASSES = 4096
+MAX_ID_LEN = 64
+
+
+class Body(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """Base of every message body: a msgpack map with exactly the declared fields."""
+
+
+class Error(Body):
+    code: str
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        if self.code not in ERROR_CODES:
+            raise ValueError(f"unknown error code {self.code!r}")
+        if len(self.detail) > 2000:
+            raise ValueError("error detail longer than 2000 characters")
+
+
+class Ack(Body):
+    pass
+
+
+class ClassesQuery(Body):
+    pass
+
+
+class ClassesReply(Body):
+    classes: list[int]
+    num_classes: int
+
+    def __post_init__(self) -> None:
+        if not 0 < self.num_classes <= MAX_CLASSES:
+            raise ValueError(f"num_classes {self.num_classes} out of range 1..{MAX_CLASSES}")
+        if len(set(self.classes)) != len(self.classes):
+            raise ValueError("classes contains duplicates")
+        if any(not 0 <= c < self.num_classes for c in self.classes):
+            raise ValueError("class id out of range")
+
+
+class CpmQuery(Body):
+    """Explicit queries: x is float32/float16 [n, num_classes] embeddings (paper Sec. IV-B)."""
+
+    x: Array
+
+    def __post_init__(self) -> None:
+        if len(self.x.shape) != 2 or self.x.dtype not in ("<f4", "<f2"):
+            raise ValueError("cpm.query x must be a 2-d float32 or float16 array")
+
+
+class CpmReply(Body):
+    """Class probability maps P(y|x), one row per query."""
+
+    p: Array
+
+    def __post_init__(self) -> None:
+        if len(self.p.shape) != 2 or self.p.dtype not in ("<f4", "<f2"):
+            raise ValueError("cpm.reply p must be a 2-d float32 or float16 array")
+
+
+def _check_robot(name: str, value: str) -> None:
+    if not value or len(value) > MAX_ID_LEN:
+        raise ValueError(f"{name} must be a robot id of 1..{MAX_ID_LEN} characters")
+
+
+class Evaluate(Body):
+    """Supervisor -> student: report accuracy of the current model on the test session."""
+
+    stage: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.stage <= 1000:
+            raise ValueError("stage out of range 0..1000")
+
+
+class Encounter(Body):
+    """Supervisor -> student: meet `teacher` now, learn from it, report the new accuracy."""
+
+    teacher: str
+    stage: int
+    strategy: str
+    n: int
+
+    def __post_init__(self) -> None:
+        _check_robot("teacher", self.teacher)
+        if not 1 <= self.stage <= 1000:
+            raise ValueError("encounter stage out of range 1..1000")
+        if not 1 <= self.n <= 10_000:
+            raise ValueError("n (pseudo-samples per class) out of range 1..10000")
+        if not self.strategy or len(self.strategy) > 32:
+            raise ValueError("strategy name must be 1..32 characters")
+
+
+class StageReport(Body):
+    stage: int
+    teacher: str  # "" for stage 0
+    accuracy: float
+    macro_accuracy: float
+    pseudo_samples: int
+    known_classes: list[int]
+
+    def __post_init__(self) -> None:
+        for name in ("accuracy", "macro_accuracy"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"{name} must be a finite number in [0, 1]")
+        if self.pseudo_samples < 0:
+            raise ValueError("pseudo_samples must be >= 0")
+
+
+class Shutdown(Body):
+    reason: str = ""
+
+
+REGISTRY: dict[str, type[Body]] = {
+    ERROR: Error,
+    ACK: Ack,
+    CLASSES_QUERY: ClassesQuery,
+    CLASSES_REPLY: ClassesReply,
+    CPM_QUERY: CpmQuery,
+    CPM_REPLY: CpmReply,
+    EVALUATE: Evaluate,
+    ENCOUNTER: Encounter,
+    STAGE_REPORT: StageReport,
+    SHUTDOWN: Shutdown,
+}
+
+KIND_OF: dict[type[Body], str] = {cls: kind for kind, cls in REGISTRY.items()}
+
+
+def register(kind: str, cls: type[Body]) -> None:
+    """Add a message kind (used by protocol extensions such as pseudo-samples and statistics)."""
+    if kind in REGISTRY and REGISTRY[kind] is not cls:
+        raise ValueError(f"message kind {kind!r} already registered")
+    REGISTRY[kind] = cls
+    KIND_OF[cls] = kind

@@ -1,0 +1,93 @@
+"""Per-process ledger: counts every message on send and on receipt, and logs sends to MCAP."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from recordings.mcap_io import McapLog
+
+
+def _zero() -> dict[str, int]:
+    return {"messages": 0, "bytes": 0}
+
+
+class Ledger:
+    """What one robot sent and received, byte for byte.
+
+    Each sender logs the messages it sends (exactly the payload bytes handed to the bus), so
+    the merged fleet log holds every message exactly once; receipts are only counted.
+    """
+
+    def __init__(self, robot: str, run: str, out_dir: str | Path | None) -> None:
+        self.robot = robot
+        self.run = run
+        self.sent = _zero()
+        self.received = _zero()
+        self.rejected = _zero()  # received payloads refused before or during decoding
+        self.by_stage: dict[int, dict[str, int]] = defaultdict(
+            lambda: {"sent_messages": 0, "sent_bytes": 0, "received_messages": 0,
+                     "received_bytes": 0}
+        )
+        self.by_kind: dict[str, dict[str, int]] = defaultdict(_zero)
+        self.links: dict[str, dict[str, int]] = defaultdict(_zero)  # "src->dst", sends only
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self._log: McapLog | None = None
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self._log = McapLog(self.out_dir / f"{robot}.mcap")
+            self._log.metadata("robot", {"id": robot, "run": run, "pid": str(os.getpid())})
+
+    def on_send(self, key: str, payload: bytes, *, kind: str, dst: str, seq: int, stage: int,
+                t: int) -> None:
+        n = len(payload)
+        self.sent["messages"] += 1
+        self.sent["bytes"] += n
+        st = self.by_stage[stage]
+        st["sent_messages"] += 1
+        st["sent_bytes"] += n
+        self.by_kind[kind]["messages"] += 1
+        self.by_kind[kind]["bytes"] += n
+        link = self.links[f"{self.robot}->{dst}"]
+        link["messages"] += 1
+        link["bytes"] += n
+        if self._log is not None:
+            self._log.write(key, payload, log_time=time.time_ns(), publish_time=t, seq=seq)
+
+    def on_receive(self, payload: bytes, *, stage: int | None) -> None:
+        """Count a received payload; stage None means it could not be decoded."""
+        n = len(payload)
+        if stage is None:
+            self.rejected["messages"] += 1
+            self.rejected["bytes"] += n
+            return
+        self.received["messages"] += 1
+        self.received["bytes"] += n
+        st = self.by_stage[stage]
+        st["received_messages"] += 1
+        st["received_bytes"] += n
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "robot": self.robot,
+            "run": self.run,
+            "sent": dict(self.sent),
+            "received": dict(self.received),
+            "rejected": dict(self.rejected),
+            "by_stage": {str(k): dict(v) for k, v in sorted(self.by_stage.items())},
+            "by_kind": {k: dict(v) for k, v in sorted(self.by_kind.items())},
+            "links": {k: dict(v) for k, v in sorted(self.links.items())},
+        }
+
+    def close(self) -> None:
+        """Finish the MCAP file and write `<robot>.ledger.json` (atomically)."""
+        if self._log is not None:
+            self._log.close()
+        if self.out_dir is not None:
+            path = self.out_dir / f"{self.robot}.ledger.json"
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(self.summary(), indent=1))
+            os.replace(tmp, path)

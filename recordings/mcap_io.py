@@ -1,0 +1,124 @@
+"""MCAP files of bus traffic: chunked zstd writer per process, crash-tolerant reader, merger."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.reader import McapError, NonSeekingReader, make_reader
+from mcap.writer import CompressionType, Writer
+
+MESSAGE_ENCODING = "msgpack"
+PROFILE = "ccl-fleet"
+# Small chunks: a robot killed mid-run loses at most one chunk of its log.
+ROBOT_CHUNK_BYTES = 32 * 1024
+FLEET_CHUNK_BYTES = 1024 * 1024
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """One message as it crossed the bus."""
+
+    topic: str
+    log_time: int
+    publish_time: int
+    sequence: int
+    data: bytes
+
+
+class McapLog:
+    """Appends messages to an MCAP file, one channel per key expression."""
+
+    def __init__(self, path: str | Path, *, chunk_size: int = ROBOT_CHUNK_BYTES) -> None:
+        self.path = Path(path)
+        self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE)
+        self._channels: dict[str, int] = {}
+        self._closed = False
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
+
+    def write(self, topic: str, data: bytes, *, log_time: int, publish_time: int, seq: int) -> None:
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._writer.register_channel(topic, MESSAGE_ENCODING, 0)
+            self._channels[topic] = cid
+        self._writer.add_message(cid, log_time, data, publish_time, seq)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._fh.close()
+
+
+def read_messages(path: str | Path) -> tuple[list[Recorded], dict[str, dict[str, str]], bool]:
+    """All messages and metadata of a file; the bool says whether the file was complete.
+
+    An unfinished file (its writer was killed) fails `make_reader`, but a NonSeekingReader
+    still returns every complete chunk, so a crashed robot's log is readable up to its last
+    flushed chunk.
+    """
+    raw = Path(path).read_bytes()
+    try:
+        reader = make_reader(io.BytesIO(raw))
+        reader.get_summary()
+        complete = raw.endswith(b"\x89MCAP0\r\n") and len(raw) > 16
+    except (McapError, Exception):  # noqa: BLE001 - any parse failure means "incomplete"
+        complete = False
+    msgs: list[Recorded] = []
+    meta: dict[str, dict[str, str]] = {}
+    reader = NonSeekingReader(io.BytesIO(raw))
+    try:
+        for _schema, channel, m in reader.iter_messages(log_time_order=False):
+            msgs.append(Recorded(channel.topic, m.log_time, m.publish_time, m.sequence, m.data))
+    except Exception:  # noqa: BLE001 - a truncated tail ends the readable part
+        complete = False
+    try:
+        for md in NonSeekingReader(io.BytesIO(raw)).iter_metadata():
+            meta[md.name] = dict(md.metadata)
+    except Exception:  # noqa: BLE001
+        complete = False
+    return msgs, meta, complete
+
+
+def iter_fleet(path: str | Path) -> Iterator[Recorded]:
+    """Messages of a finished fleet.mcap in log-time order (official reader, seeking)."""
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        for _schema, channel, m in reader.iter_messages(log_time_order=True):
+            yield Recorded(channel.topic, m.log_time, m.publish_time, m.sequence, m.data)
+
+
+def merge(parts: list[Path], out: Path, metadata: dict[str, dict[str, str]]) -> dict[str, object]:
+    """Merge per-robot logs into one file, every message once, ordered by log time."""
+    everything: list[tuple[int, str, int, Recorded]] = []
+    incomplete: list[str] = []
+    for p in parts:
+        msgs, meta, complete = read_messages(p)
+        if not complete:
+            incomplete.append(p.stem)
+        robot = meta.get("robot", {}).get("id", p.stem)
+        everything.extend((m.log_time, robot, m.sequence, m) for m in msgs)
+    everything.sort(key=lambda r: r[:3])
+    log = McapLog(out, chunk_size=FLEET_CHUNK_BYTES)
+    try:
+        for name, data in metadata.items():
+            log.metadata(name, data)
+        for _, _, _, m in everything:
+            log.write(m.topic, m.data, log_time=m.log_time, publish_time=m.publish_time,
+                      seq=m.sequence)
+    finally:
+        log.close()
+    return {
+        "messages": len(everything),
+        "bytes": sum(len(r[3].data) for r in everything),
+        "incomplete_parts": incomplete,
+    }
