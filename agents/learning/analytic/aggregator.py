@@ -1,0 +1,103 @@
+"""DSI aggregator: sums robots' statistics exactly once per (robot, seq) and solves W."""
+
+from __future__ import annotations
+
+import hashlib
+from typing import Any
+
+import numpy as np
+
+from protocol import stats as wire
+
+from .statistics import Statistics
+
+DELTA = "delta"  # each (robot, seq) message is an increment; the total is their sum
+CUMULATIVE = "cumulative"  # each message is a robot's whole history; the newest seq wins
+
+
+def message_digest(msg: dict[str, Any]) -> str:
+    """Content digest of a statistics message (all fields, sorted by key)."""
+    h = hashlib.blake2b(digest_size=16)
+    for k in sorted(msg):
+        v = msg[k]
+        h.update(k.encode())
+        h.update(bytes(v) if isinstance(v, bytes | bytearray | memoryview) else repr(v).encode())
+    return h.hexdigest()
+
+
+class Aggregator:
+    """Fleet-wide statistics: idempotent under duplicates and re-sends, then W = solve(lam).
+
+    ``mode="delta"``: the total is the sum over distinct (robot, seq) keys; a message whose key
+    was seen is ignored (and raises if its content differs from the first one seen).
+    ``mode="cumulative"``: each robot's newest seq replaces its older ones, so lost messages
+    lose nothing once a later one arrives (memory: one Statistics per robot).
+    """
+
+    def __init__(self, dim: int, classes: int, *, mode: str = DELTA, check_psd: bool = True):
+        wire.validate_shapes(dim, classes)
+        if mode not in (DELTA, CUMULATIVE):
+            raise ValueError(f"mode must be {DELTA!r} or {CUMULATIVE!r}, got {mode!r}")
+        self.dim, self.classes, self.mode, self.check_psd = int(dim), int(classes), mode, check_psd
+        self._seen: dict[tuple[str, int], str | None] = {}
+        self._total = Statistics(dim, classes, keep_raw=False)
+        self._latest: dict[str, tuple[int, Statistics]] = {}
+        self.accepted = 0
+        self.duplicates = 0
+
+    def add(self, robot: str, seq: int, stats: Statistics | dict[str, Any]) -> bool:
+        """Add one message (a Statistics or a wire dict); False if it was a duplicate/stale."""
+        if not isinstance(robot, str) or not robot:
+            raise ValueError(f"robot must be a non-empty str, got {robot!r}")
+        if isinstance(seq, bool) or not isinstance(seq, int | np.integer) or seq < 0:
+            raise ValueError(f"seq must be a non-negative int, got {seq!r}")
+        key = (robot, int(seq))
+        digest = message_digest(stats) if isinstance(stats, dict) else None
+        if key in self._seen:
+            first = self._seen[key]
+            if digest is not None and first is not None and first != digest:
+                raise ValueError(f"conflicting re-send for robot {robot!r} seq {seq}")
+            self.duplicates += 1
+            return False
+        if self.mode == CUMULATIVE and robot in self._latest and self._latest[robot][0] > seq:
+            self._seen[key] = digest
+            self.duplicates += 1
+            return False
+        s = wire.unpack_stats(stats, check_psd=self.check_psd) if isinstance(stats, dict) else stats
+        if not isinstance(s, Statistics):
+            raise TypeError(f"expected Statistics or a statistics message, got {type(s).__name__}")
+        if (s.dim, s.classes) != (self.dim, self.classes):
+            raise wire.StatsValidationError(
+                "shape", f"statistics {(s.dim, s.classes)} != aggregator {(self.dim, self.classes)}"
+            )
+        # All checks passed: only now change state.
+        self._seen[key] = digest
+        if self.mode == DELTA:
+            self._total += s
+        else:
+            self._latest[robot] = (int(seq), s)
+        self.accepted += 1
+        return True
+
+    @property
+    def total(self) -> Statistics:
+        """The fleet's summed statistics (a copy in delta mode)."""
+        if self.mode == DELTA:
+            return self._total.copy()
+        out = Statistics(self.dim, self.classes, keep_raw=False)
+        for robot in sorted(self._latest):  # fixed order: deterministic float sums
+            out += self._latest[robot][1]
+        return out
+
+    @property
+    def count(self) -> int:
+        if self.mode == DELTA:
+            return self._total.count
+        return sum(s.count for _, s in self._latest.values())
+
+    def robots(self) -> list[str]:
+        return sorted({r for r, _ in self._seen})
+
+    def solve(self, lam: float) -> np.ndarray:
+        """W = (R_global + lam I)^-1 Q_global, lam added once for the whole fleet."""
+        return self.total.solve(lam)

@@ -1,0 +1,313 @@
+"""Wire format and validation of DSI sufficient statistics (R, Q, count); numpy only.
+
+A statistics message is a flat ``dict[str, bytes | int | str]`` that a codec can put in a
+msgpack body unchanged. Two modes carry the same information exactly:
+
+* ``"dense"`` -- the upper triangle of the symmetric R = sum x x^T (float64, row-major,
+  little-endian), Q = sum x y^T (float64, row-major) and yy = sum ||y||^2 (one float64);
+* ``"raw"``   -- the samples (X, Y) themselves, from which the receiver rebuilds R, Q and yy
+  with the same arithmetic as the sender (Appendix A, eqs. for R_k and Q_k, without lambda).
+
+The sender picks whichever is smaller; the array payload size of either mode is given in
+advance by :func:`predicted_bytes` (the sum of ``len()`` of the message's bytes values).
+Received statistics are validated (shapes, count, finite, symmetric, positive semi-definite)
+and rejected with :class:`StatsValidationError`, whose ``code`` names the failed check.
+
+This module imports neither zenoh nor torch; :func:`unpack_stats` imports the in-process
+``Statistics`` class lazily, while :func:`decode_stats` returns plain numpy arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+STATS_FORMAT_VERSION = 1
+MODE_DENSE = "dense"
+MODE_RAW = "raw"
+
+# dtype tags of raw X / Y payloads.
+X_DTYPES = {"<f4": np.dtype("<f4"), "<f8": np.dtype("<f8")}
+Y_DTYPES = {"<f4": np.dtype("<f4"), "<f8": np.dtype("<f8"), "idx32": np.dtype("<i4")}
+
+# Validation tolerances (documented in docs/dsi.md).
+SYMMETRY_RTOL = 1e-12  # |R - R^T|_max <= SYMMETRY_RTOL * max(1, max|R|)
+PSD_RTOL = 1e-9  # R + PSD_RTOL * max(1, max diag R) * I must admit a Cholesky factor
+
+ERROR_CODES = ("non_finite", "asymmetric", "not_psd", "shape", "count", "format")
+
+
+class StatsValidationError(ValueError):
+    """Received or constructed statistics are malformed; ``code`` says which check failed."""
+
+    def __init__(self, code: str, message: str) -> None:
+        if code not in ERROR_CODES:
+            raise ValueError(f"unknown StatsValidationError code {code!r}")
+        super().__init__(f"[{code}] {message}")
+        self.code = code
+
+
+# ----------------------------------------------------------------------------- sizes
+
+
+def triangle_len(dim: int) -> int:
+    """Number of entries in the upper triangle (with diagonal) of a dim x dim matrix."""
+    return dim * (dim + 1) // 2
+
+
+def dense_nbytes(dim: int, classes: int) -> int:
+    """Array payload bytes of a dense message: triangle(R) + Q + yy, all float64."""
+    return 8 * (triangle_len(dim) + dim * classes + 1)
+
+
+def raw_nbytes(
+    dim: int, classes: int, count: int, xdtype: str = "<f4", ydtype: str = "idx32"
+) -> int:
+    """Array payload bytes of a raw message of ``count`` samples."""
+    if xdtype not in X_DTYPES or ydtype not in Y_DTYPES:
+        raise ValueError(f"unknown raw dtypes x={xdtype!r} y={ydtype!r}")
+    y_row = 4 if ydtype == "idx32" else Y_DTYPES[ydtype].itemsize * classes
+    return count * (dim * X_DTYPES[xdtype].itemsize + y_row)
+
+
+def naive_nbytes(dim: int, classes: int) -> int:
+    """Bytes of the naive dense message: full R (D^2) + Q (DC) as float64."""
+    return 8 * (dim * dim + dim * classes)
+
+
+def predicted_bytes(
+    dim: int,
+    classes: int,
+    count: int,
+    *,
+    raw_dtypes: tuple[str, str] | None = None,
+) -> tuple[str, int]:
+    """Mode and array payload size that :func:`pack_stats` will choose.
+
+    ``raw_dtypes`` is ``(xdtype, ydtype)`` of the raw samples the sender still holds, or None
+    when it holds none (then the message is dense). Ties go to dense.
+    """
+    dense = dense_nbytes(dim, classes)
+    if raw_dtypes is None:
+        return MODE_DENSE, dense
+    raw = raw_nbytes(dim, classes, count, *raw_dtypes)
+    return (MODE_RAW, raw) if raw < dense else (MODE_DENSE, dense)
+
+
+def payload_nbytes(msg: dict[str, Any]) -> int:
+    """Sum of the lengths of the bytes values of a message (what predicted_bytes predicts)."""
+    return sum(len(v) for v in msg.values() if isinstance(v, bytes | bytearray | memoryview))
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def validate_shapes(dim: int, classes: int) -> None:
+    """dim and classes must be positive Python/numpy integers."""
+    for name, v in (("dim", dim), ("classes", classes)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v <= 0:
+            raise StatsValidationError("shape", f"{name} must be a positive integer, got {v!r}")
+
+
+def validate_count(count: Any) -> int:
+    """count must be a non-negative integer."""
+    if isinstance(count, bool) or not isinstance(count, int | np.integer):
+        raise StatsValidationError("count", f"count must be an integer, got {type(count).__name__}")
+    if count < 0:
+        raise StatsValidationError("count", f"count must be >= 0, got {count}")
+    return int(count)
+
+
+def validate_sums(
+    R: np.ndarray,
+    Q: np.ndarray,
+    count: int,
+    yy: float,
+    *,
+    dim: int | None = None,
+    classes: int | None = None,
+    check_psd: bool = True,
+) -> None:
+    """Check dense statistics; raise StatsValidationError naming the first failed check.
+
+    Order: shape, count, non_finite, asymmetric, not_psd. The PSD test is a Cholesky of
+    R + delta I with delta = PSD_RTOL * max(1, max diag R): it passes every true Gram matrix
+    (rounding makes its smallest eigenvalue at worst about -D * eps * |R|, far above -delta)
+    and rejects any R with an eigenvalue below about -delta. It costs one O(D^3) factor.
+    """
+    R = np.asarray(R)
+    Q = np.asarray(Q)
+    if R.ndim != 2 or R.shape[0] != R.shape[1]:
+        raise StatsValidationError("shape", f"R must be square, got shape {R.shape}")
+    d = R.shape[0] if dim is None else dim
+    if R.shape != (d, d):
+        raise StatsValidationError("shape", f"R has shape {R.shape}, expected {(d, d)}")
+    c = (Q.shape[1] if Q.ndim == 2 else -1) if classes is None else classes
+    if Q.ndim != 2 or Q.shape != (d, c):
+        raise StatsValidationError("shape", f"Q has shape {Q.shape}, expected {(d, c)}")
+    n = validate_count(count)
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(Q)) and np.isfinite(yy)):
+        raise StatsValidationError("non_finite", "R, Q or yy contains NaN or Inf")
+    if yy < 0:
+        raise StatsValidationError("not_psd", f"yy = sum ||y||^2 must be >= 0, got {yy}")
+    if n == 0 and (np.any(R) or np.any(Q) or yy != 0):
+        raise StatsValidationError("count", "count is 0 but R, Q or yy is non-zero")
+    scale = max(1.0, float(np.max(np.abs(R)))) if R.size else 1.0
+    if np.max(np.abs(R - R.T), initial=0.0) > SYMMETRY_RTOL * scale:
+        raise StatsValidationError("asymmetric", "R is not symmetric within tolerance")
+    diag = np.diagonal(R)
+    if np.any(diag < 0):
+        raise StatsValidationError("not_psd", "R has a negative diagonal entry")
+    if check_psd and d > 0:
+        delta = PSD_RTOL * max(1.0, float(diag.max()))
+        try:
+            np.linalg.cholesky(R + delta * np.eye(d))
+        except np.linalg.LinAlgError:
+            raise StatsValidationError(
+                "not_psd", f"R is not positive semi-definite within {PSD_RTOL:g} relative"
+            ) from None
+
+
+def validate_raw(X: np.ndarray, Y: np.ndarray, dim: int, classes: int) -> None:
+    """Check raw samples: shapes and finiteness (their Gram matrix is PSD by construction)."""
+    if X.ndim != 2 or X.shape[1] != dim:
+        raise StatsValidationError("shape", f"X has shape {X.shape}, expected (n, {dim})")
+    if Y.ndim != 2 or Y.shape != (X.shape[0], classes):
+        raise StatsValidationError(
+            "shape", f"Y has shape {Y.shape}, expected ({X.shape[0]}, {classes})"
+        )
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
+        raise StatsValidationError("non_finite", "raw X or Y contains NaN or Inf")
+
+
+# ----------------------------------------------------------------------------- encode/decode
+
+
+def encode_dense(R_upper: np.ndarray, Q: np.ndarray, count: int, yy: float) -> dict[str, Any]:
+    """Dense message from R (only its upper triangle is read), Q, count and yy."""
+    dim, classes = Q.shape
+    iu = np.triu_indices(dim)
+    return {
+        "v": STATS_FORMAT_VERSION,
+        "mode": MODE_DENSE,
+        "dim": int(dim),
+        "classes": int(classes),
+        "count": int(count),
+        "R": np.ascontiguousarray(R_upper[iu], dtype="<f8").tobytes(),
+        "Q": np.ascontiguousarray(Q, dtype="<f8").tobytes(),
+        "yy": np.asarray([yy], dtype="<f8").tobytes(),
+    }
+
+
+def encode_raw(X: np.ndarray, Y: np.ndarray, classes: int) -> dict[str, Any]:
+    """Raw message; Y is either an int32 index vector [n] (one-hot rows) or a float [n, C]."""
+    xdt = X.dtype.newbyteorder("<").str
+    if Y.ndim == 1:
+        ydt = "idx32"
+        ybytes = np.ascontiguousarray(Y, dtype="<i4").tobytes()
+    else:
+        ydt = Y.dtype.newbyteorder("<").str
+        ybytes = np.ascontiguousarray(Y, dtype=ydt).tobytes()
+    if xdt not in X_DTYPES or ydt not in Y_DTYPES:
+        raise ValueError(f"unsupported raw dtypes x={xdt} y={ydt}")
+    return {
+        "v": STATS_FORMAT_VERSION,
+        "mode": MODE_RAW,
+        "dim": int(X.shape[1]),
+        "classes": int(classes),
+        "count": int(X.shape[0]),
+        "xdtype": xdt,
+        "ydtype": ydt,
+        "X": np.ascontiguousarray(X, dtype=xdt).tobytes(),
+        "Y": ybytes,
+    }
+
+
+@dataclass(frozen=True)
+class DecodedStats:
+    """A decoded message: dense sums (R full symmetric) or raw samples (Y as given on wire)."""
+
+    mode: str
+    dim: int
+    classes: int
+    count: int
+    R: np.ndarray | None = None
+    Q: np.ndarray | None = None
+    yy: float = 0.0
+    X: np.ndarray | None = None
+    Y: np.ndarray | None = None  # int32 [n] when ydtype == "idx32", else float [n, C]
+
+
+def _field(d: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
+    if key not in d:
+        raise StatsValidationError("format", f"statistics message lacks field {key!r}")
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, kind):
+        raise StatsValidationError("format", f"field {key!r} has type {type(v).__name__}")
+    return v
+
+
+def _buffer(d: dict[str, Any], key: str, dtype: np.dtype, n_items: int) -> np.ndarray:
+    b = _field(d, key, (bytes, bytearray, memoryview))
+    if len(b) != n_items * dtype.itemsize:
+        raise StatsValidationError(
+            "shape", f"field {key!r} has {len(b)} bytes, expected {n_items * dtype.itemsize}"
+        )
+    return np.frombuffer(bytes(b), dtype=dtype).copy()
+
+
+def decode_stats(d: dict[str, Any], *, check_psd: bool = True) -> DecodedStats:
+    """Decode and validate a statistics message into numpy arrays (no Statistics object)."""
+    if not isinstance(d, dict):
+        raise StatsValidationError(
+            "format", f"statistics message must be a dict, got {type(d).__name__}"
+        )
+    v = _field(d, "v", (int, np.integer))
+    if v != STATS_FORMAT_VERSION:
+        raise StatsValidationError("format", f"unsupported statistics format version {v}")
+    mode = _field(d, "mode", str)
+    dim = _field(d, "dim", (int, np.integer))
+    classes = _field(d, "classes", (int, np.integer))
+    validate_shapes(dim, classes)
+    count = validate_count(_field(d, "count", (int, np.integer)))
+    if mode == MODE_DENSE:
+        tri = _buffer(d, "R", np.dtype("<f8"), triangle_len(dim))
+        Q = _buffer(d, "Q", np.dtype("<f8"), dim * classes).reshape(dim, classes)
+        yy = float(_buffer(d, "yy", np.dtype("<f8"), 1)[0])
+        R = np.zeros((dim, dim))
+        R[np.triu_indices(dim)] = tri
+        R = R + np.triu(R, 1).T  # symmetric by construction
+        validate_sums(R, Q, count, yy, dim=dim, classes=classes, check_psd=check_psd)
+        return DecodedStats(MODE_DENSE, dim, classes, count, R=R, Q=Q, yy=yy)
+    if mode == MODE_RAW:
+        xdt = _field(d, "xdtype", str)
+        ydt = _field(d, "ydtype", str)
+        if xdt not in X_DTYPES or ydt not in Y_DTYPES:
+            raise StatsValidationError("format", f"unknown raw dtypes x={xdt!r} y={ydt!r}")
+        X = _buffer(d, "X", X_DTYPES[xdt], count * dim).reshape(count, dim)
+        if ydt == "idx32":
+            Y = _buffer(d, "Y", Y_DTYPES[ydt], count)
+            if np.any((Y < 0) | (Y >= classes)):
+                raise StatsValidationError("shape", f"label index outside [0, {classes})")
+            dense_y = np.zeros((count, classes))
+            dense_y[np.arange(count), Y] = 1.0
+            validate_raw(X, dense_y, dim, classes)
+        else:
+            Y = _buffer(d, "Y", Y_DTYPES[ydt], count * classes).reshape(count, classes)
+            validate_raw(X, Y, dim, classes)
+        return DecodedStats(MODE_RAW, dim, classes, count, X=X, Y=Y)
+    raise StatsValidationError("format", f"unknown statistics mode {mode!r}")
+
+
+def pack_stats(stats: Any, *, allow_raw: bool = True) -> dict[str, bytes | int | str]:
+    """Encode a ``Statistics`` in the smaller exact mode (raw only if it still holds samples)."""
+    return stats.to_message(allow_raw=allow_raw)
+
+
+def unpack_stats(d: dict[str, Any], *, check_psd: bool = True) -> Any:
+    """Decode, validate and rebuild a ``agents.learning.analytic.Statistics``."""
+    from agents.learning.analytic.statistics import Statistics  # lazy: keeps protocol numpy-only
+
+    return Statistics.from_decoded(decode_stats(d, check_psd=check_psd))
