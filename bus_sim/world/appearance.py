@@ -1,6 +1,6 @@
 """Generative appearance model: smooth place fields + season, weather, lighting, dynamic objects.
 
-obs(frame) = (1-u) * [g * (S(p_v) + f(doy) a_f F(p_v) + s a_s N(p_v)) + b l + kappa a_w w] + u r + sigma e
+obs = (1-u) [g (S(p_v) + f a_f F(p_v) + s a_s N(p_v)) + b l + kappa a_w w] + u r + sigma e
 (documented in docs/world.md; every symbol is a WorldConfig field or follows from the seed).
 """
 

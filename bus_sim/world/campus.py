@@ -1,4 +1,4 @@
-"""The real campus: the NCLT 2012-01-08 GPS track in the local frame, smoothed and cut into segments."""
+"""The real campus: the NCLT 2012-01-08 GPS track in the local frame, smoothed, in segments."""
 
 from __future__ import annotations
 
@@ -28,7 +28,9 @@ def read_gps_csv(path_or_text: str | bytes) -> np.ndarray:
     if not rows:
         raise ValueError("gps csv is empty")
     if any(len(r) != 8 for r in rows):
-        raise ValueError("gps csv rows must have 8 columns: utime,mode,nsat,lat,lon,alt,track,speed")
+        raise ValueError(
+            "gps csv rows must have 8 columns: utime,mode,nsat,lat,lon,alt,track,speed"
+        )
     return np.array(rows, dtype=np.float64)
 
 

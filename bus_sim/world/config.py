@@ -1,4 +1,4 @@
-"""WorldConfig: the scenario's [world] table (pydantic v2, unknown keys rejected, ranges checked)."""
+"""WorldConfig: the scenario's [world] table (unknown keys rejected, ranges checked)."""
 
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ class WorldConfig(BaseModel):
 
     # --- generic embedding model (paper Sec. IV-A) ------------------------------------------
     embed_hidden: int = Field(default=128, ge=8, le=4096)
-    embed_epochs: int = Field(default=200, ge=1, le=10_000)
+    embed_epochs: int = Field(default=100, ge=1, le=10_000)
     embed_lr: float = Field(default=0.01, gt=0.0, le=1.0)
     embed_weight_decay: float = Field(default=1e-4, ge=0.0, le=1.0)
     embed_temperature: float = Field(default=1.0, gt=0.0, le=100.0)  # CPM softmax temperature

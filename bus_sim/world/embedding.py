@@ -1,4 +1,4 @@
-"""Generic embedding model (paper Sec. IV-A): a place classifier whose CPM over |C| is the embedding.
+"""Generic embedding model (paper Sec. IV-A): a place classifier whose CPM is the embedding.
 
 The paper's pipeline (DeepLab v3+ -> scene graph -> GCN classifier) is replaced by an MLP on the
 raw observation, trained once on the embedding session 2012-04-29; its class probability map

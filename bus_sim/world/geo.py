@@ -1,4 +1,4 @@
-"""NCLT geography: the 27 session dates and the NCLT local metric frame (lat/lon <-> x north, y east)."""
+"""NCLT geography: the 27 session dates and the NCLT local frame (lat/lon <-> x north, y east)."""
 
 from __future__ import annotations
 

@@ -93,7 +93,9 @@ class S2Partition:
     the nearest centroid. Class ids are ranks of the class cell ids (deterministic).
     """
 
-    def __init__(self, lat: np.ndarray, lon: np.ndarray, xy: np.ndarray, level: int, min_samples: int):
+    def __init__(
+        self, lat: np.ndarray, lon: np.ndarray, xy: np.ndarray, level: int, min_samples: int
+    ) -> None:
         self.level = level
         self.min_samples = min_samples
         cells = s2_cells(lat, lon, level)

@@ -1,4 +1,4 @@
-"""World: the campus, its place partitions and the 27 sessions, all following from (config, seed)."""
+"""World: the campus, its place partitions and the 27 sessions, all from (config, seed)."""
 
 from __future__ import annotations
 
