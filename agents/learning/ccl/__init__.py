@@ -1,0 +1,1 @@
+"""CCL learning core: MIA query strategies, wire packing, distillation stage, experiments."""

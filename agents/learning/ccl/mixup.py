@@ -1,0 +1,50 @@
+"""Mixup oracle: R replay samples per class plus N - R RR/Entropy samples (Sec. IV-B eq. Mixup)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from .base import ProgramRequest, PseudoSet, Strategy, TeacherState, finish
+from .entropy import EntropyStrategy
+from .replay import replay_pick
+from .rr import RRStrategy
+
+
+class MixupStrategy(Strategy):
+    """x_i ~ T^Replay for i <= R, T^{RR/Entropy} for R < i <= N (per class).
+
+    If the buffer holds fewer than R samples of a class, the missing replay slots are filled
+    by the base strategy too, so the class still reaches N.
+    """
+
+    name = "mixup"
+    oracle = True
+
+    def run(self, req: ProgramRequest, teacher: TeacherState) -> PseudoSet:
+        rng = np.random.default_rng(req.seed)
+        q0 = teacher.queries
+        r = min(req.r, req.n)
+        Xr, lr = replay_pick(teacher, r, rng) if r else (
+            np.zeros((0, teacher.num_classes), np.float32), np.zeros(0, np.int64))
+        Pr = teacher.query(Xr) if Xr.shape[0] else np.zeros((0, teacher.num_classes), np.float32)
+        rep = finish(teacher, Xr, Pr, np.arange(Xr.shape[0]), lr, r, False, 0)
+        # The base strategy runs per class count n - (replay rows actually found for the class).
+        have = {int(c): int((lr == c).sum()) for c in teacher.classes}
+        base = EntropyStrategy() if req.base == "entropy" else RRStrategy()
+        need = req.n - min(have.values())
+        out = rep
+        if need > 0:
+            sub = base.run(replace(req, strategy=req.base, n=need,
+                                   seed=int(rng.integers(2**63))), teacher)
+            keep = np.concatenate([
+                np.flatnonzero(sub.labels == c)[: req.n - have[int(c)]] for c in teacher.classes
+            ])
+            sub = PseudoSet(sub.num_classes, sub.x_khot[keep], sub.x_dense[:0], sub.P[keep],
+                            sub.labels[keep])
+            out = rep.concat(sub)
+        cnt = {int(c): int((out.labels == c).sum()) for c in teacher.classes}
+        out.shortfall = {c: req.n - m for c, m in cnt.items() if m < req.n}
+        out.queries = teacher.queries - q0
+        return out

@@ -1,0 +1,268 @@
+"""Wire encodings of CCL pseudo-samples (x, P(y|x)): packed k-hot ranks, float16/32, top-k CPMs.
+
+Pure numpy. Every layout has a byte count known in advance (`predicted_bytes`), and decoding
+rejects anything malformed with ValueError. Layouts (all per sample, rows concatenated):
+
+x encodings
+  "khot" : the sparse k-hot reciprocal-rank feature (paper Sec. V-A (7), k = 10). Only the
+           class indices of ranks 1..k are sent, in rank order, each as b = ceil(log2 C) bits,
+           most significant bit first; the row is zero-padded to a whole byte. The RR values
+           1/rank are implied by position. Row = ceil(k*b/8) bytes (C=100, k=10: 70 bits -> 9 B).
+  "f16"  : C little-endian IEEE float16 values (2C bytes).
+  "f32"  : C little-endian float32 values (4C bytes).
+P encodings
+  "f32"  : C float32 (4C bytes); "f16": C float16 (2C bytes). Rows must sum to 1 (tolerance
+           below); the decoder renormalises.
+  "topk" : the p_k largest probabilities: ceil(p_k*b/8) bytes of packed class indices (as for
+           "khot", distinct, in any order) followed by p_k float16 values (2*p_k bytes). The
+           decoder scatters them into a dense row and renormalises to sum 1: the mass outside
+           the top p_k is dropped (documented loss).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+X_ENCODINGS = ("khot", "f16", "f32")
+P_ENCODINGS = ("f32", "f16", "topk")
+MAX_CLASSES = 1 << 16
+MAX_SAMPLES = 1 << 22
+# Row-sum tolerance of dense CPMs before renormalisation; float16 rounding of 100 values that
+# sum to 1 moves the sum by < 5e-4, so 1e-2 only rejects rows that are not distributions.
+ROW_SUM_TOL = {"f32": 1e-3, "f16": 1e-2}
+
+
+def index_bits(num_classes: int) -> int:
+    """Bits per class index: ceil(log2 C) (7 for C = 100), at least 1."""
+    _check_C(num_classes)
+    return max(1, math.ceil(math.log2(num_classes)))
+
+
+def khot_row_bytes(k: int, num_classes: int) -> int:
+    """Bytes of one packed row of k class indices."""
+    return math.ceil(k * index_bits(num_classes) / 8)
+
+
+def x_row_bytes(x_enc: str, num_classes: int, k: int) -> int:
+    if x_enc == "khot":
+        return khot_row_bytes(k, num_classes)
+    if x_enc in ("f16", "f32"):
+        return num_classes * (2 if x_enc == "f16" else 4)
+    raise ValueError(f"unknown x encoding {x_enc!r}; expected one of {X_ENCODINGS}")
+
+
+def p_row_bytes(p_enc: str, num_classes: int, p_k: int) -> int:
+    if p_enc == "topk":
+        return khot_row_bytes(p_k, num_classes) + 2 * p_k
+    if p_enc in ("f16", "f32"):
+        return num_classes * (2 if p_enc == "f16" else 4)
+    raise ValueError(f"unknown P encoding {p_enc!r}; expected one of {P_ENCODINGS}")
+
+
+def predicted_bytes(
+    n: int, num_classes: int, x_enc: str, p_enc: str, k: int = 10, p_k: int = 10
+) -> int:
+    """Exact size of the "x" plus "p" byte strings that `encode_pseudo` produces for n samples."""
+    _check_C(num_classes)
+    _check_k(k, num_classes, "k")
+    _check_k(p_k, num_classes, "p_k")
+    if not isinstance(n, int | np.integer) or n < 0:
+        raise ValueError(f"n must be a non-negative int, got {n!r}")
+    return int(n) * (x_row_bytes(x_enc, num_classes, k) + p_row_bytes(p_enc, num_classes, p_k))
+
+
+# ---------------------------------------------------------------- k-hot index packing
+
+
+def pack_indices(idx: np.ndarray, num_classes: int) -> bytes:
+    """Pack int indices [n, k] (each in [0, C)) MSB-first, b bits each, byte-padded per row."""
+    idx = np.asarray(idx)
+    if idx.ndim != 2 or not np.issubdtype(idx.dtype, np.integer):
+        raise ValueError(f"indices must be a 2-D int array, got {idx.shape} {idx.dtype}")
+    if idx.size and (idx.min() < 0 or idx.max() >= num_classes):
+        raise ValueError(f"indices must lie in [0, {num_classes})")
+    n, k = idx.shape
+    b = index_bits(num_classes)
+    shifts = np.arange(b - 1, -1, -1, dtype=np.int64)
+    bits = ((idx.astype(np.int64)[:, :, None] >> shifts) & 1).astype(np.uint8).reshape(n, k * b)
+    pad = khot_row_bytes(k, num_classes) * 8 - k * b
+    bits = np.concatenate([bits, np.zeros((n, pad), np.uint8)], axis=1)
+    return np.packbits(bits, axis=1).tobytes()
+
+
+def unpack_indices(
+    data: bytes, n: int, k: int, num_classes: int, *, distinct: bool = True
+) -> np.ndarray:
+    """Inverse of `pack_indices`; validates length, zero padding, range and distinct rows."""
+    row = khot_row_bytes(k, num_classes)
+    if len(data) != n * row:
+        raise ValueError(f"index block has {len(data)} bytes, expected {n} x {row} = {n * row}")
+    b = index_bits(num_classes)
+    raw = np.frombuffer(data, dtype=np.uint8).reshape(n, row)
+    bits = np.unpackbits(raw, axis=1)
+    if np.any(bits[:, k * b :]):
+        raise ValueError("non-zero padding bits in packed indices")
+    weights = (1 << np.arange(b - 1, -1, -1, dtype=np.int64))
+    idx = (bits[:, : k * b].reshape(n, k, b).astype(np.int64) * weights).sum(axis=2)
+    if idx.size and idx.max() >= num_classes:
+        raise ValueError(f"packed index {int(idx.max())} out of range [0, {num_classes})")
+    if distinct and k > 1 and n:
+        s = np.sort(idx, axis=1)
+        if np.any(s[:, 1:] == s[:, :-1]):
+            raise ValueError("repeated class index within one k-hot row")
+    return idx
+
+
+def khot_to_dense(idx: np.ndarray, num_classes: int) -> np.ndarray:
+    """k-hot RR indices [n, k] (rank order) -> dense RR feature [n, C]: 1/rank, zeros elsewhere."""
+    idx = np.asarray(idx)
+    if idx.ndim != 2:
+        raise ValueError(f"indices must be 2-D, got shape {idx.shape}")
+    n, k = idx.shape
+    out = np.zeros((n, num_classes), dtype=np.float32)
+    rr = (1.0 / np.arange(1, k + 1)).astype(np.float32)
+    out[np.arange(n)[:, None], idx] = rr[None, :]
+    return out
+
+
+# ---------------------------------------------------------------- encode / decode
+
+
+def encode_pseudo(
+    x: np.ndarray,
+    P: np.ndarray,
+    *,
+    num_classes: int,
+    x_enc: str,
+    p_enc: str,
+    p_k: int = 10,
+) -> dict[str, Any]:
+    """Encode pseudo-samples. x: int [n, k] rank indices for "khot", float [n, C] otherwise.
+
+    Returns {"n", "C", "k", "x_enc", "p_enc", "p_k", "x": bytes, "p": bytes}; the msgpack
+    body carries this dict as is. len(x) + len(p) == predicted_bytes(n, C, x_enc, p_enc, k, p_k).
+    """
+    C = _check_C(num_classes)
+    x = np.asarray(x)
+    P = np.asarray(P)
+    if P.ndim != 2 or P.shape[1] != C:
+        raise ValueError(f"P must have shape [n, {C}], got {P.shape}")
+    n = P.shape[0]
+    if x.ndim != 2 or x.shape[0] != n:
+        raise ValueError(f"x must be 2-D with {n} rows, got {x.shape}")
+    _check_probs(P.astype(np.float64), "f32")
+    if x_enc == "khot":
+        k = x.shape[1]
+        _check_k(k, C, "k")
+        if n and np.any(np.sort(x, axis=1)[:, 1:] == np.sort(x, axis=1)[:, :-1]):
+            raise ValueError("repeated class index within one k-hot row")
+        xb = pack_indices(x, C)
+    elif x_enc in ("f16", "f32"):
+        if x.shape[1] != C:
+            raise ValueError(f"dense x must have {C} columns, got {x.shape[1]}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("x contains NaN or Inf")
+        k = 0
+        xb = np.ascontiguousarray(x, dtype="<f2" if x_enc == "f16" else "<f4").tobytes()
+        if x_enc == "f16" and not np.all(np.isfinite(np.frombuffer(xb, "<f2"))):
+            raise ValueError("x overflows float16")
+    else:
+        raise ValueError(f"unknown x encoding {x_enc!r}; expected one of {X_ENCODINGS}")
+    if p_enc == "topk":
+        _check_k(p_k, C, "p_k")
+        top = np.argsort(-P, axis=1, kind="stable")[:, :p_k]
+        vals = np.take_along_axis(P, top, axis=1)
+        pb = pack_indices(top, C) + np.ascontiguousarray(vals, dtype="<f2").tobytes()
+    elif p_enc in ("f16", "f32"):
+        pb = np.ascontiguousarray(P, dtype="<f2" if p_enc == "f16" else "<f4").tobytes()
+    else:
+        raise ValueError(f"unknown P encoding {p_enc!r}; expected one of {P_ENCODINGS}")
+    return {"n": n, "C": C, "k": int(k), "x_enc": x_enc, "p_enc": p_enc, "p_k": int(p_k),
+            "x": xb, "p": pb}
+
+
+def decode_pseudo(msg: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Decode and validate a dict from `encode_pseudo` -> (x, P float32 [n, C], rows sum to 1).
+
+    x is int64 rank indices [n, k] for "khot", float32 [n, C] otherwise. Raises ValueError on
+    missing fields, wrong lengths, indices out of range or repeated, NaN/Inf, negative or
+    non-normalised probabilities.
+    """
+    if not isinstance(msg, dict):
+        raise ValueError(f"pseudo-sample message must be a dict, got {type(msg).__name__}")
+    for key, typ in (("n", int), ("C", int), ("k", int), ("p_k", int), ("x_enc", str),
+                     ("p_enc", str), ("x", bytes), ("p", bytes)):
+        if key not in msg:
+            raise ValueError(f"pseudo-sample message lacks field {key!r}")
+        if not isinstance(msg[key], typ) or isinstance(msg[key], bool):
+            raise ValueError(f"field {key!r} must be {typ.__name__}, got {type(msg[key]).__name__}")
+    n, C, k, p_k = msg["n"], msg["C"], msg["k"], msg["p_k"]
+    x_enc, p_enc = msg["x_enc"], msg["p_enc"]
+    _check_C(C)
+    if not 0 <= n <= MAX_SAMPLES:
+        raise ValueError(f"n = {n} out of range [0, {MAX_SAMPLES}]")
+    if x_enc == "khot":
+        _check_k(k, C, "k")
+        x = unpack_indices(msg["x"], n, k, C)
+    elif x_enc in ("f16", "f32"):
+        dt = "<f2" if x_enc == "f16" else "<f4"
+        need = n * C * np.dtype(dt).itemsize
+        if len(msg["x"]) != need:
+            raise ValueError(f"x block has {len(msg['x'])} bytes, expected {need}")
+        x = np.frombuffer(msg["x"], dtype=dt).reshape(n, C).astype(np.float32)
+        if not np.all(np.isfinite(x)):
+            raise ValueError("x contains NaN or Inf")
+    else:
+        raise ValueError(f"unknown x encoding {x_enc!r}; expected one of {X_ENCODINGS}")
+    if p_enc == "topk":
+        _check_k(p_k, C, "p_k")
+        ib = khot_row_bytes(p_k, C) * n
+        if len(msg["p"]) != ib + 2 * p_k * n:
+            raise ValueError(f"P block has {len(msg['p'])} bytes, expected {ib + 2 * p_k * n}")
+        top = unpack_indices(msg["p"][:ib], n, p_k, C)
+        vals = np.frombuffer(msg["p"][ib:], dtype="<f2").reshape(n, p_k).astype(np.float64)
+        if not np.all(np.isfinite(vals)) or np.any(vals < 0):
+            raise ValueError("top-k probabilities must be finite and non-negative")
+        P = np.zeros((n, C), dtype=np.float64)
+        P[np.arange(n)[:, None], top] = vals
+        s = P.sum(axis=1)
+        if np.any(s <= 0):
+            raise ValueError("a top-k CPM row has zero mass")
+    elif p_enc in ("f16", "f32"):
+        dt = "<f2" if p_enc == "f16" else "<f4"
+        need = n * C * np.dtype(dt).itemsize
+        if len(msg["p"]) != need:
+            raise ValueError(f"P block has {len(msg['p'])} bytes, expected {need}")
+        P = np.frombuffer(msg["p"], dtype=dt).reshape(n, C).astype(np.float64)
+        _check_probs(P, p_enc)
+        s = P.sum(axis=1)
+    else:
+        raise ValueError(f"unknown P encoding {p_enc!r}; expected one of {P_ENCODINGS}")
+    P = (P / s[:, None]).astype(np.float32) if n else P.astype(np.float32)
+    return x, P
+
+
+# ---------------------------------------------------------------- validation helpers
+
+
+def _check_C(C: Any) -> int:
+    if not isinstance(C, int | np.integer) or isinstance(C, bool) or not 2 <= C <= MAX_CLASSES:
+        raise ValueError(f"num_classes must be an int in [2, {MAX_CLASSES}], got {C!r}")
+    return int(C)
+
+
+def _check_k(k: Any, C: int, name: str) -> None:
+    if not isinstance(k, int | np.integer) or not 1 <= k <= C:
+        raise ValueError(f"{name} must be an int in [1, {C}], got {k!r}")
+
+
+def _check_probs(P: np.ndarray, enc: str) -> None:
+    if not np.all(np.isfinite(P)):
+        raise ValueError("P contains NaN or Inf")
+    if np.any(P < 0):
+        raise ValueError("P contains negative probabilities")
+    if P.shape[0] and np.max(np.abs(P.sum(axis=1) - 1.0)) > ROW_SUM_TOL[enc]:
+        raise ValueError(f"P rows must sum to 1 (tolerance {ROW_SUM_TOL[enc]})")
