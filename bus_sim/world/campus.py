@@ -15,6 +15,9 @@ GPS_FILE = "gps_2012-01-08.csv.gz"
 RESAMPLE_HZ = 1.0  # the road geometry is kept at 1 Hz (GPS runs at ~8 Hz with metre noise)
 SMOOTH_S = 5  # moving-average window (s): removes GPS jitter, keeps corners of campus paths
 MIN_SPEED = 0.2  # m/s; slower stretches are the robot standing still and are dropped
+MAX_SPEED = 3.0  # m/s; the Segway drives ~1-2 m/s, faster 1 Hz motion is a GPS glitch
+MAX_GAP_S = 1.5  # s without a fix (the log runs at ~8 Hz)
+MAX_JUMP_M = 5.0  # m between consecutive fixes (~0.12 s apart)
 
 
 def read_gps_csv(path_or_text: str | bytes) -> np.ndarray:
@@ -80,11 +83,16 @@ def build_campus(gps: np.ndarray, segment_duration_s: float) -> Campus:
     t = np.arange(0.0, t_raw[-1], 1.0 / RESAMPLE_HZ)
     x = np.interp(t, t_raw, rx)
     y = np.interp(t, t_raw, ry)
+    # Samples bridging a GPS outage (> MAX_GAP_S without a fix) or a jump (> MAX_JUMP_M between
+    # consecutive fixes) are not road: they are dropped, which also cuts the segment there.
+    seg = np.clip(np.searchsorted(t_raw, t, side="right") - 1, 0, len(t_raw) - 2)
+    gap = np.diff(t_raw)[seg] > MAX_GAP_S
+    jump = np.hypot(np.diff(rx), np.diff(ry))[seg] > MAX_JUMP_M
     k = np.ones(SMOOTH_S) / SMOOTH_S
     xs = np.convolve(np.pad(x, SMOOTH_S // 2, mode="edge"), k, mode="valid")
     ys = np.convolve(np.pad(y, SMOOTH_S // 2, mode="edge"), k, mode="valid")
     speed = np.hypot(np.gradient(xs), np.gradient(ys)) * RESAMPLE_HZ
-    moving = speed >= MIN_SPEED
+    moving = (speed >= MIN_SPEED) & (speed <= MAX_SPEED) & ~gap & ~jump
     t, xs, ys = t[moving], xs[moving], ys[moving]
     # Segments: consecutive moving stretches, cut every segment_duration_s of driving.
     breaks = np.flatnonzero(np.diff(t) > 1.5 / RESAMPLE_HZ) + 1
