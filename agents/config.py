@@ -40,6 +40,7 @@ class RobotConfig(BaseModel):
     out_dir: str
     seed: int
     session: str = Field(description="the NCLT date this robot experienced")
+    scenario: int = Field(0, ge=0, description="j of the paper's protocol (Sec. V-A)")
     world: dict[str, Any] = Field(default_factory=dict)
     learning: LearningConfig = Field(default_factory=LearningConfig)
     timeouts: Timeouts = Field(default_factory=Timeouts)

@@ -1,3 +1,6 @@
-"""What crosses the bus, and nothing else: envelope, typed bodies, msgpack codec, key expressions."""
+"""What crosses the bus, and nothing else: envelope, typed bodies, msgpack codec, keys."""
 
 PROTOCOL_VERSION = 1
+
+# Register every message kind whenever the protocol is imported.
+from protocol import ccl as _ccl  # noqa: E402,F401

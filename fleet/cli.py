@@ -1,0 +1,63 @@
+"""The `fleet` command: `fleet up [SCENARIO]`, `fleet world [SCENARIO]`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from fleet import scenario as scenario_mod
+
+EXIT_INVALID = 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fleet", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    up = sub.add_parser("up", help="launch a fleet on a scenario (default: embedded quickstart)")
+    up.add_argument("scenario", nargs="?", help="scenario TOML file")
+    up.add_argument("--out", help="run folder (default runs/<scenario>-<timestamp>/)")
+    up.add_argument("--run-id", help="run id used in every key expression (default: random)")
+    up.add_argument("--quiet", action="store_true", help="no progress display")
+    world = sub.add_parser("world", help="build the world, write world.json and a map PNG")
+    world.add_argument("scenario", nargs="?", help="scenario TOML file")
+    world.add_argument("--out", required=True, help="output folder")
+    check = sub.add_parser("check", help="validate a scenario file and exit")
+    check.add_argument("scenario", nargs="?", help="scenario TOML file")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "world":
+        from fleet.world_cmd import world_command
+
+        return world_command(args.scenario, args.out)
+    try:
+        sc, text = scenario_mod.load(args.scenario)
+    except scenario_mod.ScenarioError as e:
+        print(f"fleet: {e}", file=sys.stderr)
+        return EXIT_INVALID
+    if args.command == "check":
+        print(f"{args.scenario or 'embedded default'}: valid scenario {sc.name!r}")
+        return 0
+    from fleet.supervisor import up
+
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{stamp}"
+    if args.run_id:
+        from protocol.keys import check_id
+
+        try:
+            check_id(args.run_id, "run id")
+        except ValueError as e:
+            print(f"fleet: {e}", file=sys.stderr)
+            return EXIT_INVALID
+    code = up(sc, text, out, run_id=args.run_id, quiet=args.quiet)
+    print(f"run folder: {out}", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""The terminal view of a run (rich): robots joining, stages advancing, the results table."""
+
+from __future__ import annotations
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+from rich.progress import Progress as RichProgress
+from rich.table import Table
+
+
+class Progress:
+    def __init__(self, *, quiet: bool = False) -> None:
+        self.console = Console(stderr=True, quiet=quiet)
+        self._bar = RichProgress(TextColumn("{task.description}"), BarColumn(),
+                                 MofNCompleteColumn(), TimeElapsedColumn(),
+                                 console=self.console, transient=False)
+        self._robots = self._stages = None
+
+    def start(self, run_id: str, robots: list[str], stages: int) -> None:
+        self.console.print(f"[bold]fleet up[/] run [cyan]{run_id}[/]: {', '.join(robots)}")
+        self._bar.start()
+        self._robots = self._bar.add_task("robots ready", total=len(robots))
+        self._stages = self._bar.add_task("stages", total=stages)
+
+    def joined(self, robot: str) -> None:
+        self._bar.console.log(f"{robot} joined")
+        self._bar.advance(self._robots)
+
+    def stage_started(self, stage: int, teacher: str | None) -> None:
+        what = "supervised training" if teacher is None else f"meets {teacher}"
+        self._bar.console.log(f"stage {stage}: {what}")
+
+    def stage_done(self, row: dict[str, object]) -> None:
+        self._bar.console.log(f"stage {row['stage']}: accuracy {row['accuracy']:.3f}, "
+                              f"macro {row['macro_accuracy']:.3f}")
+        self._bar.advance(self._stages)
+
+    def finish(self, results: dict) -> None:
+        self._bar.stop()
+        table = Table(title=f"run {results['run_id']} - {results['status']}")
+        for col in ("stage", "teacher", "accuracy", "macro acc.", "pseudo-samples", "messages",
+                    "bytes"):
+            table.add_column(col, justify="right")
+        for r in results["stages"]:
+            table.add_row(str(r["stage"]), r["teacher"] or "-", f"{r['accuracy']:.3f}",
+                          f"{r['macro_accuracy']:.3f}", str(r["pseudo_samples"]),
+                          str(r.get("messages", "")), str(r.get("bytes", "")))
+        self.console.print(table)
+        led = results["ledger"]
+        self.console.print(f"ledger: {led['total_messages']} messages, {led['total_bytes']} bytes"
+                           f" (fleet.mcap: {results['mcap']['messages']} messages, "
+                           f"{results['mcap']['bytes']} bytes)")
+        for f in results["failures"]:
+            self.console.print(f"[red]failure[/]: {f}")

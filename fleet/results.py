@@ -1,0 +1,103 @@
+"""Assemble a run folder: merge the robots' MCAP logs into fleet.mcap and write results.json."""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING
+
+from protocol import PROTOCOL_VERSION
+from recordings.mcap_io import merge
+
+if TYPE_CHECKING:
+    from fleet.scenario import Scenario
+    from fleet.supervisor import RunState
+
+
+def package_version() -> str:
+    try:
+        return version("ccl-fleet")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]:
+    robots_dir = state.out_dir / "robots"
+    ledgers = {}
+    for path in sorted(robots_dir.glob("*.ledger.json")):
+        try:
+            data = json.loads(path.read_text())
+            ledgers[data["robot"]] = data
+        except (OSError, ValueError, KeyError) as e:
+            state.failures.append({"robot": path.stem, "error": f"unreadable ledger: {e}"})
+    parts = sorted(robots_dir.glob("*.mcap"))
+    meta = {"fleet": {"scenario": text, "seed": str(sc.seed), "version": package_version(),
+                      "protocol_version": str(PROTOCOL_VERSION), "run_id": state.run_id,
+                      "name": sc.name}}
+    merged = merge(parts, state.out_dir / "fleet.mcap", meta)
+    ledger = _ledger_totals(ledgers)
+    for robot in merged["incomplete_parts"]:
+        state.failures.append({"robot": robot, "error": "log ends early (process killed): "
+                               "complete chunks kept, the last chunk is lost"})
+    stage_bytes = ledger.pop("_stage_bytes")
+    for row in state.stages:
+        row.update(stage_bytes.get(str(row["stage"]), {"bytes": 0, "messages": 0}))
+    results: dict[str, object] = {
+        "scenario": sc.name,
+        "run_id": state.run_id,
+        "seed": sc.seed,
+        "version": package_version(),
+        "protocol_version": PROTOCOL_VERSION,
+        "status": state.status,
+        "robots": [{"id": p.id, "role": p.cfg.role, "pid": p.pid, "session": p.cfg.session,
+                    "exit_code": p.exit_code(), "log": str(p.log_path.relative_to(state.out_dir))}
+                   for p in state.robots],
+        "stages": state.stages,
+        "ledger": ledger,
+        "mcap": {"path": "fleet.mcap", "messages": merged["messages"],
+                 "bytes": merged["bytes"], "incomplete_parts": merged["incomplete_parts"]},
+        "failures": state.failures,
+    }
+    path = state.out_dir / "results.json"
+    path.write_text(json.dumps(results, indent=1))
+    return results
+
+
+def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
+    """Fleet totals from every process's own counts (senders and receivers separately)."""
+    per_robot = {}
+    per_stage: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
+    per_kind: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
+    links: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
+    sent_b = sent_m = recv_b = recv_m = 0
+    for robot, d in sorted(ledgers.items()):
+        per_robot[robot] = {"sent_bytes": d["sent"]["bytes"],
+                            "sent_messages": d["sent"]["messages"],
+                            "received_bytes": d["received"]["bytes"],
+                            "received_messages": d["received"]["messages"],
+                            "rejected_messages": d["rejected"]["messages"]}
+        sent_b += d["sent"]["bytes"]
+        sent_m += d["sent"]["messages"]
+        recv_b += d["received"]["bytes"]
+        recv_m += d["received"]["messages"]
+        for stage, s in d["by_stage"].items():
+            per_stage[stage]["bytes"] += s["sent_bytes"]
+            per_stage[stage]["messages"] += s["sent_messages"]
+        for kind, s in d["by_kind"].items():
+            per_kind[kind]["bytes"] += s["bytes"]
+            per_kind[kind]["messages"] += s["messages"]
+        for link, s in d["links"].items():
+            links[link]["bytes"] += s["bytes"]
+            links[link]["messages"] += s["messages"]
+    return {
+        "total_bytes": sent_b,
+        "total_messages": sent_m,
+        "received_bytes": recv_b,
+        "received_messages": recv_m,
+        "by_robot": per_robot,
+        "by_stage": dict(sorted(per_stage.items(), key=lambda kv: int(kv[0]))),
+        "by_kind": dict(sorted(per_kind.items())),
+        "by_link": dict(sorted(links.items())),
+        "_stage_bytes": dict(per_stage),
+    }

@@ -1,0 +1,121 @@
+"""Scenario TOML: schema, validation with key + line in every error, and the embedded default."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from agents.config import LearningConfig, Timeouts
+from bus_sim.world import WorldConfig
+from protocol import keys
+
+DEFAULT_SCENARIO = "quickstart.toml"
+
+
+class ScenarioError(ValueError):
+    """An invalid scenario; the message names the key (and line) at fault."""
+
+
+class CclConfig(BaseModel):
+    """One student meets teachers in turn (paper Sec. V-A)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    scenario: int = Field(0, ge=0, le=24, description="j: model i learns session (6i+j) mod 25")
+    teachers: int = Field(3, ge=1, le=8, description="teachers met in sequence")
+    strategy: str = Field("rr", description="membership-inference query strategy")
+    n: int = Field(10, ge=1, le=10_000, description="pseudo-samples per place class")
+
+    @field_validator("strategy")
+    @classmethod
+    def _known_strategy(cls, v: str) -> str:
+        from agents.learning.ccl.registry import REGISTRY
+
+        if v not in REGISTRY:
+            raise ValueError(f"unknown strategy {v!r}; known: {', '.join(sorted(REGISTRY))}")
+        return v
+
+
+class Scenario(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(description="scenario name; also the run-folder prefix")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    mode: Literal["ccl"] = "ccl"
+    ccl: CclConfig = Field(default_factory=CclConfig)
+    learning: LearningConfig = Field(default_factory=LearningConfig)
+    world: WorldConfig = Field(default_factory=WorldConfig)
+    timeouts: Timeouts = Field(default_factory=Timeouts)
+
+    @field_validator("name")
+    @classmethod
+    def _name_is_id(cls, v: str) -> str:
+        keys.check_id(v, "scenario name")
+        return v
+
+
+def default_text() -> str:
+    return resources.files("fleet.data").joinpath(DEFAULT_SCENARIO).read_text()
+
+
+def load(path: str | Path | None) -> tuple[Scenario, str]:
+    """Parse and validate a scenario file (None = the embedded default); return it and its text."""
+    if path is None:
+        text, where = default_text(), f"<embedded {DEFAULT_SCENARIO}>"
+    else:
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as e:
+            raise ScenarioError(f"{path}: cannot read scenario: {e.strerror}") from None
+        except UnicodeDecodeError:
+            raise ScenarioError(f"{path}: scenario is not UTF-8 text") from None
+        where = str(path)
+    return parse(text, where), text
+
+
+def parse(text: str, where: str = "<scenario>") -> Scenario:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{where}: not valid TOML: {e}") from None
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as e:
+        lines = []
+        for err in e.errors():
+            loc = ".".join(str(p) for p in err["loc"])
+            line = _line_of(text, err["loc"])
+            at = f" (line {line})" if line else ""
+            what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
+            lines.append(f"  {loc}{at}: {what}")
+        raise ScenarioError(f"{where}: invalid scenario:\n" + "\n".join(lines)) from None
+
+
+def _line_of(text: str, loc: tuple[int | str, ...]) -> int | None:
+    """Best-effort line number of a dotted key inside its [table] in the TOML text."""
+    names = [str(p) for p in loc if isinstance(p, str)]
+    if not names:
+        return None
+    *tables, leaf = names
+    table = ".".join(tables)
+    current = ""
+    key_re = re.compile(rf"^\s*{re.escape(leaf)}\s*=")
+    inline_re = re.compile(rf"^\s*{re.escape(table)}\s*=\s*\{{.*\b{re.escape(leaf)}\s*=")
+    for i, line in enumerate(text.splitlines(), start=1):
+        header = re.match(r"^\s*\[+\s*([^\]]+?)\s*\]+", line)
+        if header:
+            current = header.group(1)
+            if current == ".".join(names):
+                return i
+            continue
+        if current == table and key_re.match(line):
+            return i
+        if table and current == "" and inline_re.match(line):
+            return i
+    return None

@@ -1,0 +1,195 @@
+"""`fleet up`: host the hub, spawn robots, drive the encounters, collect results, shut down."""
+
+from __future__ import annotations
+
+import os
+import secrets
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+
+from agents.config import RobotConfig
+from bus_sim.bus import BusUnavailable
+from bus_sim.world import World
+from bus_sim.zenoh_bus import ZenohBus
+from bus_sim.zenoh_config import endpoint, free_port, hub_config
+from fleet import launcher
+from fleet.progress import Progress
+from fleet.results import write_results
+from fleet.scenario import Scenario
+from protocol import keys
+from protocol import messages as m
+from protocol.envelope import ProtocolError
+from recordings.ledger import Ledger
+
+SUPERVISOR = "supervisor"
+EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class Interrupted(Exception):
+    """SIGINT/SIGTERM reached the supervisor."""
+
+
+class RunFailed(Exception):
+    """The run cannot go on (a robot died or did not answer)."""
+
+
+@dataclass
+class RunState:
+    run_id: str
+    out_dir: Path
+    robots: list[launcher.RobotProcess] = field(default_factory=list)
+    stages: list[dict[str, object]] = field(default_factory=list)
+    failures: list[dict[str, object]] = field(default_factory=list)
+    status: str = "running"
+
+
+def plan_robots(sc: Scenario, run_id: str, hub: str, out_dir: Path) -> list[RobotConfig]:
+    """Model i of scenario j learns training session (6i + j) mod 25 (paper Sec. V-A (3))."""
+    world = World(sc.world, seed=sc.seed)
+    dates = world.training_dates
+    out = []
+    for i in range(sc.ccl.teachers + 1):
+        role = "student" if i == 0 else "teacher"
+        out.append(RobotConfig(
+            run=run_id, robot=f"student{i}" if i == 0 else f"teacher{i}", role=role, index=i,
+            hub=hub, out_dir=str(out_dir / "robots"), seed=sc.seed,
+            session=dates[(6 * i + sc.ccl.scenario) % len(dates)],
+            world=sc.world.model_dump(mode="json"), learning=sc.learning,
+            timeouts=sc.timeouts, parent_pid=os.getpid(), scenario=sc.ccl.scenario,
+        ))
+    return out
+
+
+def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
+       quiet: bool = False) -> int:
+    """Run one scenario end to end; return the process exit code."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "scenario.toml").write_text(text)
+    state = RunState(run_id or f"{sc.name}-{secrets.token_hex(4)}", out_dir)
+    progress = Progress(quiet=quiet)
+    old = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
+    port = free_port()
+    bus: ZenohBus | None = None
+    code = EXIT_FAILED
+    try:
+        bus = ZenohBus(state.run_id, SUPERVISOR,
+                       Ledger(SUPERVISOR, state.run_id, out_dir / "robots"),
+                       config=hub_config(port))
+        cfgs = plan_robots(sc, state.run_id, endpoint(port), out_dir)
+        progress.start(state.run_id, [c.robot for c in cfgs], stages=sc.ccl.teachers + 1)
+        state.robots = [launcher.spawn(c, out_dir / "robots") for c in cfgs]
+        _wait_ready(bus, state, sc.timeouts.ready_s, progress)
+        _drive(bus, sc, state, progress)
+        _shutdown(bus, state, sc.timeouts.shutdown_s)
+        state.status = "ok"
+        code = EXIT_OK
+    except Interrupted:
+        state.status = "interrupted"
+        code = EXIT_INTERRUPTED
+    except RunFailed as e:
+        state.status = "failed"
+        state.failures.append({"robot": None, "error": str(e)})
+        code = EXIT_FAILED
+    finally:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, signal.SIG_IGN)  # finish the logs even on a second Ctrl-C
+        launcher.stop_all(state.robots, sc.timeouts.shutdown_s)
+        if bus is not None:
+            bus.close()
+        _note_crashes(state)
+        if state.status == "ok" and state.failures:
+            state.status, code = "failed", EXIT_FAILED
+        results = write_results(sc, text, state)
+        progress.finish(results)
+        for s, h in old.items():
+            signal.signal(s, h)
+    return code
+
+
+def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
+    raise Interrupted(signal.Signals(signum).name)
+
+
+def _wait_ready(bus: ZenohBus, state: RunState, timeout_s: float, progress: Progress) -> None:
+    ready: set[str] = set()
+    lock = threading.Lock()
+    wanted = {p.id for p in state.robots}
+
+    def on_change(robot: str, alive: bool) -> None:
+        with lock:
+            if alive and robot in wanted:
+                ready.add(robot)
+
+    bus.watch_alive(on_change)
+    deadline = time.monotonic() + timeout_s
+    shown: set[str] = set()
+    while True:
+        with lock:
+            now_ready = set(ready)
+        for r in sorted(now_ready - shown):
+            progress.joined(r)
+        shown = now_ready
+        if now_ready == wanted:
+            return
+        dead = [p for p in state.robots if p.exit_code() is not None]
+        if dead:
+            raise RunFailed(f"robot {dead[0].id} exited with code {dead[0].exit_code()} "
+                            "before it was ready")
+        if time.monotonic() > deadline:
+            raise RunFailed(f"robots not ready after {timeout_s:g} s: "
+                            f"{', '.join(sorted(wanted - now_ready))}")
+        time.sleep(0.05)
+
+
+def _ask(bus: ZenohBus, state: RunState, robot: str, body: m.Body, timeout: float) -> m.Body:
+    try:
+        _, reply = bus.request(robot, keys.CONTROL, body, timeout=timeout)
+    except BusUnavailable as e:
+        raise RunFailed(f"{robot} did not answer: {e.detail}") from None
+    except ProtocolError as e:
+        raise RunFailed(f"{robot} refused {type(body).__name__}: {e}") from None
+    return reply
+
+
+def _drive(bus: ZenohBus, sc: Scenario, state: RunState, progress: Progress) -> None:
+    student = state.robots[0].id
+    teachers = [p.id for p in state.robots[1:]]
+    for stage in range(len(teachers) + 1):
+        bus.stage = stage
+        if stage == 0:
+            body: m.Body = m.Evaluate(stage=0)
+        else:
+            body = m.Encounter(teacher=teachers[stage - 1], stage=stage,
+                               strategy=sc.ccl.strategy, n=sc.ccl.n)
+        progress.stage_started(stage, teachers[stage - 1] if stage else None)
+        report = _ask(bus, state, student, body, sc.timeouts.stage_s)
+        if not isinstance(report, m.StageReport):
+            raise RunFailed(f"{student} answered {type(report).__name__} to a stage request")
+        row = {"stage": report.stage, "teacher": report.teacher,
+               "accuracy": report.accuracy, "macro_accuracy": report.macro_accuracy,
+               "pseudo_samples": report.pseudo_samples,
+               "known_classes": list(report.known_classes)}
+        state.stages.append(row)
+        progress.stage_done(row)
+
+
+def _shutdown(bus: ZenohBus, state: RunState, grace_s: float) -> None:
+    bus.stage = len(state.stages)
+    for p in state.robots:
+        if p.exit_code() is None:
+            _ask(bus, state, p.id, m.Shutdown(reason="run complete"), timeout=10.0)
+    if not launcher.wait_all(state.robots, grace_s + 10.0):
+        raise RunFailed("robots did not exit after shutdown")
+
+
+def _note_crashes(state: RunState) -> None:
+    for p in state.robots:
+        code = p.exit_code()
+        stopped_by_us = state.status != "ok" and code in (143, -15, -9)
+        if code not in (0, None) and not stopped_by_us:
+            state.failures.append({"robot": p.id, "exit_code": code,
+                                   "stderr_tail": p.log_tail()})
