@@ -4,7 +4,8 @@ A statistics message is a flat ``dict[str, bytes | int | str]`` that a codec can
 msgpack body unchanged. Two modes carry the same information exactly:
 
 * ``"dense"`` -- the upper triangle of the symmetric R = sum x x^T (float64, row-major,
-  little-endian), Q = sum x y^T (float64, row-major) and yy = sum ||y||^2 (one float64);
+  little-endian), Q = sum x y^T (float64, row-major) and yy = diag(Y^T Y), the per-class
+  sum of y^2 (float64 [C]);
 * ``"raw"``   -- the samples (X, Y) themselves, from which the receiver rebuilds R, Q and yy
   with the same arithmetic as the sender (Appendix A, eqs. for R_k and Q_k, without lambda).
 
@@ -59,7 +60,7 @@ def triangle_len(dim: int) -> int:
 
 def dense_nbytes(dim: int, classes: int) -> int:
     """Array payload bytes of a dense message: triangle(R) + Q + yy, all float64."""
-    return 8 * (triangle_len(dim) + dim * classes + 1)
+    return 8 * (triangle_len(dim) + dim * classes + classes)
 
 
 def raw_nbytes(
@@ -124,7 +125,7 @@ def validate_sums(
     R: np.ndarray,
     Q: np.ndarray,
     count: int,
-    yy: float,
+    yy: np.ndarray,
     *,
     dim: int | None = None,
     classes: int | None = None,
@@ -147,12 +148,15 @@ def validate_sums(
     c = (Q.shape[1] if Q.ndim == 2 else -1) if classes is None else classes
     if Q.ndim != 2 or Q.shape != (d, c):
         raise StatsValidationError("shape", f"Q has shape {Q.shape}, expected {(d, c)}")
+    yy = np.asarray(yy)
+    if yy.shape != (c,):
+        raise StatsValidationError("shape", f"yy has shape {yy.shape}, expected ({c},)")
     n = validate_count(count)
-    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(Q)) and np.isfinite(yy)):
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(Q)) and np.all(np.isfinite(yy))):
         raise StatsValidationError("non_finite", "R, Q or yy contains NaN or Inf")
-    if yy < 0:
-        raise StatsValidationError("not_psd", f"yy = sum ||y||^2 must be >= 0, got {yy}")
-    if n == 0 and (np.any(R) or np.any(Q) or yy != 0):
+    if np.any(yy < 0):
+        raise StatsValidationError("not_psd", "yy = diag(Y^T Y) must be >= 0")
+    if n == 0 and (np.any(R) or np.any(Q) or np.any(yy)):
         raise StatsValidationError("count", "count is 0 but R, Q or yy is non-zero")
     scale = max(1.0, float(np.max(np.abs(R)))) if R.size else 1.0
     if np.max(np.abs(R - R.T), initial=0.0) > SYMMETRY_RTOL * scale:
@@ -185,7 +189,9 @@ def validate_raw(X: np.ndarray, Y: np.ndarray, dim: int, classes: int) -> None:
 # ----------------------------------------------------------------------------- encode/decode
 
 
-def encode_dense(R_upper: np.ndarray, Q: np.ndarray, count: int, yy: float) -> dict[str, Any]:
+def encode_dense(
+    R_upper: np.ndarray, Q: np.ndarray, count: int, yy: np.ndarray
+) -> dict[str, Any]:
     """Dense message from R (only its upper triangle is read), Q, count and yy."""
     dim, classes = Q.shape
     iu = np.triu_indices(dim)
@@ -197,7 +203,7 @@ def encode_dense(R_upper: np.ndarray, Q: np.ndarray, count: int, yy: float) -> d
         "count": int(count),
         "R": np.ascontiguousarray(R_upper[iu], dtype="<f8").tobytes(),
         "Q": np.ascontiguousarray(Q, dtype="<f8").tobytes(),
-        "yy": np.asarray([yy], dtype="<f8").tobytes(),
+        "yy": np.ascontiguousarray(yy, dtype="<f8").tobytes(),
     }
 
 
@@ -235,7 +241,7 @@ class DecodedStats:
     count: int
     R: np.ndarray | None = None
     Q: np.ndarray | None = None
-    yy: float = 0.0
+    yy: np.ndarray | None = None
     X: np.ndarray | None = None
     Y: np.ndarray | None = None  # int32 [n] when ydtype == "idx32", else float [n, C]
 
@@ -275,7 +281,7 @@ def decode_stats(d: dict[str, Any], *, check_psd: bool = True) -> DecodedStats:
     if mode == MODE_DENSE:
         tri = _buffer(d, "R", np.dtype("<f8"), triangle_len(dim))
         Q = _buffer(d, "Q", np.dtype("<f8"), dim * classes).reshape(dim, classes)
-        yy = float(_buffer(d, "yy", np.dtype("<f8"), 1)[0])
+        yy = _buffer(d, "yy", np.dtype("<f8"), classes)
         R = np.zeros((dim, dim))
         R[np.triu_indices(dim)] = tri
         R = R + np.triu(R, 1).T  # symmetric by construction

@@ -75,7 +75,7 @@ def test_soft_labels_and_int_labels() -> None:
     a = Statistics(DIM, CLASSES).update(X, y)
     b = Statistics(DIM, CLASSES).update(X, one_hot(y, CLASSES))
     np.testing.assert_array_equal(a.Q, b.Q)
-    assert s.yy == pytest.approx(float(np.sum(P * P)), rel=1e-12)
+    np.testing.assert_allclose(s.yy, np.sum(P * P, axis=0), rtol=1e-12)
 
 
 def test_raw_mode_switches_to_dense_and_keeps_sums() -> None:
@@ -150,7 +150,8 @@ def test_from_sums_rejects_every_kind_of_bad_statistics() -> None:
         ((R, Q, -1, yy), "count"),
         ((R, Q, 2.5, yy), "count"),
         ((R, Q, 0, yy), "count"),  # zero samples but non-zero sums: inconsistent
-        ((R, Q, n, -1.0), "not_psd"),
+        ((R, Q, n, -np.ones(CLASSES)), "not_psd"),
+        ((R, Q, n, np.ones(CLASSES + 1)), "shape"),
     ]
     for args, code in cases:
         with pytest.raises(StatsValidationError) as e:

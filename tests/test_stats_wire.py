@@ -32,7 +32,7 @@ def _via_msgpack(msg: dict) -> dict:
     [
         (5, False, np.float32, "raw"),
         (5, True, np.float64, "raw"),
-        (40, True, np.float64, "dense"),  # 40 * (64 + 10) * 8 > 8 * (triangle + Q + 1)
+        (40, True, np.float64, "dense"),  # 40 * (64 + 10) * 8 > 8 * (triangle + Q + yy)
         (3000, False, np.float32, "dense"),
         (0, False, np.float32, "raw"),
     ],
@@ -45,13 +45,13 @@ def test_round_trip_is_bit_exact(n, soft, dtype, mode) -> None:
     assert got.count == s.count and (got.dim, got.classes) == (DIM, CLASSES)
     np.testing.assert_array_equal(got.R, s.R)
     np.testing.assert_array_equal(got.Q, s.Q)
-    assert got.yy == s.yy
+    np.testing.assert_array_equal(got.yy, s.yy)
     np.testing.assert_array_equal(got.solve(0.1), s.solve(0.1))
 
 
 def test_compact_choice_and_predicted_bytes_are_exact() -> None:
     dense = wire.dense_nbytes(DIM, CLASSES)
-    assert dense == 8 * (DIM * (DIM + 1) // 2 + DIM * CLASSES + 1)
+    assert dense == 8 * (DIM * (DIM + 1) // 2 + DIM * CLASSES + CLASSES)
     # One-hot float32 samples cost 4 * DIM + 4 bytes a row: raw while n * 260 < dense.
     break_even = -(-dense // (4 * DIM + 4))
     for n in (1, break_even - 1, break_even, break_even + 5):
@@ -110,7 +110,8 @@ def test_every_kind_of_bad_message_is_rejected() -> None:
         (_bad(good, count=-2), "count"),
         (_bad(good, count=1.5), "format"),
         (_bad(good, count=0), "count"),
-        (_bad(good, yy=np.array([np.nan]).tobytes()), "non_finite"),
+        (_bad(good, yy=np.full(CLASSES, np.nan).tobytes()), "non_finite"),
+        (_bad(good, yy=good["yy"][:-8]), "shape"),
         (_bad(good, mode="sparse"), "format"),
         (_bad(good, v=99), "format"),
         ({k: v for k, v in good.items() if k != "Q"}, "format"),

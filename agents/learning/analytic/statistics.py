@@ -82,8 +82,8 @@ def _dense_Y(Y: np.ndarray, classes: int, dtype: Any = np.float64) -> np.ndarray
 class Statistics:
     """Sufficient statistics of a linear least-squares classifier over ``dim`` features.
 
-    Holds R = sum x x^T (float64), Q = sum x y^T (float64), yy = sum ||y||^2 and the sample
-    count. ``a + b`` merges; ``solve(lam)`` returns W = (R + lam I)^-1 Q by Cholesky.
+    Holds R = sum x x^T (float64), Q = sum x y^T (float64), yy = diag(Y^T Y) (per class)
+    and the sample count. ``a + b`` merges; ``solve(lam)`` returns W = (R + lam I)^-1 Q by Cholesky.
     """
 
     def __init__(self, dim: int, classes: int, *, keep_raw: bool = True) -> None:
@@ -92,12 +92,12 @@ class Statistics:
         self.classes = int(classes)
         self.keep_raw = bool(keep_raw)
         self._n = 0
-        self._yy = 0.0
+        self._yy = np.zeros(classes)
         self._Ru: np.ndarray | None = None  # upper triangle valid, Fortran order (dense mode)
         self._Q: np.ndarray | None = None
         self._rx: list[np.ndarray] | None = [] if keep_raw else None  # raw mode buffers
         self._ry: list[np.ndarray] | None = [] if keep_raw else None
-        self._cache: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if not keep_raw:
             self._Ru = np.zeros((dim, dim), order="F")
             self._Q = np.zeros((dim, classes))
@@ -112,7 +112,7 @@ class Statistics:
         """True while every sample seen is still held (the raw wire mode is available)."""
         return self._rx is not None
 
-    def _sums(self) -> tuple[np.ndarray, np.ndarray, float]:
+    def _sums(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(upper R, Q, yy); in raw mode derived from the samples with a fixed arithmetic."""
         if self._rx is None:
             return self._Ru, self._Q, self._yy  # type: ignore[return-value]
@@ -122,7 +122,7 @@ class Statistics:
             Y64 = _dense_Y(Y, self.classes)
             Ru = _gram_upper(X64) if X64.shape[0] else np.zeros((self.dim, self.dim), order="F")
             Q = X64.T @ Y64
-            self._cache = (Ru, Q, float(np.sum(Y64 * Y64)))
+            self._cache = (Ru, Q, np.sum(Y64 * Y64, axis=0))
         return self._cache
 
     @property
@@ -136,9 +136,9 @@ class Statistics:
         return self._sums()[1].copy()
 
     @property
-    def yy(self) -> float:
-        """sum ||y||^2, needed by generalised cross-validation of lambda."""
-        return self._sums()[2]
+    def yy(self) -> np.ndarray:
+        """diag(Y^T Y) [classes] (a copy), needed by generalised cross-validation of lambda."""
+        return self._sums()[2].copy()
 
     def raw_samples(self) -> tuple[np.ndarray, np.ndarray]:
         """(X, Y) held in raw mode; Y is int32 indices if every row is one-hot, else float."""
@@ -188,7 +188,7 @@ class Statistics:
         Y64 = _dense_Y(Y, self.classes)
         _gram_upper(X64, out=self._Ru)
         self._Q += X64.T @ Y64
-        self._yy += float(np.sum(Y64 * Y64))
+        self._yy += np.sum(Y64 * Y64, axis=0)
         self._n += X.shape[0]
         return self
 
@@ -207,14 +207,14 @@ class Statistics:
         Ru, Q, yy = self._sums()
         self._Ru = np.asfortranarray(Ru.copy())
         self._Q = Q.copy()
-        self._yy = yy
+        self._yy = yy.copy()
         self._rx = self._ry = None
         self._cache = None
         return self
 
     def copy(self) -> Statistics:
         out = Statistics(self.dim, self.classes, keep_raw=self.keep_raw)
-        out._n, out._yy = self._n, self._yy
+        out._n, out._yy = self._n, self._yy.copy()
         if self._rx is not None and self._ry is not None:
             out._rx, out._ry = list(self._rx), list(self._ry)  # chunks are never mutated
             out._cache = self._cache
@@ -289,16 +289,17 @@ class Statistics:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_sums(
-        cls, R: Any, Q: Any, count: int, yy: float, *, check_psd: bool = True
+        cls, R: Any, Q: Any, count: int, yy: Any, *, check_psd: bool = True
     ) -> Statistics:
         """Statistics from dense sums; validated (shape, count, finite, symmetric, PSD)."""
         R = np.asarray(R, dtype=np.float64)
         Q = np.asarray(Q, dtype=np.float64)
-        wire.validate_sums(R, Q, count, float(yy), check_psd=check_psd)
+        yy = np.asarray(yy, dtype=np.float64)
+        wire.validate_sums(R, Q, count, yy, check_psd=check_psd)
         out = cls(R.shape[0], Q.shape[1], keep_raw=False)
         out._Ru = np.asfortranarray(R.copy())
         out._Q = Q.copy()
-        out._yy = float(yy)
+        out._yy = yy.copy()
         out._n = int(count)
         return out
 

@@ -1,0 +1,75 @@
+"""Continued SGD training of one MLP per label head (shared by the FT and Replay baselines)."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from agents.learning.mlp import MLP
+
+
+@dataclass(frozen=True)
+class SGDConfig:
+    """Plain SGD with momentum (paper: "MLP trained using SGD"); a priori values, not tuned."""
+
+    hidden: int = 256  # smaller than the CCL MLP's 4,096 to fit 25 sessions x 15 runs on 1 core
+    lr: float = 0.05
+    momentum: float = 0.9
+    batch_size: int = 64
+    epochs: int = 8  # passes over each task's training set
+    weight_decay: float = 0.0
+
+
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    prev = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(prev)
+
+
+class HeadMLPs:
+    """One MLP (and its optimiser state) per head, trained in place task after task."""
+
+    def __init__(self, dim: int, classes: tuple[int, ...], cfg: SGDConfig, seed: int) -> None:
+        self.cfg = cfg
+        self.gen = torch.Generator().manual_seed(int(seed))
+        self.models = [MLP(dim, c, cfg.hidden, self.gen) for c in classes]
+        self.opts = [
+            torch.optim.SGD(
+                m.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay
+            )
+            for m in self.models
+        ]
+
+    def train(self, X: np.ndarray, labels: np.ndarray) -> None:
+        """cfg.epochs passes of mini-batch SGD on (X, labels [n, H]) for every head."""
+        with one_thread():
+            Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
+            n = Xt.shape[0]
+            for h, (model, opt) in enumerate(zip(self.models, self.opts, strict=True)):
+                yt = torch.from_numpy(np.ascontiguousarray(labels[:, h], dtype=np.int64))
+                model.train()
+                for _ in range(self.cfg.epochs):
+                    perm = torch.randperm(n, generator=self.gen)
+                    for s in range(0, n, self.cfg.batch_size):
+                        idx = perm[s : s + self.cfg.batch_size]
+                        loss = nn.functional.cross_entropy(model(Xt[idx]), yt[idx])
+                        opt.zero_grad(set_to_none=True)
+                        loss.backward()
+                        opt.step()
+                model.eval()
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        with one_thread(), torch.no_grad():
+            Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
+            return np.stack([m(Xt).argmax(dim=1).numpy() for m in self.models], axis=1).astype(
+                np.int64
+            )
