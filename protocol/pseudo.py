@@ -131,6 +131,42 @@ def khot_to_dense(idx: np.ndarray, num_classes: int) -> np.ndarray:
 # ---------------------------------------------------------------- encode / decode
 
 
+def _encode_x(x: np.ndarray, C: int, x_enc: str) -> tuple[bytes, int]:
+    """-> (bytes, k); k = 0 for dense encodings."""
+    if x_enc == "khot":
+        k = x.shape[1]
+        _check_k(k, C, "k")
+        if x.shape[0] and k > 1:
+            srt = np.sort(x, axis=1)
+            if np.any(srt[:, 1:] == srt[:, :-1]):
+                raise ValueError("repeated class index within one k-hot row")
+        return pack_indices(x, C), int(k)
+    if x_enc in ("f16", "f32"):
+        if x.shape[1] != C:
+            raise ValueError(f"dense x must have {C} columns, got {x.shape[1]}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("x contains NaN or Inf")
+        xb = np.ascontiguousarray(x, dtype="<f2" if x_enc == "f16" else "<f4").tobytes()
+        if x_enc == "f16" and not np.all(np.isfinite(np.frombuffer(xb, "<f2"))):
+            raise ValueError("x overflows float16")
+        return xb, 0
+    raise ValueError(f"unknown x encoding {x_enc!r}; expected one of {X_ENCODINGS}")
+
+
+def _encode_p(P: np.ndarray, C: int, p_enc: str, p_k: int) -> bytes:
+    if P.ndim != 2 or P.shape[1] != C:
+        raise ValueError(f"P must have shape [n, {C}], got {P.shape}")
+    _check_probs(P.astype(np.float64), "f32")
+    if p_enc == "topk":
+        _check_k(p_k, C, "p_k")
+        top = np.argsort(-P, axis=1, kind="stable")[:, :p_k]
+        vals = np.take_along_axis(P, top, axis=1)
+        return pack_indices(top, C) + np.ascontiguousarray(vals, dtype="<f2").tobytes()
+    if p_enc in ("f16", "f32"):
+        return np.ascontiguousarray(P, dtype="<f2" if p_enc == "f16" else "<f4").tobytes()
+    raise ValueError(f"unknown P encoding {p_enc!r}; expected one of {P_ENCODINGS}")
+
+
 def encode_pseudo(
     x: np.ndarray,
     P: np.ndarray,
@@ -143,45 +179,97 @@ def encode_pseudo(
     """Encode pseudo-samples. x: int [n, k] rank indices for "khot", float [n, C] otherwise.
 
     Returns {"n", "C", "k", "x_enc", "p_enc", "p_k", "x": bytes, "p": bytes}; the msgpack
-    body carries this dict as is. len(x) + len(p) == predicted_bytes(n, C, x_enc, p_enc, k, p_k).
+    body carries this dict as is. len(x) + len(p) == predicted_bytes(n, C, x_enc, p_enc, k, p_k)
+    (k = 0 in the dict for dense x).
     """
     C = _check_C(num_classes)
+    x, P = np.asarray(x), np.asarray(P)
+    if x.ndim != 2 or P.ndim != 2 or x.shape[0] != P.shape[0]:
+        raise ValueError(f"x and P must be 2-D with equal rows, got {x.shape}, {P.shape}")
+    xb, k = _encode_x(x, C, x_enc)
+    pb = _encode_p(P, C, p_enc, p_k)
+    return {"n": int(P.shape[0]), "C": C, "k": k, "x_enc": x_enc, "p_enc": p_enc,
+            "p_k": int(p_k), "x": xb, "p": pb}
+
+
+def encode_queries(x: np.ndarray, *, num_classes: int, x_enc: str) -> dict[str, Any]:
+    """Explicit queries (the Prior strategy): {"n", "C", "k", "x_enc", "x": bytes}."""
+    C = _check_C(num_classes)
     x = np.asarray(x)
+    if x.ndim != 2:
+        raise ValueError(f"x must be 2-D, got {x.shape}")
+    xb, k = _encode_x(x, C, x_enc)
+    return {"n": int(x.shape[0]), "C": C, "k": k, "x_enc": x_enc, "x": xb}
+
+
+def encode_cpms(P: np.ndarray, *, num_classes: int, p_enc: str, p_k: int = 10) -> dict[str, Any]:
+    """Plain answers to explicit queries: {"n", "C", "p_enc", "p_k", "p": bytes}."""
+    C = _check_C(num_classes)
     P = np.asarray(P)
-    if P.ndim != 2 or P.shape[1] != C:
-        raise ValueError(f"P must have shape [n, {C}], got {P.shape}")
-    n = P.shape[0]
-    if x.ndim != 2 or x.shape[0] != n:
-        raise ValueError(f"x must be 2-D with {n} rows, got {x.shape}")
-    _check_probs(P.astype(np.float64), "f32")
+    return {"n": int(P.shape[0]) if P.ndim == 2 else -1, "C": C, "p_enc": p_enc,
+            "p_k": int(p_k), "p": _encode_p(P, C, p_enc, p_k)}
+
+
+_FIELDS = {"n": int, "C": int, "k": int, "p_k": int, "x_enc": str, "p_enc": str,
+           "x": bytes, "p": bytes}
+
+
+def _fields(msg: Any, names: tuple[str, ...]) -> None:
+    if not isinstance(msg, dict):
+        raise ValueError(f"pseudo-sample message must be a dict, got {type(msg).__name__}")
+    for key in names:
+        typ = _FIELDS[key]
+        if key not in msg:
+            raise ValueError(f"pseudo-sample message lacks field {key!r}")
+        if not isinstance(msg[key], typ) or isinstance(msg[key], bool):
+            raise ValueError(f"field {key!r} must be {typ.__name__}, got {type(msg[key]).__name__}")
+    _check_C(msg["C"])
+    if not 0 <= msg["n"] <= MAX_SAMPLES:
+        raise ValueError(f"n = {msg['n']} out of range [0, {MAX_SAMPLES}]")
+
+
+def _decode_x(data: bytes, n: int, C: int, k: int, x_enc: str) -> np.ndarray:
     if x_enc == "khot":
-        k = x.shape[1]
         _check_k(k, C, "k")
-        if n and np.any(np.sort(x, axis=1)[:, 1:] == np.sort(x, axis=1)[:, :-1]):
-            raise ValueError("repeated class index within one k-hot row")
-        xb = pack_indices(x, C)
-    elif x_enc in ("f16", "f32"):
-        if x.shape[1] != C:
-            raise ValueError(f"dense x must have {C} columns, got {x.shape[1]}")
+        return unpack_indices(data, n, k, C)
+    if x_enc in ("f16", "f32"):
+        dt = "<f2" if x_enc == "f16" else "<f4"
+        need = n * C * np.dtype(dt).itemsize
+        if len(data) != need:
+            raise ValueError(f"x block has {len(data)} bytes, expected {need}")
+        x = np.frombuffer(data, dtype=dt).reshape(n, C).astype(np.float32)
         if not np.all(np.isfinite(x)):
             raise ValueError("x contains NaN or Inf")
-        k = 0
-        xb = np.ascontiguousarray(x, dtype="<f2" if x_enc == "f16" else "<f4").tobytes()
-        if x_enc == "f16" and not np.all(np.isfinite(np.frombuffer(xb, "<f2"))):
-            raise ValueError("x overflows float16")
-    else:
-        raise ValueError(f"unknown x encoding {x_enc!r}; expected one of {X_ENCODINGS}")
+        return x
+    raise ValueError(f"unknown x encoding {x_enc!r}; expected one of {X_ENCODINGS}")
+
+
+def _decode_p(data: bytes, n: int, C: int, p_enc: str, p_k: int) -> np.ndarray:
     if p_enc == "topk":
         _check_k(p_k, C, "p_k")
-        top = np.argsort(-P, axis=1, kind="stable")[:, :p_k]
-        vals = np.take_along_axis(P, top, axis=1)
-        pb = pack_indices(top, C) + np.ascontiguousarray(vals, dtype="<f2").tobytes()
+        ib = khot_row_bytes(p_k, C) * n
+        if len(data) != ib + 2 * p_k * n:
+            raise ValueError(f"P block has {len(data)} bytes, expected {ib + 2 * p_k * n}")
+        top = unpack_indices(data[:ib], n, p_k, C)
+        vals = np.frombuffer(data[ib:], dtype="<f2").reshape(n, p_k).astype(np.float64)
+        if not np.all(np.isfinite(vals)) or np.any(vals < 0):
+            raise ValueError("top-k probabilities must be finite and non-negative")
+        P = np.zeros((n, C), dtype=np.float64)
+        P[np.arange(n)[:, None], top] = vals
+        if n and np.any(P.sum(axis=1) <= 0):
+            raise ValueError("a top-k CPM row has zero mass")
     elif p_enc in ("f16", "f32"):
-        pb = np.ascontiguousarray(P, dtype="<f2" if p_enc == "f16" else "<f4").tobytes()
+        dt = "<f2" if p_enc == "f16" else "<f4"
+        need = n * C * np.dtype(dt).itemsize
+        if len(data) != need:
+            raise ValueError(f"P block has {len(data)} bytes, expected {need}")
+        P = np.frombuffer(data, dtype=dt).reshape(n, C).astype(np.float64)
+        _check_probs(P, p_enc)
     else:
         raise ValueError(f"unknown P encoding {p_enc!r}; expected one of {P_ENCODINGS}")
-    return {"n": n, "C": C, "k": int(k), "x_enc": x_enc, "p_enc": p_enc, "p_k": int(p_k),
-            "x": xb, "p": pb}
+    if n:
+        P = P / P.sum(axis=1, keepdims=True)
+    return P.astype(np.float32)
 
 
 def decode_pseudo(msg: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -191,58 +279,23 @@ def decode_pseudo(msg: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     missing fields, wrong lengths, indices out of range or repeated, NaN/Inf, negative or
     non-normalised probabilities.
     """
-    if not isinstance(msg, dict):
-        raise ValueError(f"pseudo-sample message must be a dict, got {type(msg).__name__}")
-    for key, typ in (("n", int), ("C", int), ("k", int), ("p_k", int), ("x_enc", str),
-                     ("p_enc", str), ("x", bytes), ("p", bytes)):
-        if key not in msg:
-            raise ValueError(f"pseudo-sample message lacks field {key!r}")
-        if not isinstance(msg[key], typ) or isinstance(msg[key], bool):
-            raise ValueError(f"field {key!r} must be {typ.__name__}, got {type(msg[key]).__name__}")
-    n, C, k, p_k = msg["n"], msg["C"], msg["k"], msg["p_k"]
-    x_enc, p_enc = msg["x_enc"], msg["p_enc"]
-    _check_C(C)
-    if not 0 <= n <= MAX_SAMPLES:
-        raise ValueError(f"n = {n} out of range [0, {MAX_SAMPLES}]")
-    if x_enc == "khot":
-        _check_k(k, C, "k")
-        x = unpack_indices(msg["x"], n, k, C)
-    elif x_enc in ("f16", "f32"):
-        dt = "<f2" if x_enc == "f16" else "<f4"
-        need = n * C * np.dtype(dt).itemsize
-        if len(msg["x"]) != need:
-            raise ValueError(f"x block has {len(msg['x'])} bytes, expected {need}")
-        x = np.frombuffer(msg["x"], dtype=dt).reshape(n, C).astype(np.float32)
-        if not np.all(np.isfinite(x)):
-            raise ValueError("x contains NaN or Inf")
-    else:
-        raise ValueError(f"unknown x encoding {x_enc!r}; expected one of {X_ENCODINGS}")
-    if p_enc == "topk":
-        _check_k(p_k, C, "p_k")
-        ib = khot_row_bytes(p_k, C) * n
-        if len(msg["p"]) != ib + 2 * p_k * n:
-            raise ValueError(f"P block has {len(msg['p'])} bytes, expected {ib + 2 * p_k * n}")
-        top = unpack_indices(msg["p"][:ib], n, p_k, C)
-        vals = np.frombuffer(msg["p"][ib:], dtype="<f2").reshape(n, p_k).astype(np.float64)
-        if not np.all(np.isfinite(vals)) or np.any(vals < 0):
-            raise ValueError("top-k probabilities must be finite and non-negative")
-        P = np.zeros((n, C), dtype=np.float64)
-        P[np.arange(n)[:, None], top] = vals
-        s = P.sum(axis=1)
-        if np.any(s <= 0):
-            raise ValueError("a top-k CPM row has zero mass")
-    elif p_enc in ("f16", "f32"):
-        dt = "<f2" if p_enc == "f16" else "<f4"
-        need = n * C * np.dtype(dt).itemsize
-        if len(msg["p"]) != need:
-            raise ValueError(f"P block has {len(msg['p'])} bytes, expected {need}")
-        P = np.frombuffer(msg["p"], dtype=dt).reshape(n, C).astype(np.float64)
-        _check_probs(P, p_enc)
-        s = P.sum(axis=1)
-    else:
-        raise ValueError(f"unknown P encoding {p_enc!r}; expected one of {P_ENCODINGS}")
-    P = (P / s[:, None]).astype(np.float32) if n else P.astype(np.float32)
+    _fields(msg, ("n", "C", "k", "p_k", "x_enc", "p_enc", "x", "p"))
+    n, C = msg["n"], msg["C"]
+    x = _decode_x(msg["x"], n, C, msg["k"], msg["x_enc"])
+    P = _decode_p(msg["p"], n, C, msg["p_enc"], msg["p_k"])
     return x, P
+
+
+def decode_queries(msg: dict[str, Any]) -> np.ndarray:
+    """Inverse of `encode_queries` with the same validation as `decode_pseudo`."""
+    _fields(msg, ("n", "C", "k", "x_enc", "x"))
+    return _decode_x(msg["x"], msg["n"], msg["C"], msg["k"], msg["x_enc"])
+
+
+def decode_cpms(msg: dict[str, Any]) -> np.ndarray:
+    """Inverse of `encode_cpms`: float32 [n, C], rows renormalised to 1."""
+    _fields(msg, ("n", "C", "p_k", "p_enc", "p"))
+    return _decode_p(msg["p"], msg["n"], msg["C"], msg["p_enc"], msg["p_k"])
 
 
 # ---------------------------------------------------------------- validation helpers

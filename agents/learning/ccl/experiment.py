@@ -1,0 +1,206 @@
+"""In-process CCL experiment engine: the paper's protocol of Sec. V-A, one condition at a time.
+
+Sessions 0..24 by date; in scenario j (0..5) model i (0 = student, 1..3 = teachers) is trained
+on session (6i + j) mod 25 with K = 10 random classes of that session; the student meets the
+teachers in order and is evaluated (top-1, macro) on the test session after every stage.
+
+Every random choice is a function of (seed, scenario, stage-or-model, role) only, never of the
+strategy, N or the order conditions run in: a subset of a sweep reproduces its numbers exactly,
+and all strategies see the same teachers and the same stage-0 student (common random numbers).
+`build_teacher` / `build_student` are the per-process halves the fleet can call separately.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from agents.learning.mlp import TrainConfig, evaluate, train_supervised
+
+from .base import TeacherState
+from .features import to_rrf
+from .pipeline import (
+    StudentState,
+    ccl_stage,
+    make_request,
+    prior_queries,
+    prior_receive,
+    student_receive,
+    teacher_answer,
+    teacher_serve,
+)
+from .registry import get_strategy
+from .wire import WireEncoding, wire_bytes
+
+ROLES = {"classes": 1, "train": 2, "program": 3, "distill": 4, "queries": 5}
+BUFFER_STRATEGIES = ("replay", "prior", "mixup")  # training sets are retained (Sec. V-A (1))
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Protocol constants (paper defaults) and program parameters."""
+
+    k_classes: int = 10  # K place classes per model
+    num_teachers: int = 3
+    rr_k: int = 10  # k of the sparse k-hot RRF
+    input_repr: str = "rrf"  # model inputs: "rrf" (k-hot RRF of the embedding CPM) or "cpm"
+    oversample: int = 4  # Entropy / Boundary candidates per kept sample
+    r: int = 1  # Mixup replay samples per class
+    base: str = "rr"  # Mixup base strategy
+    mix: float = 0.5  # Boundary: share of rank 2..k slots given to student classes
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        if self.input_repr not in ("rrf", "cpm"):
+            raise ValueError(f"input_repr must be 'rrf' or 'cpm', got {self.input_repr!r}")
+        if self.k_classes < 1 or not 0 <= self.num_teachers <= 3:
+            raise ValueError("k_classes must be >= 1 and num_teachers in 0..3")
+
+
+def derive_seed(seed: int, scenario: int, stage: int, role: str) -> int:
+    """A 62-bit seed that depends only on (seed, scenario, stage-or-model id, role)."""
+    if role not in ROLES:
+        raise ValueError(f"unknown role {role!r}; roles: {sorted(ROLES)}")
+    s = np.random.SeedSequence([int(seed), int(scenario), int(stage), ROLES[role]])
+    a, b = s.generate_state(2, np.uint32)
+    return int((int(a) << 30) ^ int(b)) & ((1 << 62) - 1)
+
+
+def session_index(model_id: int, scenario: int, num_sessions: int = 25) -> int:
+    """Paper Sec. V-A (3): model i of scenario j trains on session (6i + j) mod 25."""
+    return (6 * model_id + scenario) % num_sessions
+
+
+def _sessions(features_by_date: Mapping[Any, tuple] | Sequence[tuple]) -> list[tuple]:
+    if isinstance(features_by_date, Mapping):
+        return [features_by_date[d] for d in sorted(features_by_date)]  # ids by date order
+    return list(features_by_date)
+
+
+def _inputs(X: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:
+    X = np.asarray(X, np.float32)
+    return to_rrf(X, cfg.rr_k) if cfg.input_repr == "rrf" else X
+
+
+def model_data(
+    features_by_date: Mapping[Any, tuple] | Sequence[tuple],
+    model_id: int, scenario: int, *, seed: int, cfg: ExperimentConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(classes, X, y) model `model_id` experiences: K random classes of its session, all their
+    samples of that session, as model inputs."""
+    sessions = _sessions(features_by_date)
+    X, y = sessions[session_index(model_id, scenario, len(sessions))]
+    y = np.asarray(y, np.int64)
+    present = np.unique(y)
+    rng = np.random.default_rng(derive_seed(seed, scenario, model_id, "classes"))
+    k = min(cfg.k_classes, present.size)
+    classes = np.sort(rng.choice(present, size=k, replace=False))
+    m = np.isin(y, classes)
+    return classes, _inputs(X[m], cfg), y[m]
+
+
+def _trained(features_by_date, model_id, scenario, num_classes, seed, cfg, cache):
+    key = (seed, scenario, model_id, num_classes, cfg.k_classes, cfg.input_repr, cfg.rr_k,
+           cfg.train)
+    if cache is not None and key in cache:
+        return cache[key]
+    classes, X, y = model_data(features_by_date, model_id, scenario, seed=seed, cfg=cfg)
+    model = train_supervised(X, y, num_classes, seed=derive_seed(seed, scenario, model_id, "train"),
+                             config=cfg.train)
+    out = (model, classes, X, y)
+    if cache is not None:
+        cache[key] = out
+    return out
+
+
+def build_teacher(features_by_date, teacher_id: int, scenario: int, num_classes: int, *,
+                  seed: int, strategy: str, cfg: ExperimentConfig | None = None,
+                  cache: dict | None = None) -> TeacherState:
+    """Teacher-side half: teacher i (1..3) of scenario j, with a replay buffer only for oracles."""
+    cfg = cfg or ExperimentConfig()
+    if not 1 <= teacher_id <= 3:
+        raise ValueError(f"teacher_id must be 1..3, got {teacher_id}")
+    model, classes, X, y = _trained(features_by_date, teacher_id, scenario, num_classes, seed,
+                                    cfg, cache)
+    keep = strategy in ("replay", "mixup")
+    return TeacherState(model, classes, num_classes, X if keep else None, y if keep else None)
+
+
+def build_student(features_by_date, scenario: int, num_classes: int, *, seed: int,
+                  strategy: str, cfg: ExperimentConfig | None = None,
+                  cache: dict | None = None) -> StudentState:
+    """Student-side half: the stage-0 student (supervised), keeping its samples if allowed."""
+    cfg = cfg or ExperimentConfig()
+    model, classes, X, y = _trained(features_by_date, 0, scenario, num_classes, seed, cfg, cache)
+    keep = strategy in BUFFER_STRATEGIES
+    return StudentState(model, classes, num_classes, X if keep else None, y if keep else None)
+
+
+def run_condition(
+    features_by_date: Mapping[Any, tuple] | Sequence[tuple],
+    test_XY: tuple[np.ndarray, np.ndarray],
+    num_classes: int,
+    strategy: str,
+    n: int,
+    scenario: int,
+    *,
+    seed: int,
+    encoding: WireEncoding | None = None,
+    config: ExperimentConfig | None = None,
+    cache: dict | None = None,
+) -> list[dict[str, Any]]:
+    """One (strategy, N, scenario) condition -> one row per stage 0..num_teachers.
+
+    Every teacher reply goes through the wire encoding (encode, validate, decode), so accuracy
+    reflects what a student would receive and `bytes` is the exact teacher->student payload.
+    `cache` (a dict) shares trained stage-0 models across conditions; it never changes results.
+    """
+    enc = encoding or WireEncoding()
+    cfg = config or ExperimentConfig()
+    get_strategy(strategy)
+    if not 0 <= scenario <= 5:
+        raise ValueError(f"scenario must be in 0..5, got {scenario}")
+    Xt = _inputs(test_XY[0], cfg)
+    yt = np.asarray(test_XY[1], np.int64)
+    t0 = time.perf_counter()
+    student = build_student(features_by_date, scenario, num_classes, seed=seed,
+                            strategy=strategy, cfg=cfg, cache=cache)
+    acc, macro = evaluate(student.model, Xt, yt)
+    base = {"strategy": strategy, "n": n, "scenario": scenario, "seed": seed}
+    rows = [{**base, "stage": 0, "accuracy": acc, "macro_accuracy": macro, "pseudo_samples": 0,
+             "bytes": 0, "query_bytes": 0, "self_samples": 0, "teacher_queries": 0,
+             "known_classes": int(student.known.size), "seconds": time.perf_counter() - t0}]
+    for stage in range(1, cfg.num_teachers + 1):
+        t1 = time.perf_counter()
+        teacher = build_teacher(features_by_date, stage, scenario, num_classes, seed=seed,
+                                strategy=strategy, cfg=cfg, cache=cache)
+        req = make_request(
+            "rr" if strategy == "prior" else strategy, n, student,
+            seed=derive_seed(seed, scenario, stage, "program"), k=cfg.rr_k,
+            oversample=cfg.oversample, r=cfg.r, base=cfg.base, mix=cfg.mix,
+        )
+        if strategy == "prior":
+            X, qmsg = prior_queries(student, n, seed=derive_seed(seed, scenario, stage, "queries"),
+                                    enc=enc)
+            reply = teacher_answer(teacher, qmsg, enc)
+            pseudo, tc = prior_receive(X, reply, num_classes)
+            sent, qbytes = len(reply["cpms"]["p"]), len(qmsg["x"])
+            req = replace(req, strategy="prior")
+        else:
+            reply = teacher_serve(teacher, req.to_dict(), enc)
+            pseudo, tc = student_receive(reply)
+            sent, qbytes = wire_bytes(reply["pseudo"]), 0
+        res = ccl_stage(student, pseudo, tc, strategy_req=req,
+                        seed=derive_seed(seed, scenario, stage, "distill"), config=cfg.train)
+        student = res.student
+        acc, macro = evaluate(student.model, Xt, yt)
+        rows.append({**base, "stage": stage, "accuracy": acc, "macro_accuracy": macro,
+                     "pseudo_samples": pseudo.n, "bytes": sent, "query_bytes": qbytes,
+                     "self_samples": res.self_pseudo.n, "teacher_queries": teacher.queries,
+                     "known_classes": int(student.known.size),
+                     "seconds": time.perf_counter() - t1})
+    return rows

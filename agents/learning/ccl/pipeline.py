@@ -1,0 +1,194 @@
+"""One CCL stage, split by side: teacher runs programs, student inverts itself and distils.
+
+Paper Sec. III: M_1 = L-bar( I(M_0) U I*(M_0^+) ). I*(teacher) comes over the wire; I(M) is
+the student's own reconstruction for classes only it knows (Sec. V-A (5)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from agents.learning.mlp import MLP, TrainConfig, distill
+from protocol.pseudo import decode_cpms, decode_queries, encode_cpms, encode_queries
+
+from .base import ProgramRequest, PseudoSet, TeacherState
+from .prior import answer_queries, assemble, make_queries
+from .registry import get_strategy, run_program
+from .wire import WireEncoding, pseudo_from_wire, pseudo_to_wire
+
+
+@dataclass
+class StudentState:
+    """The student: its model, the classes it knows, and (oracle strategies only) a buffer of
+    retained real samples (its own training set, plus replay samples received from teachers)."""
+
+    model: MLP
+    known: np.ndarray
+    num_classes: int
+    buffer_X: np.ndarray | None = None
+    buffer_y: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.known = np.unique(np.asarray(self.known, np.int64))
+        if (self.buffer_X is None) != (self.buffer_y is None):
+            raise ValueError("buffer_X and buffer_y must be given together")
+
+
+@dataclass
+class StageResult:
+    student: StudentState
+    self_pseudo: PseudoSet  # I(M): what the student rebuilt from itself
+    distill_samples: int
+
+
+def make_request(strategy: str, n: int, student: StudentState, *, seed: int,
+                 **params: Any) -> ProgramRequest:
+    """Student side: the declarative request for a teacher; Boundary carries the student's
+    known classes (its prior support), every other program carries no student information."""
+    s = get_strategy(strategy)
+    sc = tuple(int(c) for c in student.known) if getattr(s, "uses_student", False) else ()
+    return ProgramRequest(strategy=strategy, n=n, seed=seed, student_classes=sc, **params)
+
+
+# ------------------------------------------------------------------ teacher side
+
+
+def teacher_serve(teacher: TeacherState, request: dict[str, Any],
+                  enc: WireEncoding) -> dict[str, Any]:
+    """Teacher side of a program query: request dict -> pseudo-set wire dict (+ its classes)."""
+    req = ProgramRequest.from_dict(request)
+    ps = run_program(req, teacher)
+    out = pseudo_to_wire(ps, enc)
+    out_classes = [int(c) for c in teacher.classes]
+    return {"classes": out_classes, "pseudo": out}
+
+
+def teacher_answer(teacher: TeacherState, queries: dict[str, Any],
+                   enc: WireEncoding) -> dict[str, Any]:
+    """Teacher side of explicit queries (Prior): query dict -> CPM dict (+ its classes)."""
+    X = decode_queries(queries)
+    if X.dtype.kind == "i":  # k-hot queries
+        from .features import khot_to_dense
+
+        X = khot_to_dense(X, teacher.num_classes)
+    P = answer_queries(teacher, X)
+    return {"classes": [int(c) for c in teacher.classes],
+            "cpms": encode_cpms(P, num_classes=teacher.num_classes, p_enc=enc.p, p_k=enc.p_k)}
+
+
+# ------------------------------------------------------------------ student side
+
+
+def student_receive(reply: dict[str, Any]) -> tuple[PseudoSet, np.ndarray]:
+    """Decode a `teacher_serve` reply -> (I*(teacher), teacher classes)."""
+    tc = _classes(reply)
+    return pseudo_from_wire(reply["pseudo"], tc), tc
+
+
+def prior_queries(student: StudentState, n: int, *, seed: int,
+                  enc: WireEncoding) -> tuple[np.ndarray, dict[str, Any]]:
+    """Student side of Prior: (X kept locally, query dict to send)."""
+    if student.buffer_X is None or student.buffer_y is None:
+        raise ValueError("the Prior strategy needs the student's retained samples")
+    own = np.isin(student.buffer_y, student.known)
+    X, _ = make_queries(student.buffer_X[own], student.buffer_y[own], n, seed=seed)
+    msg = encode_queries(X, num_classes=student.num_classes, x_enc=enc.x_dense)
+    return decode_queries(msg), msg  # the student uses the values the teacher will see
+
+
+def prior_receive(X: np.ndarray, reply: dict[str, Any], num_classes: int
+                  ) -> tuple[PseudoSet, np.ndarray]:
+    """Student side of Prior: pair its queries with the teacher's CPMs."""
+    tc = _classes(reply)
+    P = decode_cpms(reply["cpms"])
+    if P.shape[0] != X.shape[0]:
+        raise ValueError(f"teacher answered {P.shape[0]} CPMs for {X.shape[0]} queries")
+    return assemble(X, P, tc, num_classes), tc
+
+
+def self_request(strategy_req: ProgramRequest, teacher_classes: np.ndarray,
+                 has_buffer: bool, seed: int) -> ProgramRequest:
+    """The program the student runs on itself for I(M).
+
+    Same strategy as towards the teacher, with the roles swapped for Boundary (the "other"
+    classes are the teacher's); Prior becomes Replay on the student's own samples (the student
+    is bundled with them); oracle strategies without a buffer fall back to RR.
+    """
+    s = strategy_req.strategy
+    if s == "prior":
+        s = "replay"
+    if s in ("replay", "mixup") and not has_buffer:
+        s = "rr"
+    sc = tuple(int(c) for c in teacher_classes) if s == "boundary" else ()
+    return replace(strategy_req, strategy=s, seed=seed, student_classes=sc)
+
+
+def self_invert(student: StudentState, classes: np.ndarray, strategy_req: ProgramRequest,
+                teacher_classes: np.ndarray, *, seed: int) -> PseudoSet:
+    """I(M): pseudo-samples of `classes` from the student's own model (n per class).
+
+    Classes a replay-type program cannot cover (no retained samples) are topped up by RR.
+    """
+    if classes.size == 0:
+        return PseudoSet.empty(student.num_classes, strategy_req.k)
+    has_buf = student.buffer_X is not None
+    me = TeacherState(student.model, classes, student.num_classes,
+                      student.buffer_X if has_buf else None,
+                      student.buffer_y if has_buf else None)
+    req = self_request(strategy_req, teacher_classes, has_buf, seed)
+    ps = run_program(req, me)
+    if ps.shortfall:
+        short = np.array(sorted(ps.shortfall), np.int64)
+        fill_n = max(ps.shortfall.values())
+        sub_t = TeacherState(student.model, short, student.num_classes)
+        sub = run_program(replace(req, strategy="rr", n=fill_n, seed=seed + 1), sub_t)
+        keep = np.concatenate([np.flatnonzero(sub.labels == c)[: ps.shortfall[int(c)]]
+                               for c in short])
+        sub = PseudoSet(sub.num_classes, sub.x_khot[keep], sub.x_dense[:0], sub.P[keep],
+                        sub.labels[keep])
+        ps = ps.concat(sub)
+        ps.shortfall = {}
+    return ps
+
+
+def ccl_stage(
+    student: StudentState,
+    teacher_pseudo: PseudoSet,
+    teacher_classes: np.ndarray,
+    *,
+    strategy_req: ProgramRequest,
+    seed: int,
+    config: TrainConfig | None = None,
+) -> StageResult:
+    """Student side: L-bar( I(M) U I*(teacher) ) with soft targets -> the new student.
+
+    I(M) covers the classes known to the student but not to the teacher; classes the teacher
+    knows are described by the teacher's pseudo-samples only (Sec. V-A (5)).
+    """
+    tc = np.unique(np.asarray(teacher_classes, np.int64))
+    only_student = np.setdiff1d(student.known, tc)
+    mine = self_invert(student, only_student, strategy_req, tc, seed=seed)
+    union = mine.concat(teacher_pseudo)
+    if union.n == 0:
+        raise ValueError("nothing to distil: empty I(M) and I*(teacher)")
+    model = distill(union.X(), union.P, student.num_classes, seed=seed, config=config)
+    bx, by = student.buffer_X, student.buffer_y
+    if bx is not None and by is not None and strategy_req.strategy in ("replay", "mixup"):
+        # Received replay rows are real samples of the teacher: the student keeps them.
+        (_, _), (_, dl) = teacher_pseudo.split_rows()
+        bx = np.concatenate([bx, teacher_pseudo.x_dense.astype(np.float32)])
+        by = np.concatenate([by, dl])
+    new = StudentState(model, np.union1d(student.known, tc), student.num_classes, bx, by)
+    return StageResult(new, mine, union.n)
+
+
+def _classes(reply: dict[str, Any]) -> np.ndarray:
+    if not isinstance(reply, dict) or "classes" not in reply:
+        raise ValueError("teacher reply lacks its 'classes'")
+    tc = np.asarray(reply["classes"])
+    if tc.ndim != 1 or tc.size == 0 or not np.issubdtype(tc.dtype, np.integer):
+        raise ValueError("teacher 'classes' must be a non-empty list of ints")
+    return tc.astype(np.int64)
