@@ -67,7 +67,7 @@ class WorldConfig(BaseModel):
     sensor_noise: float = Field(default=0.3, ge=0.0, le=5.0)  # white noise per frame
 
     # --- generic embedding model (paper Sec. IV-A) ------------------------------------------
-    embed_hidden: int = Field(default=128, ge=8, le=4096)
+    embed_hidden: int = Field(default=64, ge=8, le=4096)
     embed_epochs: int = Field(default=100, ge=1, le=10_000)
     embed_lr: float = Field(default=0.01, gt=0.0, le=1.0)
     embed_weight_decay: float = Field(default=1e-4, ge=0.0, le=1.0)
