@@ -19,6 +19,7 @@ class RobotProcess:
     popen: subprocess.Popen[bytes]
     log_path: Path
     started: float = field(default_factory=time.monotonic)
+    stopped: bool = False  # True once the supervisor signalled it (its exit is no crash)
 
     @property
     def id(self) -> str:
@@ -63,6 +64,7 @@ def stop_all(procs: list[RobotProcess], grace_s: float) -> None:
     """SIGTERM every live robot, wait up to `grace_s`, then SIGKILL what is left."""
     for p in procs:
         if p.popen.poll() is None:
+            p.stopped = True
             _signal(p, signal.SIGTERM)
     deadline = time.monotonic() + grace_s
     for p in procs:

@@ -189,7 +189,6 @@ def _shutdown(bus: ZenohBus, state: RunState, grace_s: float) -> None:
 def _note_crashes(state: RunState) -> None:
     for p in state.robots:
         code = p.exit_code()
-        stopped_by_us = state.status != "ok" and code in (143, -15, -9)
-        if code not in (0, None) and not stopped_by_us:
+        if code not in (0, None) and not p.stopped:
             state.failures.append({"robot": p.id, "exit_code": code,
                                    "stderr_tail": p.log_tail()})

@@ -1,0 +1,141 @@
+"""Real multi-process fleets on loopback: ledger equality, MCAP, Ctrl-C, a robot killed."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from protocol import keys
+from protocol.envelope import decode
+from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet, small_scenario
+
+pytestmark = pytest.mark.timeout(300)
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("e2e")
+    out = tmp / "run"
+    proc = run_fleet("up", str(small_scenario(tmp)), "--out", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_run_has_distinct_robot_processes_and_all_stages(finished_run):
+    _, res = finished_run
+    assert res["status"] == "ok" and res["failures"] == []
+    pids = [r["pid"] for r in res["robots"]]
+    assert len(pids) == 4 and len(set(pids)) == 4
+    assert [r["role"] for r in res["robots"]] == ["student", "teacher", "teacher", "teacher"]
+    assert [s["stage"] for s in res["stages"]] == [0, 1, 2, 3]
+    assert all(s["pseudo_samples"] > 0 for s in res["stages"][1:])
+    assert all(not pid_alive(p) for p in pids)
+
+
+def test_sender_receiver_and_mcap_totals_agree(finished_run):
+    out, res = finished_run
+    led = res["ledger"]
+    assert led["total_bytes"] == led["received_bytes"] > 0
+    assert led["total_messages"] == led["received_messages"] > 0
+    per_robot = led["by_robot"].values()
+    assert sum(r["sent_bytes"] for r in per_robot) == sum(r["received_bytes"] for r in per_robot)
+    # The official reader sees exactly the ledger's messages and bytes.
+    with open(out / "fleet.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == led["total_messages"]
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        count = size = 0
+        topics = set()
+        seqs: dict[str, list[int]] = {}
+        for _schema, channel, msg in reader.iter_messages(log_time_order=True):
+            assert channel.message_encoding == "msgpack"
+            env, _ = decode(msg.data)
+            run, robot, endpoint = keys.parse(channel.topic)
+            assert run == res["run_id"] == env.run and robot in (env.src, env.dst)
+            assert msg.publish_time == env.t and msg.sequence == env.seq
+            seqs.setdefault(env.src, []).append(env.seq)
+            topics.add(channel.topic)
+            count += 1
+            size += len(msg.data)
+    assert (count, size) == (led["total_messages"], led["total_bytes"])
+    assert all(sorted(s) == list(range(len(s))) for s in seqs.values())  # each message once
+    assert len(topics) == len(summary.channels)  # one channel per key expression
+    assert meta["fleet"]["seed"] == "0" and 'name = "small"' in meta["fleet"]["scenario"]
+    assert meta["fleet"]["version"]
+    assert all(c.compression == "zstd" for c in summary.chunk_indexes)
+
+
+def test_stage_bytes_sum_to_total(finished_run):
+    _, res = finished_run
+    stage_total = sum(v["bytes"] for v in res["ledger"]["by_stage"].values())
+    assert stage_total == res["ledger"]["total_bytes"]
+
+
+def _start(tmp, name):
+    out = tmp / name
+    proc = subprocess.Popen(fleet_cmd("up", str(small_scenario(tmp, name=name)), "--out",
+                                      str(out), "--quiet"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return out, proc
+
+
+def _robot_pids(out, want, timeout=120):
+    """PIDs of the robot processes, read from /proc by their config file."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = {}
+        for p in __import__("pathlib").Path("/proc").iterdir():
+            if not p.name.isdigit():
+                continue
+            try:
+                cmd = (p / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            for arg in cmd:
+                if arg.endswith(b".config.json") and str(out).encode() in arg:
+                    found[arg.decode().rsplit("/", 1)[-1].split(".")[0]] = int(p.name)
+        if len(found) >= want:
+            return found
+        time.sleep(0.2)
+    raise AssertionError(f"robots did not start: {found}")
+
+
+def test_sigint_leaves_no_robot_behind(tmp_path):
+    out, proc = _start(tmp_path, "sigint")
+    pids = _robot_pids(out, 4)
+    time.sleep(2)  # robots are busy building their worlds
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=30)
+    elapsed = time.monotonic() - t0
+    assert proc.returncode == 130
+    assert elapsed < 10, f"fleet took {elapsed:.1f} s to stop"
+    assert not any(pid_alive(p) for p in pids.values())
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "interrupted"
+
+
+def test_killed_teacher_is_named_with_exit_code_and_log(tmp_path):
+    out, proc = _start(tmp_path, "crash")
+    pids = _robot_pids(out, 4)
+    log = out / "robots" / "teacher2.log"
+    deadline = time.monotonic() + 120
+    while "ready" not in (log.read_text() if log.exists() else ""):
+        assert time.monotonic() < deadline, "teacher2 never became ready"
+        time.sleep(0.2)
+    import os
+
+    os.kill(pids["teacher2"], signal.SIGKILL)
+    proc.communicate(timeout=240)
+    assert proc.returncode == 1
+    res = json.loads((out / "results.json").read_text())
+    dead = [f for f in res["failures"] if f.get("robot") == "teacher2"]
+    assert dead and dead[0]["exit_code"] == -9
+    assert "ready" in dead[0]["stderr_tail"]
+    assert not any(pid_alive(p) for p in pids.values())
