@@ -78,7 +78,9 @@ class Student(Robot):
             req = ProgramRequest(strategy=e.strategy, n=e.n, k=K_RANKS, seed=seed,
                                  student_classes=tuple(sorted(self.known)))
             _, rep = self.bus.request(e.teacher, keys.PROGRAM,
-                                      ProgramQuery(request=req.to_dict()), timeout=q)
+                                      ProgramQuery(request=req.to_dict(), p_enc=e.p_enc,
+                                                   dense_enc=e.dense_enc, p_k=e.p_k),
+                                      timeout=q)
             assert isinstance(rep, PseudoReply)
             from_teacher = _pseudo_set(rep, teacher_classes, self.num_classes)
         # I(M): rebuild pseudo-samples from ourselves for the classes only we know.

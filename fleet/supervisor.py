@@ -164,7 +164,8 @@ def _drive(bus: ZenohBus, sc: Scenario, state: RunState, progress: Progress) -> 
             body: m.Body = m.Evaluate(stage=0)
         else:
             body = m.Encounter(teacher=teachers[stage - 1], stage=stage,
-                               strategy=sc.ccl.strategy, n=sc.ccl.n)
+                               strategy=sc.ccl.strategy, n=sc.ccl.n, p_enc=sc.ccl.p_enc,
+                               dense_enc=sc.ccl.dense_enc, p_k=sc.ccl.p_k)
         progress.stage_started(stage, teachers[stage - 1] if stage else None)
         report = _ask(bus, state, student, body, sc.timeouts.stage_s)
         if not isinstance(report, m.StageReport):

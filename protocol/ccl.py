@@ -19,8 +19,7 @@ class ProgramQuery(Body):
     """
 
     request: dict[str, str | int | float | list[int]]
-    x_enc: str = "khot"  # encoding of dense x rows is "f16" or "f32"; k-hot rows use "khot"
-    dense_enc: str = "f32"
+    dense_enc: str = "f32"  # dense x rows (US, Replay); k-hot rows are always packed "khot"
     p_enc: str = "f32"
     p_k: int = 10
 

@@ -117,9 +117,16 @@ class Encounter(Body):
     stage: int
     strategy: str
     n: int
+    p_enc: str = "f32"  # wire encoding of P(y|x): f32, f16 or topk (protocol.pseudo)
+    dense_enc: str = "f32"  # wire encoding of dense x rows: f32 or f16
+    p_k: int = 10  # kept probabilities when p_enc = topk
 
     def __post_init__(self) -> None:
         _check_robot("teacher", self.teacher)
+        if self.p_enc not in ("f32", "f16", "topk") or self.dense_enc not in ("f32", "f16"):
+            raise ValueError("unknown pseudo-sample encoding")
+        if not 1 <= self.p_k <= MAX_CLASSES:
+            raise ValueError("p_k out of range")
         if not 1 <= self.stage <= 1000:
             raise ValueError("encounter stage out of range 1..1000")
         if not 1 <= self.n <= 10_000:
