@@ -30,6 +30,7 @@ X_ENCODINGS = ("khot", "f16", "f32")
 P_ENCODINGS = ("f32", "f16", "topk")
 MAX_CLASSES = 1 << 16
 MAX_SAMPLES = 1 << 22
+F16_MAX = 65504.0
 # Row-sum tolerance of dense CPMs before renormalisation; float16 rounding of 100 values that
 # sum to 1 moves the sum by < 5e-4, so 1e-2 only rejects rows that are not distributions.
 ROW_SUM_TOL = {"f32": 1e-3, "f16": 1e-2}
@@ -146,10 +147,9 @@ def _encode_x(x: np.ndarray, C: int, x_enc: str) -> tuple[bytes, int]:
             raise ValueError(f"dense x must have {C} columns, got {x.shape[1]}")
         if not np.all(np.isfinite(x)):
             raise ValueError("x contains NaN or Inf")
-        xb = np.ascontiguousarray(x, dtype="<f2" if x_enc == "f16" else "<f4").tobytes()
-        if x_enc == "f16" and not np.all(np.isfinite(np.frombuffer(xb, "<f2"))):
+        if x_enc == "f16" and x.size and float(np.max(np.abs(x))) > F16_MAX:
             raise ValueError("x overflows float16")
-        return xb, 0
+        return np.ascontiguousarray(x, dtype="<f2" if x_enc == "f16" else "<f4").tobytes(), 0
     raise ValueError(f"unknown x encoding {x_enc!r}; expected one of {X_ENCODINGS}")
 
 

@@ -50,8 +50,9 @@ class MLP(nn.Module):
         self.in_dim = int(in_dim)
         self.num_classes = int(num_classes)
         self.hidden = int(hidden)
-        self.fc1 = nn.Linear(in_dim, hidden)
-        self.fc2 = nn.Linear(hidden, num_classes)
+        with torch.random.fork_rng(devices=[]):  # nn.Linear's own init draws from global RNG
+            self.fc1 = nn.Linear(in_dim, hidden)
+            self.fc2 = nn.Linear(hidden, num_classes)
         # Explicit seeded init (the default init would draw from torch's global RNG).
         for layer in (self.fc1, self.fc2):
             bound = 1.0 / float(np.sqrt(layer.in_features))

@@ -1,0 +1,105 @@
+"""MLP: default size, determinism, full-|C| head, metrics, validation, distillation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from agents.learning.ccl.features import to_rrf
+from agents.learning.ccl.synthetic import synthetic_sessions
+from agents.learning.mlp import (
+    DEFAULT_HIDDEN, MLP, TrainConfig, distill, evaluate, predict_proba, state_digest,
+    train_supervised,
+)
+
+SMALL = TrainConfig(hidden=64, steps=80)
+
+
+def _blobs(seed: int, C: int = 8, per: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    y = np.repeat(np.arange(C), per)
+    X = np.eye(C, dtype=np.float32)[y] * 2.0 + 0.3 * rng.standard_normal((y.size, C))
+    return X.astype(np.float32), y
+
+
+def test_default_hidden_is_paper_4096() -> None:
+    assert DEFAULT_HIDDEN == 4096 and TrainConfig().hidden == 4096
+    X, y = _blobs(0)
+    m = train_supervised(X, y, 8, seed=0, config=TrainConfig(steps=1, min_epochs=1))
+    assert m.fc1.out_features == 4096 and m.fc2.out_features == 8
+
+
+def test_same_seed_identical_weights_and_predictions() -> None:
+    X, y = _blobs(1)
+    a = train_supervised(X, y, 8, seed=7, config=SMALL)
+    b = train_supervised(X, y, 8, seed=7, config=SMALL)
+    c = train_supervised(X, y, 8, seed=8, config=SMALL)
+    assert state_digest(a) == state_digest(b)
+    assert np.array_equal(predict_proba(a, X), predict_proba(b, X))
+    assert state_digest(a) != state_digest(c)
+
+
+def test_training_leaves_global_torch_state_alone() -> None:
+    X, y = _blobs(2)
+    torch.manual_seed(123)
+    before = torch.rand(3)
+    threads = torch.get_num_threads()
+    torch.manual_seed(123)
+    train_supervised(X, y, 8, seed=0, config=SMALL)
+    assert torch.equal(torch.rand(3), before)  # seeded init never draws from the global RNG
+    assert torch.get_num_threads() == threads
+
+
+def test_head_covers_all_classes_even_unseen() -> None:
+    X, y = _blobs(3, C=8)
+    keep = y < 4  # only classes 0..3 are known
+    m = train_supervised(X[keep], y[keep], 8, seed=0, config=SMALL)
+    P = predict_proba(m, X)
+    assert P.shape == (X.shape[0], 8)
+    np.testing.assert_allclose(P.sum(axis=1), 1.0, rtol=1e-5)
+    unknown, known = P[:, 4:].sum(axis=1).mean(), P[:, :4].sum(axis=1).mean()
+    assert unknown < 0.5 * known  # unknown classes are outputs but get little mass
+
+
+def test_evaluate_top1_and_macro_by_hand() -> None:
+    # Identity network: prediction = argmax(x). Class 0: 3 of 4 right, class 1: 1 of 1 right.
+    m = MLP(2, 2, 2, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        m.fc1.weight.copy_(torch.eye(2))
+        m.fc1.bias.zero_()
+        m.fc2.weight.copy_(torch.eye(2))
+        m.fc2.bias.zero_()
+    X = np.array([[1, 0], [1, 0], [1, 0], [0, 1], [0, 1]], np.float32)
+    y = np.array([0, 0, 0, 0, 1])
+    top1, macro = evaluate(m, X, y)
+    assert top1 == pytest.approx(4 / 5)
+    assert macro == pytest.approx((3 / 4 + 1.0) / 2)
+
+
+def test_bad_inputs_raise() -> None:
+    X, y = _blobs(4)
+    bad = X.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        train_supervised(bad, y, 8, seed=0, config=SMALL)
+    with pytest.raises(ValueError, match="labels"):
+        train_supervised(X, y + 1, 8, seed=0, config=SMALL)
+    with pytest.raises(ValueError, match="sum to 1"):
+        distill(X, np.ones((X.shape[0], 8), np.float32), 8, seed=0, config=SMALL)
+    with pytest.raises(TypeError):
+        train_supervised(X.astype(np.int64), y, 8, seed=0, config=SMALL)
+
+
+def test_distillation_transfers_a_teacher() -> None:
+    """A student distilled from teacher CPMs on the teacher's own inputs matches it closely."""
+    sessions, (Xt, yt) = synthetic_sessions(16, 2, 20, seed=0)
+    X, y = to_rrf(sessions[0][0], 4), sessions[0][1]
+    cfg = TrainConfig(hidden=128, steps=200)
+    teacher = train_supervised(X, y, 16, seed=0, config=cfg)
+    student = distill(X, predict_proba(teacher, X), 16, seed=1, config=cfg)
+    acc_t, _ = evaluate(teacher, to_rrf(Xt, 4), yt)
+    acc_s, _ = evaluate(student, to_rrf(Xt, 4), yt)
+    agree = np.mean(predict_proba(teacher, X).argmax(1) == predict_proba(student, X).argmax(1))
+    assert agree > 0.95
+    assert acc_s > acc_t - 0.05 and acc_t > 3 / 16  # well above chance
