@@ -9,7 +9,13 @@ import torch
 from agents.learning.ccl.features import to_rrf
 from agents.learning.ccl.synthetic import synthetic_sessions
 from agents.learning.mlp import (
-    DEFAULT_HIDDEN, MLP, TrainConfig, distill, evaluate, predict_proba, state_digest,
+    DEFAULT_HIDDEN,
+    MLP,
+    TrainConfig,
+    distill,
+    evaluate,
+    predict_proba,
+    state_digest,
     train_supervised,
 )
 

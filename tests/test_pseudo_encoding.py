@@ -10,8 +10,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.pseudo import (
-    decode_cpms, decode_pseudo, decode_queries, encode_cpms, encode_pseudo, encode_queries,
-    index_bits, khot_row_bytes, khot_to_dense, pack_indices, predicted_bytes, unpack_indices,
+    decode_cpms,
+    decode_pseudo,
+    decode_queries,
+    encode_cpms,
+    encode_pseudo,
+    encode_queries,
+    index_bits,
+    khot_row_bytes,
+    khot_to_dense,
+    pack_indices,
+    predicted_bytes,
+    unpack_indices,
 )
 
 
