@@ -34,7 +34,10 @@ def read_gps_csv(path_or_text: str | bytes) -> np.ndarray:
         raise ValueError(
             "gps csv rows must have 8 columns: utime,mode,nsat,lat,lon,alt,track,speed"
         )
-    return np.array(rows, dtype=np.float64)
+    try:
+        return np.array(rows, dtype=np.float64)
+    except ValueError as e:
+        raise ValueError(f"gps csv holds a non-numeric value ({e})") from e
 
 
 @functools.lru_cache(maxsize=1)

@@ -47,7 +47,10 @@ def read_groundtruth(path: str | Path) -> dict[str, np.ndarray]:
     if not rows or any(len(r) != 7 for r in rows):
         raise ValueError(f"{path}: ground truth rows must have 7 columns "
                          "(utime, x, y, z, roll, pitch, yaw)")
-    a = np.array(rows, dtype=np.float64)
+    try:
+        a = np.array(rows, dtype=np.float64)
+    except ValueError as e:
+        raise ValueError(f"{path}: ground truth holds a non-numeric value ({e})") from e
     a = a[np.isfinite(a).all(1)]
     a = a[np.argsort(a[:, 0], kind="stable")]
     if len(a) == 0:
