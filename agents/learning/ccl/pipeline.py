@@ -61,9 +61,10 @@ def teacher_serve(teacher: TeacherState, request: dict[str, Any],
     """Teacher side of a program query: request dict -> pseudo-set wire dict (+ its classes)."""
     req = ProgramRequest.from_dict(request)
     ps = run_program(req, teacher)
-    out = pseudo_to_wire(ps, enc)
-    out_classes = [int(c) for c in teacher.classes]
-    return {"classes": out_classes, "pseudo": out}
+    return {"classes": [int(c) for c in teacher.classes],
+            "pseudo": pseudo_to_wire(ps, enc, teacher.classes),
+            "shortfall": {int(c): int(m) for c, m in ps.shortfall.items()},
+            "queries": int(ps.queries)}
 
 
 def teacher_answer(teacher: TeacherState, queries: dict[str, Any],
@@ -85,7 +86,12 @@ def teacher_answer(teacher: TeacherState, queries: dict[str, Any],
 def student_receive(reply: dict[str, Any]) -> tuple[PseudoSet, np.ndarray]:
     """Decode a `teacher_serve` reply -> (I*(teacher), teacher classes)."""
     tc = _classes(reply)
-    return pseudo_from_wire(reply["pseudo"], tc), tc
+    if "pseudo" not in reply:
+        raise ValueError("teacher reply lacks 'pseudo'")
+    ps = pseudo_from_wire(reply["pseudo"], tc)
+    ps.shortfall = {int(c): int(m) for c, m in dict(reply.get("shortfall", {})).items()}
+    ps.queries = int(reply.get("queries", 0))
+    return ps, tc
 
 
 def prior_queries(student: StudentState, n: int, *, seed: int,
@@ -191,4 +197,6 @@ def _classes(reply: dict[str, Any]) -> np.ndarray:
     tc = np.asarray(reply["classes"])
     if tc.ndim != 1 or tc.size == 0 or not np.issubdtype(tc.dtype, np.integer):
         raise ValueError("teacher 'classes' must be a non-empty list of ints")
+    if np.unique(tc).size != tc.size:
+        raise ValueError("teacher 'classes' must be distinct")
     return tc.astype(np.int64)

@@ -14,7 +14,7 @@ from protocol.pseudo import (
     predicted_bytes,
 )
 
-from .base import PseudoSet, restricted_argmax
+from .base import PseudoSet
 
 
 @dataclass(frozen=True)
@@ -35,23 +35,36 @@ class WireEncoding:
             raise ValueError(f"p must be one of {P_ENCODINGS}, got {self.p!r}")
 
 
-def pseudo_to_wire(ps: PseudoSet, enc: WireEncoding) -> dict[str, Any]:
-    """-> {"C": int, "khot": encode_pseudo dict, "dense": encode_pseudo dict} (msgpack-able)."""
-    (pk, _), (pd, _) = ps.split_rows()
+def pseudo_to_wire(ps: PseudoSet, enc: WireEncoding, classes: np.ndarray) -> dict[str, Any]:
+    """-> {"C", "khot", "dense", "khot_counts", "dense_counts"} (msgpack-able).
+
+    Rows of each part are sent grouped by label in the order of `classes`; the counts (one int
+    per class, a few bytes) let the receiver restore every label exactly.
+    """
+    cl = np.asarray(classes, np.int64)
+    (pk, lk), (pd, ld) = ps.split_rows()
+    if not (np.all(np.isin(lk, cl)) and np.all(np.isin(ld, cl))):
+        raise ValueError("pseudo-set labels must lie in the announced classes")
+    rank = {int(c): i for i, c in enumerate(cl)}
+    ok = np.argsort(np.array([rank[int(c)] for c in lk], np.int64), kind="stable")
+    od = np.argsort(np.array([rank[int(c)] for c in ld], np.int64), kind="stable")
     C = ps.num_classes
     return {
         "C": C,
-        "khot": encode_pseudo(ps.x_khot, pk, num_classes=C, x_enc="khot", p_enc=enc.p,
+        "khot": encode_pseudo(ps.x_khot[ok], pk[ok], num_classes=C, x_enc="khot", p_enc=enc.p,
                               p_k=enc.p_k),
-        "dense": encode_pseudo(ps.x_dense, pd, num_classes=C, x_enc=enc.x_dense, p_enc=enc.p,
-                               p_k=enc.p_k),
+        "dense": encode_pseudo(ps.x_dense[od], pd[od], num_classes=C, x_enc=enc.x_dense,
+                               p_enc=enc.p, p_k=enc.p_k),
+        "khot_counts": [int((lk == c).sum()) for c in cl],
+        "dense_counts": [int((ld == c).sum()) for c in cl],
     }
 
 
 def pseudo_from_wire(msg: dict[str, Any], teacher_classes: np.ndarray) -> PseudoSet:
-    """Validate and decode; labels are recomputed as the teacher's argmax over its classes."""
-    if not isinstance(msg, dict) or set(msg) != {"C", "khot", "dense"}:
-        raise ValueError("pseudo-set message must be a dict with keys C, khot, dense")
+    """Validate and decode; labels are restored from the per-class counts."""
+    keys = {"C", "khot", "dense", "khot_counts", "dense_counts"}
+    if not isinstance(msg, dict) or set(msg) != keys:
+        raise ValueError(f"pseudo-set message must be a dict with keys {sorted(keys)}")
     xk, Pk = decode_pseudo(msg["khot"])
     xd, Pd = decode_pseudo(msg["dense"])
     C = msg["C"]
@@ -59,14 +72,21 @@ def pseudo_from_wire(msg: dict[str, Any], teacher_classes: np.ndarray) -> Pseudo
         raise ValueError("pseudo-set parts disagree on the number of classes")
     if msg["khot"]["x_enc"] != "khot" or msg["dense"]["x_enc"] == "khot":
         raise ValueError("pseudo-set parts have the wrong x encodings")
-    tc = np.unique(np.asarray(teacher_classes, np.int64))
-    if tc.size == 0 or tc.min() < 0 or tc.max() >= C:
-        raise ValueError(f"teacher classes must be non-empty and lie in [0, {C})")
-    P = np.concatenate([Pk, Pd])
-    labels = restricted_argmax(P, tc) if P.shape[0] else np.zeros(0, np.int64)
+    tc = np.asarray(teacher_classes, np.int64)
+    if (tc.ndim != 1 or tc.size == 0 or tc.min() < 0 or tc.max() >= C
+            or np.unique(tc).size != tc.size):
+        raise ValueError(f"teacher classes must be distinct and lie in [0, {C})")
+    labels = []
+    for part, n in (("khot_counts", xk.shape[0]), ("dense_counts", xd.shape[0])):
+        cnt = msg[part]
+        if (not isinstance(cnt, list) or len(cnt) != tc.size
+                or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in cnt)
+                or sum(cnt) != n):
+            raise ValueError(f"{part} must be {tc.size} non-negative ints summing to {n}")
+        labels.append(np.repeat(tc, cnt))
     if xk.shape[0] == 0:
         xk = np.zeros((0, 10), np.int64)
-    return PseudoSet(C, xk, xd, P, labels.astype(np.int64))
+    return PseudoSet(C, xk, xd, np.concatenate([Pk, Pd]), np.concatenate(labels).astype(np.int64))
 
 
 def wire_bytes(msg: dict[str, Any]) -> int:
