@@ -75,10 +75,24 @@ def session_index(model_id: int, scenario: int, num_sessions: int = 25) -> int:
     return (6 * model_id + scenario) % num_sessions
 
 
-def _sessions(features_by_date: Mapping[Any, tuple] | Sequence[tuple]) -> list[tuple]:
+class _ByDate(Sequence):
+    """Sessions of a date-keyed mapping as a sequence in date order, read lazily."""
+
+    def __init__(self, m: Mapping[Any, tuple]) -> None:
+        self._m, self._keys = m, sorted(m)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        return self._m[self._keys[i]]
+
+
+def _sessions(features_by_date: Mapping[Any, tuple] | Sequence[tuple]) -> Sequence[tuple]:
+    """Session id -> (X, y); only the sessions a condition uses are ever read (lazy inputs OK)."""
     if isinstance(features_by_date, Mapping):
-        return [features_by_date[d] for d in sorted(features_by_date)]  # ids by date order
-    return list(features_by_date)
+        return _ByDate(features_by_date)  # ids in date order (Sec. V-A (2))
+    return features_by_date
 
 
 def _inputs(X: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:

@@ -1,0 +1,107 @@
+"""In-process CCL timing: one distillation at the protocol's largest size, and whole conditions.
+
+Run: python benchmarks/bench_ccl_inprocess.py [--world] [--strategies rr boundary] [--n 20]
+  --world uses bus_sim.world.World(seed) features (the project's simulated NCLT campus);
+  without it, synthetic CPM sessions (agents.learning.ccl.synthetic) are used.
+Baseline in the same run: supervised training of one K = 10-class model.
+All training is single-threaded (torch.set_num_threads(1) inside agents.learning.mlp).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from agents.learning.ccl.experiment import ExperimentConfig, model_data, run_condition
+from agents.learning.ccl.synthetic import synthetic_sessions
+from agents.learning.mlp import TrainConfig, distill, train_supervised
+
+
+class _LazyWorld(Sequence):
+    """World sessions in date order, built only when a condition reads them."""
+
+    def __init__(self, world) -> None:
+        self.w, self.dates, self._c = world, list(world.training_dates), {}
+
+    def __len__(self) -> int:
+        return len(self.dates)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if i not in self._c:
+            self._c[i] = self.w.features(self.dates[i])
+        return self._c[i]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--world", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--strategies", nargs="+", default=["rr", "boundary"])
+    ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--scenario", type=int, default=0)
+    ap.add_argument("--skip-distill", action="store_true")
+    args = ap.parse_args()
+    cfg = ExperimentConfig()
+    print(f"TrainConfig: {cfg.train}")
+
+    if args.world:
+        from bus_sim.world import World
+
+        w = World(None, args.seed)
+        t = time.perf_counter()
+        sessions, test = _LazyWorld(w), w.features(w.test_date)
+        C = w.num_classes
+        print(f"world: |C| = {C}, test n = {test[1].size}, test features "
+              f"{time.perf_counter() - t:.1f} s")
+    else:
+        sessions, test = synthetic_sessions(100, 25, 60, seed=args.seed)
+        C = 100
+        print(f"synthetic: |C| = {C}, test n = {test[1].size}")
+
+    t = time.perf_counter()
+    cl, X, y = model_data(sessions, 0, args.scenario, seed=args.seed, cfg=cfg)
+    t_feat = time.perf_counter() - t
+    t = time.perf_counter()
+    train_supervised(X, y, C, seed=0, config=cfg.train)
+    t_sup = time.perf_counter() - t
+    print(f"baseline supervised K={cl.size} model on {y.size} samples: {t_sup:.2f} s "
+          f"(features {t_feat:.1f} s)")
+
+    if not args.skip_distill:
+        rng = np.random.default_rng(0)
+        n_max = 100 * 100  # C ~ 100 classes x N = 100 per class
+        Xd = np.zeros((n_max, 100), np.float32)
+        idx = np.argsort(rng.random((n_max, 100)), axis=1)[:, :10]
+        Xd[np.arange(n_max)[:, None], idx] = 1.0 / np.arange(1, 11)
+        z = 3 * rng.standard_normal((n_max, 100))
+        P = np.exp(z - z.max(1, keepdims=True))
+        P = (P / P.sum(1, keepdims=True)).astype(np.float32)
+        t = time.perf_counter()
+        distill(Xd, P, 100, seed=0, config=TrainConfig())
+        t_d = time.perf_counter() - t
+        print(f"distillation, largest set 100 classes x N=100 = {n_max} samples, "
+              f"{TrainConfig().epochs_for(n_max)} epochs: {t_d:.2f} s "
+              f"({t_d / t_sup:.1f}x the supervised baseline)")
+
+    cache: dict = {}
+    for s in args.strategies:
+        t = time.perf_counter()
+        rows = run_condition(sessions, test, C, s, args.n, args.scenario, seed=args.seed,
+                             config=cfg, cache=cache)
+        total = time.perf_counter() - t
+        print(f"\ncondition strategy={s} n={args.n} scenario={args.scenario}: {total:.1f} s "
+              f"({total / t_sup:.1f}x baseline; stage-0 models cached after the first)")
+        print(f"{'stage':>5} {'top1':>6} {'macro':>6} {'sent':>5} {'bytes':>7} {'B/smp':>6} "
+              f"{'self':>5} {'known':>5} {'s':>5}")
+        for r in rows:
+            per = r["bytes"] / r["pseudo_samples"] if r["pseudo_samples"] else 0
+            print(f"{r['stage']:5d} {r['accuracy']:6.3f} {r['macro_accuracy']:6.3f} "
+                  f"{r['pseudo_samples']:5d} {r['bytes']:7d} {per:6.0f} {r['self_samples']:5d} "
+                  f"{r['known_classes']:5d} {r['seconds']:5.1f}")
+
+
+if __name__ == "__main__":
+    main()
