@@ -108,7 +108,7 @@ class AppearanceModel:
             + c.snow_amp * cond.snow * self.snowf(pv)
         )
         # Lighting from the sun's elevation at each frame's hour, dimmed by clouds.
-        elev = np.array([sun_elevation_deg(cond.date, h) for h in np.round(hours, 2)])
+        elev = sun_elevation_deg(cond.date, hours)
         sun = np.sin(np.deg2rad(np.clip(elev, 0.0, 90.0))) * (1.0 - 0.6 * cond.cloud)
         level = sun - 0.35  # ~0 for an overcast mid-latitude noon
         gain = 1.0 + c.lighting_amp * level

@@ -54,14 +54,14 @@ def day_of_year(date: str) -> int:
     return _dt.date.fromisoformat(date).timetuple().tm_yday
 
 
-def sun_elevation_deg(date: str, local_hour: float) -> float:
-    """Solar elevation on the NCLT campus (standard declination/hour-angle approximation)."""
+def sun_elevation_deg(date: str, local_hour):
+    """Solar elevation (deg) on the NCLT campus at local hour(s); declination/hour-angle model."""
     doy = day_of_year(date)
     decl = np.deg2rad(23.44) * np.sin(2 * np.pi * (284 + doy) / 365.0)
     # Local solar time: Ann Arbor is ~-83.7 deg, i.e. ~0.58 h behind its zone meridian (-75 deg);
     # hours here are local standard time, good enough for a lighting level.
-    solar_hour = local_hour + (LON0_DEG + 75.0) / 15.0
+    solar_hour = np.asarray(local_hour, dtype=np.float64) + (LON0_DEG + 75.0) / 15.0
     ha = np.deg2rad(15.0 * (solar_hour - 12.0))
     phi = np.deg2rad(LAT0_DEG)
     s = np.sin(phi) * np.sin(decl) + np.cos(phi) * np.cos(decl) * np.cos(ha)
-    return float(np.rad2deg(np.arcsin(np.clip(s, -1, 1))))
+    return np.rad2deg(np.arcsin(np.clip(s, -1, 1)))

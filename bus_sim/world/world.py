@@ -14,6 +14,7 @@ from .embedding import EmbeddingModel
 from .geo import EMBEDDING_DATE, NCLT_DATES, TEST_DATE, latlon_to_local, local_to_latlon
 from .partitions import CPlanet, Grid, S2Partition
 from .session import Session
+from .threads import single_thread
 from .trajectory import build_trajectory
 
 # Purpose tags mixed into per-session seeds, so each stream is independent.
@@ -81,10 +82,11 @@ class World:
         """All frames of one session (built from the seed, or loaded from real data)."""
         self._check_date(date)
         if date not in self._sessions:
-            if self._source is not None:
-                self._sessions[date] = self._real_session(date)
-            else:
-                self._sessions[date] = self._simulated_session(date)
+            with single_thread():
+                if self._source is not None:
+                    self._sessions[date] = self._real_session(date)
+                else:
+                    self._sessions[date] = self._simulated_session(date)
         return self._sessions[date]
 
     def _simulated_session(self, date: str) -> Session:
@@ -116,16 +118,19 @@ class World:
     def embedding_model(self) -> EmbeddingModel:
         s = self.session(self.embedding_date)
         c = self.cfg
-        return EmbeddingModel(
-            s.obs, s.label, self.num_classes, hidden=c.embed_hidden, epochs=c.embed_epochs,
-            lr=c.embed_lr, weight_decay=c.embed_weight_decay, temperature=c.embed_temperature,
-            seed=self.seed,
-        )
+        with single_thread():
+            return EmbeddingModel(
+                s.obs, s.label, self.num_classes, hidden=c.embed_hidden, epochs=c.embed_epochs,
+                lr=c.embed_lr, weight_decay=c.embed_weight_decay,
+                temperature=c.embed_temperature, seed=self.seed,
+            )
 
     def features(self, date: str) -> tuple[np.ndarray, np.ndarray]:
         """(X float32 [n, num_classes] = embedding CPM, y int64 [n] grid labels)."""
         s = self.session(date)
-        return self.embedding_model(s.obs), s.label.copy()
+        model = self.embedding_model
+        with single_thread():
+            return model(s.obs), s.label.copy()
 
     # ------------------------------------------------------------------ 4,096-d descriptors
     def descriptors(self, date: str, backbone: str) -> np.ndarray:
@@ -137,8 +142,9 @@ class World:
         if backbone not in BACKBONES:
             raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
         rng = self._rng(date, _DESC, extra=sorted(BACKBONES).index(backbone))
-        return simulated_descriptors(s.obs, s.scene, backbone, self.cfg.descriptor_dim,
-                                     self.seed, rng)
+        with single_thread():
+            return simulated_descriptors(s.obs, s.scene, backbone, self.cfg.descriptor_dim,
+                                         self.seed, rng)
 
     # ------------------------------------------------------------------ S2 and cplanet
     @functools.cached_property
