@@ -17,12 +17,16 @@ from agents.learning.mlp import MLP
 class SGDConfig:
     """Plain SGD with momentum (paper: "MLP trained using SGD"); a priori values, not tuned."""
 
-    hidden: int = 256  # smaller than the CCL MLP's 4,096 to fit 25 sessions x 15 runs on 1 core
+    hidden: int = 128  # smaller than the CCL MLP's 4,096 to fit 25 sessions x 15 runs on 1 core
     lr: float = 0.05
     momentum: float = 0.9
     batch_size: int = 64
-    epochs: int = 8  # passes over each task's training set
+    epochs: int = 5  # passes over each task's training set
     weight_decay: float = 0.0
+    # Inputs are multiplied by this (None: sqrt(dim)). Unit-norm 4,096-d descriptors have
+    # components ~ 1/64; unscaled, 8 epochs of SGD at lr 0.05 fit only 11 % of one session's
+    # training set (measured), so the baseline would be untrained rather than forgetful.
+    input_scale: float | None = None
 
 
 @contextlib.contextmanager
@@ -40,6 +44,7 @@ class HeadMLPs:
 
     def __init__(self, dim: int, classes: tuple[int, ...], cfg: SGDConfig, seed: int) -> None:
         self.cfg = cfg
+        self.scale = float(np.sqrt(dim)) if cfg.input_scale is None else float(cfg.input_scale)
         self.gen = torch.Generator().manual_seed(int(seed))
         self.models = [MLP(dim, c, cfg.hidden, self.gen) for c in classes]
         self.opts = [
@@ -49,10 +54,13 @@ class HeadMLPs:
             for m in self.models
         ]
 
+    def _tensor(self, X: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32) * np.float32(self.scale))
+
     def train(self, X: np.ndarray, labels: np.ndarray) -> None:
         """cfg.epochs passes of mini-batch SGD on (X, labels [n, H]) for every head."""
         with one_thread():
-            Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
+            Xt = self._tensor(X)
             n = Xt.shape[0]
             for h, (model, opt) in enumerate(zip(self.models, self.opts, strict=True)):
                 yt = torch.from_numpy(np.ascontiguousarray(labels[:, h], dtype=np.int64))
@@ -69,7 +77,7 @@ class HeadMLPs:
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         with one_thread(), torch.no_grad():
-            Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
+            Xt = self._tensor(X)
             return np.stack([m(Xt).argmax(dim=1).numpy() for m in self.models], axis=1).astype(
                 np.int64
             )
