@@ -15,7 +15,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from agents.learning.ccl.experiment import ExperimentConfig, model_data, run_condition
+from agents.learning.ccl.base import ProgramRequest
+from agents.learning.ccl.experiment import (
+    ExperimentConfig,
+    build_teacher,
+    model_data,
+    run_condition,
+)
+from agents.learning.ccl.registry import run_program
 from agents.learning.ccl.synthetic import synthetic_sessions
 from agents.learning.mlp import TrainConfig, distill, train_supervised
 
@@ -43,6 +50,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--scenario", type=int, default=0)
     ap.add_argument("--skip-distill", action="store_true")
+    ap.add_argument("--programs", type=int, default=0,
+                    help="also time each teacher-side program at this N per class")
     args = ap.parse_args()
     cfg = ExperimentConfig()
     print(f"TrainConfig: {cfg.train}")
@@ -87,6 +96,17 @@ def main() -> None:
               f"({t_d / t_sup:.1f}x the supervised baseline)")
 
     cache: dict = {}
+    if args.programs:
+        print(f"\nteacher-side query programs, N = {args.programs} per class, teacher 1:")
+        for s in ("us", "rr", "entropy", "replay", "mixup", "boundary", "ccrr"):
+            teacher = build_teacher(sessions, 1, args.scenario, C, seed=args.seed, strategy=s,
+                                    cfg=cfg, cache=cache)
+            req = ProgramRequest(s, args.programs, seed=1, student_classes=tuple(cl.tolist()))
+            t = time.perf_counter()
+            ps = run_program(req, teacher)
+            dt = time.perf_counter() - t
+            print(f"  {s:9s} {ps.n:5d} samples, {ps.queries:6d} black-box queries, "
+                  f"{dt:6.2f} s = {1e3 * dt / ps.n:6.2f} ms per pseudo-sample")
     for s in args.strategies:
         t = time.perf_counter()
         rows = run_condition(sessions, test, C, s, args.n, args.scenario, seed=args.seed,
