@@ -111,6 +111,20 @@ class Bus(ABC):
         """Query one robot's endpoint; return its validated reply or raise a ProtocolError."""
         key = keys.key(self.run, robot, endpoint)
         payload = self._send(key, body, robot, self.stage)
+        return self._reply(key, payload, robot, timeout, accept)
+
+    def request_raw(self, key: str, payload: bytes, *, timeout: float) -> tuple[Envelope, Body]:
+        """Re-send recorded request bytes verbatim (replay); counted like any request."""
+        run, robot, _ = keys.parse(key)
+        env, body = decode(payload, run=self.run, max_bytes=self.max_bytes)
+        if run != self.run or env.src != self.robot or env.dst != robot:
+            raise ValueError(f"recorded message {env.src}->{env.dst} does not fit key {key}")
+        self.ledger.on_send(key, payload, kind=env.kind, dst=env.dst, seq=env.seq,
+                            stage=env.stage, t=env.t)
+        return self._reply(key, payload, robot, timeout, None)
+
+    def _reply(self, key: str, payload: bytes, robot: str, timeout: float,
+               accept: Iterable[str] | None) -> tuple[Envelope, Body]:
         replies = self._get(key, payload, timeout)
         if not replies:
             raise BusUnavailable(f"no reply from {key} within {timeout:g} s")
@@ -122,7 +136,7 @@ class Bus(ABC):
             raise
         self.ledger.on_receive(raw, stage=env.stage)
         if isinstance(reply, Error):
-            raise RemoteError(reply.code, f"{robot}/{endpoint}: {reply.detail}")
+            raise RemoteError(reply.code, f"{robot}/{key.rsplit('/', 1)[-1]}: {reply.detail}")
         if accept is not None and env.kind not in set(accept):
             raise ProtocolError("unexpected_kind", f"{robot} answered {env.kind!r}")
         return env, reply

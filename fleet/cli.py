@@ -23,6 +23,13 @@ def _parser() -> argparse.ArgumentParser:
     world = sub.add_parser("world", help="build the world, write world.json and a map PNG")
     world.add_argument("scenario", nargs="?", help="scenario TOML file")
     world.add_argument("--out", required=True, help="output folder")
+    rep = sub.add_parser("report", help="KT cost of a recording: per link, kind and stage")
+    rep.add_argument("mcap", help="a run's fleet.mcap")
+    rep.add_argument("--json", action="store_true", help="machine-readable output")
+    rp = sub.add_parser("replay", help="re-run a recording and compare every message")
+    rp.add_argument("mcap", help="a run's fleet.mcap")
+    rp.add_argument("--out", help="folder for the replay run (default: a temporary folder)")
+    rp.add_argument("--quiet", action="store_true", help="no progress display")
     check = sub.add_parser("check", help="validate a scenario file and exit")
     check.add_argument("scenario", nargs="?", help="scenario TOML file")
     return p
@@ -34,6 +41,14 @@ def main(argv: list[str] | None = None) -> int:
         from fleet.world_cmd import world_command
 
         return world_command(args.scenario, args.out)
+    if args.command == "replay":
+        from fleet.replay_cmd import replay_command
+
+        return replay_command(args.mcap, args.out, args.quiet)
+    if args.command == "report":
+        from fleet.report_cmd import report_command
+
+        return report_command(args.mcap, args.json)
     try:
         sc, text = scenario_mod.load(args.scenario)
     except scenario_mod.ScenarioError as e:

@@ -7,6 +7,7 @@ import secrets
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -64,9 +65,16 @@ def plan_robots(sc: Scenario, run_id: str, hub: str, out_dir: Path) -> list[Robo
     return out
 
 
+Driver = Callable[[ZenohBus, Scenario, "RunState", Progress], None]
+
+
 def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
-       quiet: bool = False) -> int:
-    """Run one scenario end to end; return the process exit code."""
+       quiet: bool = False, driver: Driver | None = None) -> int:
+    """Run one scenario end to end; return the process exit code.
+
+    `driver` talks to the ready fleet and must leave it shut down; the default drives the
+    scenario's encounters (`fleet replay` passes one that re-sends a recording instead).
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "scenario.toml").write_text(text)
     state = RunState(run_id or f"{sc.name}-{secrets.token_hex(4)}", out_dir)
@@ -83,8 +91,7 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
         progress.start(state.run_id, [c.robot for c in cfgs], stages=sc.ccl.teachers + 1)
         state.robots = [launcher.spawn(c, out_dir / "robots") for c in cfgs]
         _wait_ready(bus, state, sc.timeouts.ready_s, progress)
-        _drive(bus, sc, state, progress)
-        _shutdown(bus, state, sc.timeouts.shutdown_s)
+        (driver or drive_encounters)(bus, sc, state, progress)
         state.status = "ok"
         code = EXIT_OK
     except Interrupted:
@@ -145,7 +152,7 @@ def _wait_ready(bus: ZenohBus, state: RunState, timeout_s: float, progress: Prog
         time.sleep(0.05)
 
 
-def _ask(bus: ZenohBus, state: RunState, robot: str, body: m.Body, timeout: float) -> m.Body:
+def ask(bus: ZenohBus, state: RunState, robot: str, body: m.Body, timeout: float) -> m.Body:
     try:
         _, reply = bus.request(robot, keys.CONTROL, body, timeout=timeout)
     except BusUnavailable as e:
@@ -155,7 +162,19 @@ def _ask(bus: ZenohBus, state: RunState, robot: str, body: m.Body, timeout: floa
     return reply
 
 
-def _drive(bus: ZenohBus, sc: Scenario, state: RunState, progress: Progress) -> None:
+def ask_raw(bus: ZenohBus, key: str, payload: bytes, timeout: float) -> m.Body:
+    """Re-send recorded request bytes; the reply, or RunFailed."""
+    try:
+        _, reply = bus.request_raw(key, payload, timeout=timeout)
+    except BusUnavailable as e:
+        raise RunFailed(f"{key} did not answer: {e.detail}") from None
+    except ProtocolError as e:
+        raise RunFailed(f"{key} refused a recorded request: {e}") from None
+    return reply
+
+
+def drive_encounters(bus: ZenohBus, sc: Scenario, state: RunState, progress: Progress) -> None:
+    """Stage 0, then one encounter per teacher in order, then shut every robot down."""
     student = state.robots[0].id
     teachers = [p.id for p in state.robots[1:]]
     for stage in range(len(teachers) + 1):
@@ -167,22 +186,27 @@ def _drive(bus: ZenohBus, sc: Scenario, state: RunState, progress: Progress) -> 
                                strategy=sc.ccl.strategy, n=sc.ccl.n, p_enc=sc.ccl.p_enc,
                                dense_enc=sc.ccl.dense_enc, p_k=sc.ccl.p_k)
         progress.stage_started(stage, teachers[stage - 1] if stage else None)
-        report = _ask(bus, state, student, body, sc.timeouts.stage_s)
+        report = ask(bus, state, student, body, sc.timeouts.stage_s)
         if not isinstance(report, m.StageReport):
             raise RunFailed(f"{student} answered {type(report).__name__} to a stage request")
-        row = {"stage": report.stage, "teacher": report.teacher,
-               "accuracy": report.accuracy, "macro_accuracy": report.macro_accuracy,
-               "pseudo_samples": report.pseudo_samples,
-               "known_classes": list(report.known_classes)}
-        state.stages.append(row)
-        progress.stage_done(row)
-
-
-def _shutdown(bus: ZenohBus, state: RunState, grace_s: float) -> None:
+        record_stage(state, progress, report)
     bus.stage = len(state.stages)
     for p in state.robots:
-        if p.exit_code() is None:
-            _ask(bus, state, p.id, m.Shutdown(reason="run complete"), timeout=10.0)
+        ask(bus, state, p.id, m.Shutdown(reason="run complete"), timeout=10.0)
+    wait_exit(state, sc.timeouts.shutdown_s)
+
+
+def record_stage(state: RunState, progress: Progress, report: m.StageReport) -> None:
+    row = {"stage": report.stage, "teacher": report.teacher,
+           "accuracy": report.accuracy, "macro_accuracy": report.macro_accuracy,
+           "pseudo_samples": report.pseudo_samples,
+           "known_classes": list(report.known_classes)}
+    state.stages.append(row)
+    progress.stage_done(row)
+
+
+def wait_exit(state: RunState, grace_s: float) -> None:
+    """After the shutdown messages: every robot must exit on its own."""
     if not launcher.wait_all(state.robots, grace_s + 10.0):
         raise RunFailed("robots did not exit after shutdown")
 

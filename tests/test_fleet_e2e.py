@@ -139,3 +139,24 @@ def test_killed_teacher_is_named_with_exit_code_and_log(tmp_path):
     assert dead and dead[0]["exit_code"] == -9
     assert "ready" in dead[0]["stderr_tail"]
     assert not any(pid_alive(p) for p in pids.values())
+
+
+def test_report_from_mcap_alone_equals_live_ledger(finished_run):
+    out, res = finished_run
+    proc = run_fleet("report", str(out / "fleet.mcap"), "--json")
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(proc.stdout)
+    assert rep["total_bytes"] == res["ledger"]["total_bytes"]
+    assert rep["total_messages"] == res["ledger"]["total_messages"]
+    assert rep["undecodable_messages"] == 0
+    for link, row in res["ledger"]["by_link"].items():
+        assert rep["by_link"][link]["bytes"] == row["bytes"]
+    assert rep["total_pseudo_samples"] == sum(s["pseudo_samples"] for s in res["stages"])
+
+
+def test_replay_of_a_fresh_run_is_identical(finished_run, tmp_path):
+    out, _ = finished_run
+    proc = run_fleet("replay", str(out / "fleet.mcap"), "--out", str(tmp_path / "replay"),
+                     "--quiet")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "identical" in proc.stderr

@@ -1,0 +1,54 @@
+"""`fleet replay RUN.mcap`: rebuild the fleet from a recording and check it answers identically."""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+from fleet import scenario as scenario_mod
+from fleet.progress import Progress
+from fleet.results import package_version
+from fleet.supervisor import SUPERVISOR, RunFailed, RunState, ask_raw, record_stage, up, wait_exit
+from protocol import messages as m
+from recordings import replay
+from recordings.mcap_io import iter_fleet
+
+
+def replay_command(path: str, out: str | None, quiet: bool) -> int:
+    try:
+        rec = replay.load(path)
+        sc = scenario_mod.parse(rec.scenario_text, f"{path} (recorded scenario)")
+    except (OSError, ValueError) as e:
+        print(f"fleet replay: {e}", file=sys.stderr)
+        return 2
+    if rec.metadata.get("version") != package_version():
+        print(f"fleet replay: note: recorded with version {rec.metadata.get('version')}, "
+              f"replaying with {package_version()}", file=sys.stderr)
+    requests = rec.requests_from(SUPERVISOR)
+
+    def resend(bus, sc_, state: RunState, progress: Progress) -> None:
+        for r in requests:
+            reply = ask_raw(bus, r.topic, r.data, sc_.timeouts.stage_s)
+            if isinstance(reply, m.StageReport):
+                record_stage(state, progress, reply)
+        wait_exit(state, sc_.timeouts.shutdown_s)
+
+    out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
+    code = up(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet, driver=resend)
+    fresh = list(iter_fleet(out_dir / "fleet.mcap"))
+    div = replay.compare(rec.messages, fresh)
+    if div is not None:
+        print(f"fleet replay: DIVERGED ({len(rec.messages)} recorded, {len(fresh)} replayed "
+              f"messages)\n{div}", file=sys.stderr)
+        return 1
+    if code != 0:
+        print(f"fleet replay: the replayed fleet failed (exit {code}); see {out_dir}",
+              file=sys.stderr)
+        return 1
+    print(f"fleet replay: identical: {len(fresh)} messages match the recording byte for byte "
+          f"(send times aside); replay run in {out_dir}", file=sys.stderr)
+    return 0
+
+
+__all__ = ["replay_command", "RunFailed"]
