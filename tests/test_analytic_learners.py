@@ -157,3 +157,27 @@ def test_bad_tasks_are_rejected(make) -> None:
         m.fit_task(np.full((4, DIM), np.nan), np.zeros((4, 2), np.int64))
     with pytest.raises(ValueError):
         m.fit_task(np.zeros((4, DIM + 1)), np.zeros((4, 2), np.int64))
+
+
+def test_momentum_sgd_matches_torch_optim_sgd() -> None:
+    import torch
+
+    from agents.learning.analytic.sgd import _MomentumSGD
+    from agents.learning.mlp import MLP
+
+    cfg = SGDConfig(lr=0.05, momentum=0.9, weight_decay=1e-3)
+    ours, ref = (MLP(8, 3, 5, torch.Generator().manual_seed(0)) for _ in range(2))
+    opts = (
+        _MomentumSGD(list(ours.parameters()), cfg),
+        torch.optim.SGD(ref.parameters(), lr=0.05, momentum=0.9, weight_decay=1e-3),
+    )
+    g = torch.Generator().manual_seed(1)
+    X, y = torch.randn(20, 8, generator=g), torch.randint(0, 3, (20,), generator=g)
+    for _ in range(5):
+        for m, o in zip((ours, ref), opts, strict=True):
+            loss = torch.nn.functional.cross_entropy(m(X), y)
+            o.zero_grad()
+            loss.backward()
+            o.step()
+    for a, b in zip(ours.parameters(), ref.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-7)

@@ -39,6 +39,35 @@ def one_thread() -> Iterator[None]:
         torch.set_num_threads(prev)
 
 
+class _MomentumSGD:
+    """torch.optim.SGD's update (momentum, no dampening, no Nesterov), written out: creating a
+    torch.optim optimiser imports torch._dynamo, which costs ~14 s per process on this machine.
+        buf = momentum * buf + (grad + weight_decay * p);  p -= lr * buf
+    """
+
+    def __init__(self, params: list[torch.Tensor], cfg: SGDConfig) -> None:
+        self.params, self.cfg = params, cfg
+        self.bufs: list[torch.Tensor | None] = [None] * len(params)
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        for p in self.params:
+            p.grad = None
+
+    @torch.no_grad()
+    def step(self) -> None:
+        c = self.cfg
+        for i, p in enumerate(self.params):
+            if p.grad is None:
+                continue
+            g = p.grad if c.weight_decay == 0 else p.grad + c.weight_decay * p
+            buf = self.bufs[i]
+            if buf is None:
+                buf = self.bufs[i] = g.clone()
+            else:
+                buf.mul_(c.momentum).add_(g)
+            p.add_(buf, alpha=-c.lr)
+
+
 class HeadMLPs:
     """One MLP (and its optimiser state) per head, trained in place task after task."""
 
@@ -47,12 +76,7 @@ class HeadMLPs:
         self.scale = float(np.sqrt(dim)) if cfg.input_scale is None else float(cfg.input_scale)
         self.gen = torch.Generator().manual_seed(int(seed))
         self.models = [MLP(dim, c, cfg.hidden, self.gen) for c in classes]
-        self.opts = [
-            torch.optim.SGD(
-                m.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay
-            )
-            for m in self.models
-        ]
+        self.opts = [_MomentumSGD(list(m.parameters()), cfg) for m in self.models]
 
     def _tensor(self, X: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32) * np.float32(self.scale))

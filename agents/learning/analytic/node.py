@@ -1,0 +1,89 @@
+"""DSI node (robot side, in-process): filter, accumulate and emit numbered statistics messages.
+
+The bus process around it (agents/) publishes what ``flush`` returns with the robot name; the
+aggregator feeds it to ``Aggregator.add(robot, seq, msg)``. In ``"delta"`` mode each message
+carries the samples since the previous flush (the aggregator must get every seq once); in
+``"cumulative"`` mode each carries the whole history (lossy links: the newest seq suffices).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .aggregator import CUMULATIVE, DELTA
+from .labels import entropy_filter, one_hot
+from .statistics import Statistics, _check_X, _check_Y
+
+
+class DSINode:
+    """One robot's local statistics and message sequence."""
+
+    def __init__(
+        self,
+        robot: str,
+        dim: int,
+        classes: int,
+        *,
+        tau: float | None = None,
+        mode: str = DELTA,
+        allow_raw: bool = True,
+    ) -> None:
+        if not isinstance(robot, str) or not robot:
+            raise ValueError(f"robot must be a non-empty str, got {robot!r}")
+        if mode not in (DELTA, CUMULATIVE):
+            raise ValueError(f"mode must be {DELTA!r} or {CUMULATIVE!r}, got {mode!r}")
+        if tau is not None and not np.isfinite(tau):
+            raise ValueError(f"tau must be finite or None, got {tau}")
+        self.robot, self.dim, self.classes = robot, int(dim), int(classes)
+        self.tau, self.mode, self.allow_raw = tau, mode, allow_raw
+        self.pending = Statistics(self.dim, self.classes)  # since the last flush (delta)
+        self.history = Statistics(self.dim, self.classes)  # everything (cumulative, local W)
+        self.seq = -1  # seq of the last emitted message
+        self.last_message: dict[str, Any] | None = None  # for re-sends
+        self.admitted = 0
+        self.rejected = 0
+
+    def _add(self, X: np.ndarray, Y: np.ndarray) -> None:
+        # Validate the whole batch first, so that a bad one changes neither accumulator.
+        _check_Y(Y, _check_X(X, self.dim).shape[0], self.classes)
+        self.pending.update(X, Y)
+        self.history.update(X, Y)
+
+    def observe_labels(self, X: Any, labels: Any) -> int:
+        """Ground-truth variant: one-hot targets for every sample."""
+        X = np.asarray(X)
+        Y = one_hot(labels, self.classes)
+        if X.ndim != 2 or X.shape[0] != Y.shape[0]:
+            raise ValueError(f"X {X.shape} and labels ({Y.shape[0]}) must have equal rows")
+        self._add(X, Y)
+        self.admitted += X.shape[0]
+        return X.shape[0]
+
+    def observe_teacher(self, X: Any, P: Any) -> int:
+        """Teacher soft labels P(y|x), admitted only if H(P) < tau (App. A, D_filtered)."""
+        X = np.asarray(X)
+        P = np.asarray(P, dtype=np.float64)
+        if X.ndim != 2 or P.ndim != 2 or X.shape[0] != P.shape[0]:
+            raise ValueError(f"X {X.shape} and P {P.shape} must be 2-D with equal rows")
+        mask = np.ones(X.shape[0], bool) if self.tau is None else entropy_filter(P, self.tau)
+        self._add(X[mask], P[mask])
+        self.admitted += int(mask.sum())
+        self.rejected += int((~mask).sum())
+        return int(mask.sum())
+
+    def flush(self) -> tuple[int, dict[str, Any]] | None:
+        """Next (seq, message), or None if nothing new was observed since the last flush."""
+        if self.pending.count == 0:
+            return None
+        src = self.pending if self.mode == DELTA else self.history
+        msg = src.to_message(allow_raw=self.allow_raw)
+        self.seq += 1
+        self.last_message = msg
+        self.pending = Statistics(self.dim, self.classes)
+        return self.seq, msg
+
+    def local_solve(self, lam: float) -> np.ndarray:
+        """W from this robot's own history alone (what it knows without the fleet)."""
+        return self.history.solve(lam)
