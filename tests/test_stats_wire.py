@@ -134,3 +134,18 @@ def test_asymmetric_dense_sums_are_rejected() -> None:
     with pytest.raises(StatsValidationError) as e:
         wire.validate_sums(R, s.Q, s.count, s.yy)
     assert e.value.code == "asymmetric"
+
+
+def test_protocol_stats_imports_neither_zenoh_nor_torch() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, protocol.stats as s, msgpack; "
+        "m = s.decode_stats(msgpack.unpackb(sys.stdin.buffer.read())); "
+        "assert m.count == 5; "
+        "assert not {'torch', 'zenoh', 'scipy', 'agents'} & set(sys.modules), sys.modules.keys()"
+    )
+    msg = msgpack.packb(_stats(5, seed=1).to_message(allow_raw=False), use_bin_type=True)
+    r = subprocess.run([sys.executable, "-c", code], input=msg, capture_output=True, timeout=60)
+    assert r.returncode == 0, r.stderr.decode()

@@ -4,10 +4,12 @@ from protocol.stats import StatsValidationError
 
 from .aggregator import Aggregator
 from .labels import entropy, entropy_filter, label_statistics, one_hot, softmax, teacher_statistics
+from .node import DSINode
 from .statistics import Statistics
 
 __all__ = [
     "Aggregator",
+    "DSINode",
     "Statistics",
     "StatsValidationError",
     "entropy",
