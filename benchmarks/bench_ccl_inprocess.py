@@ -49,6 +49,8 @@ def main() -> None:
     ap.add_argument("--strategies", nargs="+", default=["rr", "boundary"])
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--scenario", type=int, default=0)
+    ap.add_argument("--scenarios", type=int, nargs="*", default=None,
+                    help="run the conditions for these scenarios (default: --scenario)")
     ap.add_argument("--skip-distill", action="store_true")
     ap.add_argument("--programs", type=int, default=0,
                     help="also time each teacher-side program at this N per class")
@@ -107,12 +109,14 @@ def main() -> None:
             dt = time.perf_counter() - t
             print(f"  {s:9s} {ps.n:5d} samples, {ps.queries:6d} black-box queries, "
                   f"{dt:6.2f} s = {1e3 * dt / ps.n:6.2f} ms per pseudo-sample")
-    for s in args.strategies:
+    summary: dict[str, list[tuple[float, float]]] = {}
+    for sc, s in [(sc, s) for sc in (args.scenarios or [args.scenario]) for s in args.strategies]:
         t = time.perf_counter()
-        rows = run_condition(sessions, test, C, s, args.n, args.scenario, seed=args.seed,
+        rows = run_condition(sessions, test, C, s, args.n, sc, seed=args.seed,
                              config=cfg, cache=cache)
         total = time.perf_counter() - t
-        print(f"\ncondition strategy={s} n={args.n} scenario={args.scenario}: {total:.1f} s "
+        summary.setdefault(s, []).append((rows[-1]["accuracy"], rows[-1]["macro_accuracy"]))
+        print(f"\ncondition strategy={s} n={args.n} scenario={sc}: {total:.1f} s "
               f"({total / t_sup:.1f}x baseline; stage-0 models cached after the first)")
         print(f"{'stage':>5} {'top1':>6} {'macro':>6} {'sent':>5} {'bytes':>7} {'B/smp':>6} "
               f"{'self':>5} {'known':>5} {'s':>5}")
@@ -121,6 +125,11 @@ def main() -> None:
             print(f"{r['stage']:5d} {r['accuracy']:6.3f} {r['macro_accuracy']:6.3f} "
                   f"{r['pseudo_samples']:5d} {r['bytes']:7d} {per:6.0f} {r['self_samples']:5d} "
                   f"{r['known_classes']:5d} {r['seconds']:5.1f}")
+    print(f"\nafter the last teacher, mean over scenarios {args.scenarios or [args.scenario]}:")
+    for s, v in summary.items():
+        a = np.array(v)
+        print(f"  {s:9s} top1 {a[:, 0].mean():.3f}  macro {a[:, 1].mean():.3f}  "
+              f"(per scenario top1: {' '.join(f'{x:.3f}' for x in a[:, 0])})")
 
 
 if __name__ == "__main__":
