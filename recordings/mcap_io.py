@@ -28,12 +28,35 @@ class Recorded:
     data: bytes
 
 
+class _FlushingFile:
+    """A binary file that hands every write to the OS immediately."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, "wb")  # noqa: SIM115 - closed in close()
+
+    def write(self, data: bytes) -> int:
+        n = self._f.write(data)
+        self._f.flush()
+        return n
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
 class McapLog:
     """Appends messages to an MCAP file, one channel per key expression."""
 
     def __init__(self, path: str | Path, *, chunk_size: int = ROBOT_CHUNK_BYTES) -> None:
         self.path = Path(path)
-        self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        # Flushed after every write: each finished chunk reaches the file at once, so a
+        # process killed with SIGKILL loses at most the chunk still being filled in memory.
+        self._fh = _FlushingFile(self.path)
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE)
         self._channels: dict[str, int] = {}
@@ -112,6 +135,10 @@ def merge(parts: list[Path], out: Path, metadata: dict[str, dict[str, str]]) -> 
     try:
         for name, data in metadata.items():
             log.metadata(name, data)
+        if incomplete:
+            # The merged log says where it has holes: these robots' logs ended early.
+            log.metadata("gaps", {robot: "log ended early (process killed); complete chunks "
+                                  "kept, messages of its last chunk lost" for robot in incomplete})
         for _, _, _, m in everything:
             log.write(m.topic, m.data, log_time=m.log_time, publish_time=m.publish_time,
                       seq=m.sequence)
