@@ -8,6 +8,8 @@ from importlib import resources
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bus_sim.world import NCLT_DATES, World, WorldConfig, latlon_to_local, local_to_latlon
 from bus_sim.world.appearance import foliage_level, snow_climatology
@@ -45,6 +47,14 @@ def test_bundled_gps_is_the_real_log_and_frame_matches_design():
     lat, lon = local_to_latlon(x, y)
     np.testing.assert_allclose(lat, g[:, 3], atol=1e-12)
     np.testing.assert_allclose(lon, g[:, 4], atol=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-2000, 2000), st.floats(-2000, 2000))
+def test_local_frame_round_trip(x, y):
+    lat, lon = local_to_latlon(np.array([x]), np.array([y]))
+    bx, by = latlon_to_local(lat, lon)
+    assert abs(bx[0] - x) < 1e-6 and abs(by[0] - y) < 1e-6
 
 
 def test_27_dates_in_order(world):
@@ -119,6 +129,13 @@ def test_determinism_same_and_different_seed(world):
     s1, s2 = world.session(d), again.session(d)
     for f in ("t", "x", "y", "lat", "lon", "heading", "label", "obs"):
         np.testing.assert_array_equal(getattr(s1, f), getattr(s2, f))
+    # Order independence: building other sessions first changes nothing (each robot process
+    # builds only its own session).
+    fresh = World(WorldConfig(), seed=0)
+    fresh.session("2013-04-05")
+    np.testing.assert_array_equal(fresh.session(d).obs, s1.obs)
+    with pytest.raises(ValueError):
+        s1.obs[0, 0] = 1.0  # memoised arrays are read-only
     other = World(WorldConfig(), seed=1).session(d)
     assert len(other) != len(s1) or not np.array_equal(other.x, s1.x)
     assert not np.allclose(other.obs[:100], s1.obs[:100])

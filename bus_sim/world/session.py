@@ -22,6 +22,18 @@ class Session:
     obs: np.ndarray  # float32 [n, d] raw observation (simulated, image backbone, or file)
     scene: np.ndarray | None = None  # float32 [n, d] appearance-invariant content (simulated only)
 
+    def __post_init__(self) -> None:
+        # Sessions are memoised and shared inside a World: freeze the arrays so that a caller
+        # cannot silently change what every later caller sees (copy to modify).
+        n = len(self.t)
+        for name in ("t", "x", "y", "lat", "lon", "heading", "label", "obs", "scene"):
+            a = getattr(self, name)
+            if a is None:
+                continue
+            if len(a) != n:
+                raise ValueError(f"session {self.date}: {name} has {len(a)} rows, t has {n}")
+            a.flags.writeable = False
+
     def __len__(self) -> int:
         return len(self.t)
 
