@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import datetime
 import gzip
+import hashlib
+import subprocess
+import sys
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -139,6 +143,17 @@ def test_determinism_same_and_different_seed(world):
     other = World(WorldConfig(), seed=1).session(d)
     assert len(other) != len(s1) or not np.array_equal(other.x, s1.x)
     assert not np.allclose(other.obs[:100], s1.obs[:100])
+
+
+def test_fresh_process_builds_identical_session(world):
+    # A robot process builds its own session from (config, seed) alone.
+    code = ("import hashlib; from bus_sim.world import World; s = World(seed=0).session("
+            "'2012-03-17'); print(hashlib.sha256(s.obs.tobytes() + s.x.tobytes()).hexdigest())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).resolve().parents[1]).stdout.strip()
+    s = world.session("2012-03-17")
+    assert out == hashlib.sha256(s.obs.tobytes() + s.x.tobytes()).hexdigest()
+    assert world.available_dates == world.dates
 
 
 def test_features_cpm_and_drift(world):

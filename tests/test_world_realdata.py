@@ -111,6 +111,7 @@ def test_nclt_world_with_real_backbone(tmp_path, monkeypatch):
     info = write_nclt_fixture(root, "2012-08-04", layout="flat")
     cfg = WorldConfig(source="nclt", nclt_root=str(root), embed_epochs=5, frame_period_s=1.0)
     w = World(cfg, seed=0)
+    assert w.available_dates == ["2012-04-29", "2012-08-04"]
     s = w.session("2012-08-04")
     assert 10 < len(s) < 30
     np.testing.assert_array_equal(np.isin(s.utime, info["img_utime"]), True)
@@ -146,6 +147,7 @@ def test_features_file_round_trip_and_world(tmp_path):
     x, y = latlon_to_local(np.deg2rad(lat), np.deg2rad(lon))
     np.testing.assert_allclose(ff.x, x)
     w = World(WorldConfig(source="features", features_path=str(p), embed_epochs=5), seed=0)
+    assert w.available_dates == ["2012-04-29", "2012-08-04"]
     s = w.session("2012-08-04")
     assert len(s) == 200
     np.testing.assert_allclose(s.x, x[sess == "2012-08-04"])

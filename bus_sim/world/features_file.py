@@ -115,6 +115,9 @@ class FeaturesSource:
     def __init__(self, path: str) -> None:
         self.ff = load_features_file(path)
 
+    def has(self, date: str) -> bool:
+        return bool(np.any(self.ff.session == date))
+
     def frames(self, date: str) -> dict[str, np.ndarray]:
         ff = self.ff
         idx = np.flatnonzero(ff.session == date)

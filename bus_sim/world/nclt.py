@@ -117,6 +117,10 @@ class NcltSource:
         self.period = cfg.frame_period_s
         self._backbone = None
 
+    def has(self, date: str) -> bool:
+        poses = groundtruth_path(self.root, date) or gps_path(self.root, date)
+        return poses is not None and image_dir(self.root, date, self.camera) is not None
+
     def poses(self, date: str) -> dict[str, np.ndarray]:
         gp = groundtruth_path(self.root, date)
         if gp is not None:

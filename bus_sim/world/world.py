@@ -57,6 +57,14 @@ class World:
         """|C|: non-empty cells of the grid_size x grid_size grid."""
         return self.grid.num_classes
 
+    @property
+    def available_dates(self) -> list[str]:
+        """Dates that have frames: all 27 when simulated; those present on disk or in the file
+        for real-data sources (session() of another date raises ValueError)."""
+        if self._source is None:
+            return list(self.dates)
+        return [d for d in self.dates if self._source.has(d)]
+
     def session_id(self, date: str) -> int:
         """Paper's session id 0..24 (training sessions in date order)."""
         self._check_date(date)
