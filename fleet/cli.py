@@ -20,6 +20,11 @@ def _parser() -> argparse.ArgumentParser:
     up.add_argument("--out", help="run folder (default runs/<scenario>-<timestamp>/)")
     up.add_argument("--run-id", help="run id used in every key expression (default: random)")
     up.add_argument("--quiet", action="store_true", help="no progress display")
+    up.add_argument("--rerun", action="store_true", help="stream a live view to a spawned viewer")
+    up.add_argument("--rerun-save", metavar="FILE", help="save the live Rerun view to FILE.rrd")
+    view = sub.add_parser("view", help="convert a recording to a Rerun .rrd file")
+    view.add_argument("mcap", help="a run's fleet.mcap")
+    view.add_argument("-o", "--output", required=True, help="the .rrd file to write")
     world = sub.add_parser("world", help="build the world, write world.json and a map PNG")
     world.add_argument("scenario", nargs="?", help="scenario TOML file")
     world.add_argument("--out", required=True, help="output folder")
@@ -41,6 +46,17 @@ def main(argv: list[str] | None = None) -> int:
         from fleet.world_cmd import world_command
 
         return world_command(args.scenario, args.out)
+    if args.command == "view":
+        from recordings.rerun_view import mcap_to_rrd
+
+        try:
+            info = mcap_to_rrd(args.mcap, args.output)
+        except (OSError, ValueError, RuntimeError) as e:
+            print(f"fleet view: {e}", file=sys.stderr)
+            return 1
+        print(f"{args.output}: {info['messages']} messages, {info['robots']} robots, "
+              f"{info['stages']} stage reports", file=sys.stderr)
+        return 0
     if args.command == "replay":
         from fleet.replay_cmd import replay_command
 
@@ -69,7 +85,9 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             print(f"fleet: {e}", file=sys.stderr)
             return EXIT_INVALID
-    code = up(sc, text, out, run_id=args.run_id, quiet=args.quiet)
+    rerun = "save" if args.rerun_save else ("spawn" if args.rerun else "off")
+    code = up(sc, text, out, run_id=args.run_id, quiet=args.quiet, rerun=rerun,
+              rerun_file=Path(args.rerun_save) if args.rerun_save else None)
     print(f"run folder: {out}", file=sys.stderr)
     return code
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.progress import Progress as RichProgress
@@ -15,6 +18,7 @@ class Progress:
                                  MofNCompleteColumn(), TimeElapsedColumn(),
                                  console=self.console, transient=False)
         self._robots = self._stages = None
+        self.view = None  # a recordings.rerun_view.FleetView when --rerun is on
 
     def start(self, run_id: str, robots: list[str], stages: int) -> None:
         self.console.print(f"[bold]fleet up[/] run [cyan]{run_id}[/]: {', '.join(robots)}")
@@ -24,19 +28,34 @@ class Progress:
 
     def joined(self, robot: str) -> None:
         self._bar.console.log(f"{robot} joined")
+        if self.view is not None:
+            self.view.robot(robot, time.time_ns())
         self._bar.advance(self._robots)
 
     def stage_started(self, stage: int, teacher: str | None) -> None:
         what = "supervised training" if teacher is None else f"meets {teacher}"
         self._bar.console.log(f"stage {stage}: {what}")
+        if self.view is not None:
+            self.view.event(f"stage {stage}: {what}", time.time_ns())
 
     def stage_done(self, row: dict[str, object]) -> None:
         self._bar.console.log(f"stage {row['stage']}: accuracy {row['accuracy']:.3f}, "
                               f"macro {row['macro_accuracy']:.3f}")
         self._bar.advance(self._stages)
+        if self.view is not None:
+            self.view.stage(int(row["stage"]), float(row["accuracy"]),
+                            float(row["macro_accuracy"]), time.time_ns())
 
-    def finish(self, results: dict) -> None:
+    def finish(self, results: dict, mcap: Path | None = None) -> None:
         self._bar.stop()
+        if self.view is not None:
+            # Robot-to-robot traffic is only known once every robot's log is merged.
+            if mcap is not None and mcap.exists():
+                from recordings.rerun_view import add_recording
+
+                add_recording(self.view, mcap, stages=False)
+            self.view.event(f"run {results['run_id']}: {results['status']}")
+            self.view.close()
         table = Table(title=f"run {results['run_id']} - {results['status']}")
         for col in ("stage", "teacher", "accuracy", "macro acc.", "pseudo-samples", "messages",
                     "bytes"):

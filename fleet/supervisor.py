@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
+from typing import Literal
 
 from agents.config import RobotConfig
 from bus_sim.bus import BusUnavailable
@@ -48,17 +49,23 @@ class RunState:
     status: str = "running"
 
 
-def plan_robots(sc: Scenario, run_id: str, hub: str, out_dir: Path) -> list[RobotConfig]:
+def plan_sessions(sc: Scenario, world: World) -> dict[str, str]:
     """Model i of scenario j learns training session (6i + j) mod 25 (paper Sec. V-A (3))."""
-    world = World(sc.world, seed=sc.seed)
     dates = world.training_dates
+    return {("student0" if i == 0 else f"teacher{i}"): dates[(6 * i + sc.ccl.scenario) % len(dates)]
+            for i in range(sc.ccl.teachers + 1)}
+
+
+def plan_robots(sc: Scenario, run_id: str, hub: str, out_dir: Path) -> list[RobotConfig]:
+    """One student (model 0) and the scenario's teachers (models 1..T)."""
+    sessions = plan_sessions(sc, World(sc.world, seed=sc.seed))
     out = []
-    for i in range(sc.ccl.teachers + 1):
+    for i, (robot, date) in enumerate(sessions.items()):
         role = "student" if i == 0 else "teacher"
         out.append(RobotConfig(
-            run=run_id, robot=f"student{i}" if i == 0 else f"teacher{i}", role=role, index=i,
+            run=run_id, robot=robot, role=role, index=i,
             hub=hub, out_dir=str(out_dir / "robots"), seed=sc.seed,
-            session=dates[(6 * i + sc.ccl.scenario) % len(dates)],
+            session=date,
             world=sc.world.model_dump(mode="json"), learning=sc.learning,
             timeouts=sc.timeouts, parent_pid=os.getpid(), scenario=sc.ccl.scenario,
         ))
@@ -69,7 +76,8 @@ Driver = Callable[[ZenohBus, Scenario, "RunState", Progress], None]
 
 
 def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
-       quiet: bool = False, driver: Driver | None = None) -> int:
+       quiet: bool = False, driver: Driver | None = None,
+       rerun: Literal["off", "spawn", "save"] = "off", rerun_file: Path | None = None) -> int:
     """Run one scenario end to end; return the process exit code.
 
     `driver` talks to the ready fleet and must leave it shut down; the default drives the
@@ -79,6 +87,11 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
     (out_dir / "scenario.toml").write_text(text)
     state = RunState(run_id or f"{sc.name}-{secrets.token_hex(4)}", out_dir)
     progress = Progress(quiet=quiet)
+    if rerun != "off":
+        from recordings.rerun_view import FleetView
+
+        progress.view = FleetView(state.run_id, save=rerun_file if rerun == "save" else None,
+                                  spawn=rerun == "spawn")
     old = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     port = free_port()
     bus: ZenohBus | None = None
@@ -111,7 +124,7 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
         if state.status == "ok" and state.failures:
             state.status, code = "failed", EXIT_FAILED
         results = write_results(sc, text, state)
-        progress.finish(results)
+        progress.finish(results, out_dir / "fleet.mcap")
         for s, h in old.items():
             signal.signal(s, h)
     return code

@@ -21,7 +21,8 @@ pytestmark = pytest.mark.timeout(300)
 def finished_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("e2e")
     out = tmp / "run"
-    proc = run_fleet("up", str(small_scenario(tmp)), "--out", str(out), "--quiet")
+    proc = run_fleet("up", str(small_scenario(tmp)), "--out", str(out), "--quiet",
+                     "--rerun-save", str(tmp / "live.rrd"))
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, json.loads((out / "results.json").read_text())
 
@@ -160,3 +161,21 @@ def test_replay_of_a_fresh_run_is_identical(finished_run, tmp_path):
                      "--quiet")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "identical" in proc.stderr
+
+
+def _rrd_ok(path):
+    proc = subprocess.run(["rerun", "rrd", "verify", str(path)], capture_output=True, text=True,
+                          timeout=120)
+    return proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_rerun_live_save_and_view_conversion_verify(finished_run, tmp_path):
+    out, _ = finished_run
+    ok, text = _rrd_ok(out.parent / "live.rrd")
+    assert ok, text
+    rrd = tmp_path / "view.rrd"
+    proc = run_fleet("view", str(out / "fleet.mcap"), "-o", str(rrd))
+    assert proc.returncode == 0, proc.stderr
+    assert "4 stage reports" in proc.stderr and "5 robots" in proc.stderr
+    ok, text = _rrd_ok(rrd)
+    assert ok, text
