@@ -11,7 +11,7 @@ SCENARIO = """
 name = "world-test"
 seed = 3
 [world]
-frame_period_s = 5.0
+frame_period_s = 10.0
 embed_epochs = 20
 [ccl]
 teachers = 3
@@ -27,7 +27,7 @@ def test_world_command_writes_json_and_png_identically(tmp_path):
     assert a == (tmp_path / "b" / "world.json").read_bytes()
     doc = json.loads(a)
     assert [s["date"] for s in doc["sessions"]] == list(NCLT_DATES)
-    assert all(s["samples"] > 100 for s in doc["sessions"])
+    assert all(s["samples"] > 50 for s in doc["sessions"])
     assert 30 <= doc["num_classes"] <= 100 and doc["seed"] == 3
     roles = {s["date"]: s["role"] for s in doc["sessions"]}
     assert roles["2012-04-29"] == "embedding" and roles["2012-08-04"] == "test"

@@ -109,11 +109,11 @@ def test_nclt_world_with_real_backbone(tmp_path, monkeypatch):
     root = tmp_path / "nclt"
     write_nclt_fixture(root, "2012-04-29", layout="archive")
     info = write_nclt_fixture(root, "2012-08-04", layout="flat")
-    cfg = WorldConfig(source="nclt", nclt_root=str(root), embed_epochs=5, frame_period_s=1.0)
+    cfg = WorldConfig(source="nclt", nclt_root=str(root), embed_epochs=5, frame_period_s=2.0)
     w = World(cfg, seed=0)
     assert w.available_dates == ["2012-04-29", "2012-08-04"]
     s = w.session("2012-08-04")
-    assert 10 < len(s) < 30
+    assert 6 < len(s) < 15
     np.testing.assert_array_equal(np.isin(s.utime, info["img_utime"]), True)
     gx = np.interp(s.utime, info["gt_utime"], info["gt_x"])
     np.testing.assert_allclose(s.x, gx, atol=1e-6)
