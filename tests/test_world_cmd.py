@@ -49,3 +49,25 @@ def test_world_command_rejects_bad_scenarios(tmp_path, capsys):
     assert world_command(str(tmp_path / "missing.toml"), str(tmp_path / "o")) == 2
     cfg, seed = load_world_scenario(None)
     assert seed == 0 and cfg.grid_size == 10
+
+
+def test_world_command_on_a_features_file(tmp_path):
+    import numpy as np
+
+    from bus_sim.world.campus import bundled_gps
+    from bus_sim.world.features_file import write_features_file
+
+    g = bundled_gps()[::50][:600]
+    rng = np.random.default_rng(0)
+    sess = np.array(["2012-04-29", "2012-08-04", "2012-11-04"] * 200)
+    write_features_file(tmp_path / "f.npz", rng.standard_normal((600, 16)), sess,
+                        lat=np.rad2deg(g[:, 3]), lon=np.rad2deg(g[:, 4]), backbone="netvlad")
+    sc = tmp_path / "s.toml"
+    sc.write_text(f'seed = 0\n[world]\nsource = "features"\nfeatures_path = "{tmp_path / "f.npz"}"'
+                  '\nembed_epochs = 5\n')
+    assert world_command(str(sc), str(tmp_path / "o")) == 0
+    doc = json.loads((tmp_path / "o" / "world.json").read_text())
+    got = {s["date"]: s["samples"] for s in doc["sessions"]}
+    assert got["2012-04-29"] == got["2012-08-04"] == got["2012-11-04"] == 200
+    assert got["2012-01-08"] == 0 and len(got) == 27
+    assert (tmp_path / "o" / "world_map.png").stat().st_size > 10_000
