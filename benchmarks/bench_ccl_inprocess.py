@@ -46,7 +46,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--world", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--strategies", nargs="+", default=["rr", "boundary"])
+    ap.add_argument("--strategies", nargs="*", default=["rr", "boundary"])
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--scenario", type=int, default=0)
     ap.add_argument("--scenarios", type=int, nargs="*", default=None,
