@@ -11,6 +11,7 @@ from agents.learning.ccl.features import to_rrf
 from agents.learning.ccl.pipeline import (
     StudentState,
     ccl_stage,
+    ccl_stage_model,
     make_request,
     prior_queries,
     prior_receive,
@@ -125,3 +126,17 @@ def test_malformed_reply_rejected(world) -> None:
     kh["x"] = kh["x"][:-1]
     with pytest.raises(ValueError, match="bytes"):
         student_receive({**reply, "pseudo": {**reply["pseudo"], "khot": kh}})
+
+
+def test_model_level_wrapper_matches_ccl_stage(world) -> None:
+    student, teacher, _, _ = world
+    req = make_request("entropy", 5, student, seed=1)
+    ps, tc = student_receive(teacher_serve(teacher, req.to_dict(), WireEncoding()))
+    model, known = ccl_stage_model(student.model, student.known, ps, tc, strategy_req=req,
+                                   seed=2, config=CFG)
+    ref = ccl_stage(StudentState(student.model, student.known, C), ps, tc, strategy_req=req,
+                    seed=2, config=CFG).student
+    from agents.learning.mlp import state_digest
+
+    assert state_digest(model) == state_digest(ref.model)
+    assert np.array_equal(known, ref.known)

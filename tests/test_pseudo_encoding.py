@@ -185,3 +185,35 @@ def test_encode_rejects_bad_input() -> None:
                       p_enc="f16")
     with pytest.raises(ValueError, match="negative"):
         encode_pseudo(_khot(rng, 3, 100, 10), -P, num_classes=100, x_enc="khot", p_enc="f16")
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_corrupted_messages_decode_cleanly_or_raise_value_error(data) -> None:
+    """Any byte flip / truncation / field change: a valid distribution or ValueError."""
+    rng = np.random.default_rng(data.draw(st.integers(0, 10**6)))
+    C = data.draw(st.sampled_from([2, 7, 64, 100]))
+    x_enc = data.draw(st.sampled_from(["khot", "f16", "f32"]))
+    p_enc = data.draw(st.sampled_from(["f32", "f16", "topk"]))
+    k = min(10, C)
+    n = data.draw(st.integers(1, 6))
+    x = _khot(rng, n, C, k) if x_enc == "khot" else _cpm(rng, n, C)
+    msg = encode_pseudo(x, _cpm(rng, n, C), num_classes=C, x_enc=x_enc, p_enc=p_enc, p_k=k)
+    field = data.draw(st.sampled_from(["x", "p", "n", "C", "k", "p_k"]))
+    if field in ("x", "p"):
+        buf = bytearray(msg[field])
+        if data.draw(st.booleans()) and buf:
+            i = data.draw(st.integers(0, len(buf) - 1))
+            buf[i] ^= data.draw(st.integers(1, 255))
+        else:
+            del buf[data.draw(st.integers(0, len(buf))):]
+        msg[field] = bytes(buf)
+    else:
+        msg[field] = data.draw(st.integers(-3, 300))
+    try:
+        x2, P2 = decode_pseudo(msg)
+    except ValueError:
+        return
+    assert np.all(np.isfinite(P2)) and np.all(P2 >= 0)
+    np.testing.assert_allclose(P2.sum(axis=1), 1.0, atol=1e-4)
+    assert P2.shape == (msg["n"], msg["C"]) and x2.shape[0] == msg["n"]

@@ -191,6 +191,26 @@ def ccl_stage(
     return StageResult(new, mine, union.n)
 
 
+def ccl_stage_model(
+    student_model: MLP,
+    student_known_classes: np.ndarray,
+    teacher_pseudo: PseudoSet,
+    teacher_classes: np.ndarray,
+    *,
+    strategy_req: ProgramRequest,
+    seed: int,
+    buffer_X: np.ndarray | None = None,
+    buffer_y: np.ndarray | None = None,
+    config: TrainConfig | None = None,
+) -> tuple[MLP, np.ndarray]:
+    """`ccl_stage` for callers that keep model and known classes apart -> (new model, known)."""
+    st = StudentState(student_model, student_known_classes, student_model.num_classes,
+                      buffer_X, buffer_y)
+    res = ccl_stage(st, teacher_pseudo, teacher_classes, strategy_req=strategy_req, seed=seed,
+                    config=config)
+    return res.student.model, res.student.known
+
+
 def _classes(reply: dict[str, Any]) -> np.ndarray:
     if not isinstance(reply, dict) or "classes" not in reply:
         raise ValueError("teacher reply lacks its 'classes'")
