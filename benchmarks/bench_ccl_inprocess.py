@@ -52,6 +52,8 @@ def main() -> None:
     ap.add_argument("--scenarios", type=int, nargs="*", default=None,
                     help="run the conditions for these scenarios (default: --scenario)")
     ap.add_argument("--skip-distill", action="store_true")
+    ap.add_argument("--joint", action="store_true",
+                    help="reference: one model trained on the real samples of all 4 models")
     ap.add_argument("--programs", type=int, default=0,
                     help="also time each teacher-side program at this N per class")
     args = ap.parse_args()
@@ -109,6 +111,20 @@ def main() -> None:
             dt = time.perf_counter() - t
             print(f"  {s:9s} {ps.n:5d} samples, {ps.queries:6d} black-box queries, "
                   f"{dt:6.2f} s = {1e3 * dt / ps.n:6.2f} ms per pseudo-sample")
+    if args.joint:
+        from agents.learning.ccl.features import to_rrf
+        from agents.learning.mlp import evaluate
+
+        Xt = to_rrf(np.asarray(test[0], np.float32), cfg.rr_k)
+        for sc in args.scenarios or [args.scenario]:
+            parts = [model_data(sessions, i, sc, seed=args.seed, cfg=cfg) for i in range(4)]
+            Xj = np.concatenate([p[1] for p in parts])
+            yj = np.concatenate([p[2] for p in parts])
+            t = time.perf_counter()
+            mj = train_supervised(Xj, yj, C, seed=0, config=cfg.train)
+            a, m = evaluate(mj, Xt, np.asarray(test[1]))
+            print(f"joint reference scenario {sc}: {np.unique(yj).size} classes, {yj.size} "
+                  f"real samples, top1 {a:.3f} macro {m:.3f} ({time.perf_counter() - t:.1f} s)")
     summary: dict[str, list[tuple[float, float]]] = {}
     for sc, s in [(sc, s) for sc in (args.scenarios or [args.scenario]) for s in args.strategies]:
         t = time.perf_counter()
