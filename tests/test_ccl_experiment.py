@@ -89,3 +89,16 @@ def test_bad_condition_arguments(data) -> None:
         run_condition(by_date, test, C, "magic", 2, 0, seed=0, config=CFG)
     with pytest.raises(ValueError, match="scenario"):
         run_condition(by_date, test, C, "rr", 2, 6, seed=0, config=CFG)
+
+
+def test_raw_cpm_inputs_and_us_queries(data) -> None:
+    by_date, test = data
+    cfg = ExperimentConfig(k_classes=4, input_repr="cpm",
+                           train=TrainConfig(hidden=32, steps=30, min_epochs=2))
+    rows = run_condition(by_date, test, C, "us", 2, 3, seed=0, config=cfg,
+                         encoding=WireEncoding(x_dense="f32", p="f32"))
+    assert [r["stage"] for r in rows] == [0, 1, 2, 3]
+    # US rows are dense: |C| float32 x + |C| float32 P per sample.
+    assert all(r["bytes"] == r["pseudo_samples"] * 8 * C for r in rows[1:])
+    with pytest.raises(ValueError, match="input_repr"):
+        ExperimentConfig(input_repr="pixels")
