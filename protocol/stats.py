@@ -130,6 +130,7 @@ def validate_sums(
     dim: int | None = None,
     classes: int | None = None,
     check_psd: bool = True,
+    check_symmetry: bool = True,
 ) -> None:
     """Check dense statistics; raise StatsValidationError naming the first failed check.
 
@@ -158,9 +159,10 @@ def validate_sums(
         raise StatsValidationError("not_psd", "yy = diag(Y^T Y) must be >= 0")
     if n == 0 and (np.any(R) or np.any(Q) or np.any(yy)):
         raise StatsValidationError("count", "count is 0 but R, Q or yy is non-zero")
-    scale = max(1.0, float(np.max(np.abs(R)))) if R.size else 1.0
-    if np.max(np.abs(R - R.T), initial=0.0) > SYMMETRY_RTOL * scale:
-        raise StatsValidationError("asymmetric", "R is not symmetric within tolerance")
+    if check_symmetry:  # skipped for R rebuilt from a triangle: symmetric by construction
+        scale = max(1.0, float(np.max(np.abs(R)))) if R.size else 1.0
+        if np.max(np.abs(R - R.T), initial=0.0) > SYMMETRY_RTOL * scale:
+            raise StatsValidationError("asymmetric", "R is not symmetric within tolerance")
     diag = np.diagonal(R)
     if np.any(diag < 0):
         raise StatsValidationError("not_psd", "R has a negative diagonal entry")
@@ -189,19 +191,33 @@ def validate_raw(X: np.ndarray, Y: np.ndarray, dim: int, classes: int) -> None:
 # ----------------------------------------------------------------------------- encode/decode
 
 
-def encode_dense(
-    R_upper: np.ndarray, Q: np.ndarray, count: int, yy: np.ndarray
-) -> dict[str, Any]:
+def pack_triangle(R_upper: np.ndarray) -> bytes:
+    """Upper triangle incl. diagonal, row by row, float64 LE (only the upper part is read)."""
+    A = np.ascontiguousarray(R_upper, dtype="<f8")
+    return b"".join(A[i, i:].tobytes() for i in range(A.shape[0]))
+
+
+def unpack_triangle(tri: np.ndarray, dim: int) -> np.ndarray:
+    """Full symmetric [dim, dim] float64 matrix from its packed upper triangle."""
+    R = np.empty((dim, dim))
+    off = 0
+    for i in range(dim):  # row slices: far cheaper than triu_indices fancy indexing at D = 4096
+        R[i, i:] = tri[off : off + dim - i]
+        R[i:, i] = tri[off : off + dim - i]
+        off += dim - i
+    return R
+
+
+def encode_dense(R_upper: np.ndarray, Q: np.ndarray, count: int, yy: np.ndarray) -> dict[str, Any]:
     """Dense message from R (only its upper triangle is read), Q, count and yy."""
     dim, classes = Q.shape
-    iu = np.triu_indices(dim)
     return {
         "v": STATS_FORMAT_VERSION,
         "mode": MODE_DENSE,
         "dim": int(dim),
         "classes": int(classes),
         "count": int(count),
-        "R": np.ascontiguousarray(R_upper[iu], dtype="<f8").tobytes(),
+        "R": pack_triangle(R_upper),
         "Q": np.ascontiguousarray(Q, dtype="<f8").tobytes(),
         "yy": np.ascontiguousarray(yy, dtype="<f8").tobytes(),
     }
@@ -282,10 +298,10 @@ def decode_stats(d: dict[str, Any], *, check_psd: bool = True) -> DecodedStats:
         tri = _buffer(d, "R", np.dtype("<f8"), triangle_len(dim))
         Q = _buffer(d, "Q", np.dtype("<f8"), dim * classes).reshape(dim, classes)
         yy = _buffer(d, "yy", np.dtype("<f8"), classes)
-        R = np.zeros((dim, dim))
-        R[np.triu_indices(dim)] = tri
-        R = R + np.triu(R, 1).T  # symmetric by construction
-        validate_sums(R, Q, count, yy, dim=dim, classes=classes, check_psd=check_psd)
+        R = unpack_triangle(tri, dim)
+        validate_sums(
+            R, Q, count, yy, dim=dim, classes=classes, check_psd=check_psd, check_symmetry=False
+        )
         return DecodedStats(MODE_DENSE, dim, classes, count, R=R, Q=Q, yy=yy)
     if mode == MODE_RAW:
         xdt = _field(d, "xdtype", str)

@@ -308,7 +308,7 @@ class Statistics:
         """Statistics from a decoded, validated wire message (see protocol.stats)."""
         if dec.mode == wire.MODE_DENSE:
             out = cls(dec.dim, dec.classes, keep_raw=False)
-            out._Ru = np.asfortranarray(dec.R)
+            out._Ru = dec.R.T  # symmetric: its transpose is a Fortran-ordered view, no copy
             out._Q = dec.Q
             out._yy = dec.yy
             out._n = dec.count
