@@ -21,12 +21,27 @@ class Timeouts(BaseModel):
 
 
 class LearningConfig(BaseModel):
-    """What a robot learns and how (the paper's defaults, Sec. V-A)."""
+    """What a robot learns and how (the paper's defaults, Sec. V-A); see docs/ccl.md."""
 
     model_config = ConfigDict(extra="forbid")
 
     classes_per_robot: int = Field(10, ge=1, le=1000, description="K random classes")
     hidden: int = Field(4096, ge=8, le=65536, description="MLP hidden units")
+    input_repr: Literal["rrf", "cpm"] = Field("rrf", description="model input: k-hot RRF or CPM")
+    rr_k: int = Field(10, ge=1, le=1000, description="k of the sparse k-hot RRF")
+    oversample: int = Field(4, ge=1, le=1000, description="Entropy/Boundary candidates per kept")
+    r: int = Field(1, ge=0, le=1000, description="Mixup: replay samples per class (R)")
+    base: Literal["rr", "entropy"] = Field("rr", description="Mixup: strategy of the N - R")
+    mix: float = Field(0.5, ge=0.0, le=1.0, description="Boundary: share of student classes")
+
+    def experiment_config(self):  # -> agents.learning.ccl.experiment.ExperimentConfig
+        from agents.learning.ccl.experiment import ExperimentConfig
+        from agents.learning.mlp import TrainConfig
+
+        return ExperimentConfig(k_classes=self.classes_per_robot, rr_k=self.rr_k,
+                                input_repr=self.input_repr, oversample=self.oversample,
+                                r=self.r, base=self.base, mix=self.mix,
+                                train=TrainConfig(hidden=self.hidden))
 
 
 class RobotConfig(BaseModel):

@@ -1,41 +1,36 @@
-"""What one robot experienced: K random place classes of its own session (paper Sec. V-A (1))."""
+"""A robot's lazy view of the world's sessions: only the sessions it asks for are ever built."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping
 
 import numpy as np
 
 from bus_sim.world import World
 
 
-def derive_seed(*parts: int) -> int:
-    """A seed that depends only on its parts, so any subset of a sweep draws the same numbers."""
-    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1, np.uint64)[0]
-               >> np.uint64(1))
+class LazySessions(Mapping[str, tuple[np.ndarray, np.ndarray]]):
+    """date -> (X embedding CPMs, y classes) over the 25 training sessions, in date order.
 
-
-@dataclass(frozen=True)
-class Experience:
-    X: np.ndarray  # float32 [n, C] embedding CPMs of the frames seen
-    y: np.ndarray  # int64 [n] place class of each frame
-    classes: np.ndarray  # int64 [K] the classes experienced (sorted)
-    num_classes: int
-
-
-def experience(world: World, date: str, k: int, *, seed: int, scenario: int,
-               index: int) -> Experience:
-    """Frames of the K classes model `index` of scenario `scenario` experienced on `date`.
-
-    The K classes are drawn among the classes the session actually visits, from a seed that
-    depends only on (seed, scenario, index), never on the order robots are built in.
+    The learning engine indexes sessions 0..24 by date; a robot process only ever reads its
+    own session, so no other session is built (no data crosses the bus, none is simulated
+    needlessly).
     """
-    X, y = world.features(date)
-    present = np.unique(y)
-    if present.size == 0:
-        raise ValueError(f"session {date} has no frames")
-    rng = np.random.default_rng(derive_seed(seed, scenario, index, 0xC1A55))
-    chosen = np.sort(rng.choice(present, size=min(k, present.size), replace=False))
-    keep = np.isin(y, chosen)
-    return Experience(X[keep], y[keep].astype(np.int64), chosen.astype(np.int64),
-                      world.num_classes)
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+        self._dates = list(world.training_dates)
+        self._cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def __getitem__(self, date: str) -> tuple[np.ndarray, np.ndarray]:
+        if date not in self._dates:
+            raise KeyError(date)
+        if date not in self._cache:
+            self._cache[date] = self.world.features(date)
+        return self._cache[date]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._dates)
+
+    def __len__(self) -> int:
+        return len(self._dates)

@@ -19,9 +19,7 @@ import zenoh
 
 from bus_sim.zenoh_bus import ZenohBus
 from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config
-from protocol import arrays as A
-from protocol import keys
-from protocol import messages as m
+from protocol import ccl, keys, pseudo
 from recordings.ledger import Ledger
 
 
@@ -48,7 +46,14 @@ def raw_roundtrips(hub: str, payload: bytes, n: int) -> list[float]:
 def bus_roundtrips(hub: str, n_floats: int, n: int, tmp: str) -> tuple[list[float], int]:
     a = ZenohBus("bench", "student0", Ledger("student0", "bench", tmp), hub=hub)
     b = ZenohBus("bench", "teacher1", Ledger("teacher1", "bench", tmp), hub=hub)
-    b.serve(keys.CPM, lambda env, body: m.CpmReply(p=body.x), {m.CPM_QUERY})
+    # Echo-like: answer n CPM rows for n query rows, the Prior exchange of the fleet.
+    def answer(env, body):
+        n = body.queries.n
+        cpms = pseudo.encode_cpms(np.full((n, n_floats), 1.0 / n_floats, np.float32),
+                                  num_classes=n_floats, p_enc="f32")
+        return ccl.from_plain(ccl.CpmReply, {"classes": [0], "cpms": cpms})
+
+    b.serve(keys.CPM, answer, {ccl.CPM_QUERY})
     stop = threading.Event()
 
     def loop() -> None:
@@ -58,8 +63,9 @@ def bus_roundtrips(hub: str, n_floats: int, n: int, tmp: str) -> tuple[list[floa
     th = threading.Thread(target=loop, daemon=True)
     th.start()
     time.sleep(0.3)
-    x = A.pack(np.zeros((1, n_floats), np.float32))
-    body = m.CpmQuery(x=x)
+    q = pseudo.encode_queries(np.zeros((1, n_floats), np.float32), num_classes=n_floats,
+                              x_enc="f32")
+    body = ccl.CpmQuery(queries=ccl.from_plain(ccl.QueryBlock, q), p_enc="f32")
     out = []
     for _ in range(n):
         t0 = time.perf_counter()

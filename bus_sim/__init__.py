@@ -1,1 +1,1 @@
-"""The bus substrate (Bus interface, Zenoh implementation, link model, clock) and the simulated world."""
+"""The bus (Bus interface, Zenoh implementation, loopback configs) and the simulated world."""

@@ -30,8 +30,8 @@ class CclConfig(BaseModel):
     teachers: int = Field(3, ge=1, le=8, description="teachers met in sequence")
     strategy: str = Field("rr", description="membership-inference query strategy")
     n: int = Field(10, ge=1, le=10_000, description="pseudo-samples per place class")
-    p_enc: Literal["f32", "f16", "topk"] = Field("f32", description="wire encoding of P(y|x)")
-    dense_enc: Literal["f32", "f16"] = Field("f32", description="wire encoding of dense x")
+    p_enc: Literal["f32", "f16", "topk"] = Field("f16", description="wire encoding of P(y|x)")
+    x_dense: Literal["f32", "f16"] = Field("f16", description="wire encoding of dense x")
     p_k: int = Field(10, ge=1, le=4096, description="probabilities kept when p_enc = topk")
 
     @field_validator("strategy")

@@ -193,11 +193,11 @@ def drive_encounters(bus: ZenohBus, sc: Scenario, state: RunState, progress: Pro
     for stage in range(len(teachers) + 1):
         bus.stage = stage
         if stage == 0:
-            body: m.Body = m.Evaluate(stage=0)
+            body: m.Body = m.Evaluate(stage=0, strategy=sc.ccl.strategy)
         else:
             body = m.Encounter(teacher=teachers[stage - 1], stage=stage,
                                strategy=sc.ccl.strategy, n=sc.ccl.n, p_enc=sc.ccl.p_enc,
-                               dense_enc=sc.ccl.dense_enc, p_k=sc.ccl.p_k)
+                               x_dense=sc.ccl.x_dense, p_k=sc.ccl.p_k)
         progress.stage_started(stage, teachers[stage - 1] if stage else None)
         report = ask(bus, state, student, body, sc.timeouts.stage_s)
         if not isinstance(report, m.StageReport):

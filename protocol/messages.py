@@ -6,15 +6,11 @@ import math
 
 import msgspec
 
-from protocol.arrays import Array
-
 # --- kinds -----------------------------------------------------------------------------------
 ERROR = "error"
 ACK = "ack"
 CLASSES_QUERY = "classes.query"
 CLASSES_REPLY = "classes.reply"
-CPM_QUERY = "cpm.query"
-CPM_REPLY = "cpm.reply"
 EVALUATE = "control.evaluate"
 ENCOUNTER = "control.encounter"
 STAGE_REPORT = "control.stage_report"
@@ -75,39 +71,9 @@ class ClassesReply(Body):
             raise ValueError("class id out of range")
 
 
-class CpmQuery(Body):
-    """Explicit queries: x is float32/float16 [n, num_classes] embeddings (paper Sec. IV-B)."""
-
-    x: Array
-
-    def __post_init__(self) -> None:
-        if len(self.x.shape) != 2 or self.x.dtype not in ("<f4", "<f2"):
-            raise ValueError("cpm.query x must be a 2-d float32 or float16 array")
-
-
-class CpmReply(Body):
-    """Class probability maps P(y|x), one row per query."""
-
-    p: Array
-
-    def __post_init__(self) -> None:
-        if len(self.p.shape) != 2 or self.p.dtype not in ("<f4", "<f2"):
-            raise ValueError("cpm.reply p must be a 2-d float32 or float16 array")
-
-
 def _check_robot(name: str, value: str) -> None:
     if not value or len(value) > MAX_ID_LEN:
         raise ValueError(f"{name} must be a robot id of 1..{MAX_ID_LEN} characters")
-
-
-class Evaluate(Body):
-    """Supervisor -> student: report accuracy of the current model on the test session."""
-
-    stage: int
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.stage <= 1000:
-            raise ValueError("stage out of range 0..1000")
 
 
 class Encounter(Body):
@@ -117,13 +83,13 @@ class Encounter(Body):
     stage: int
     strategy: str
     n: int
-    p_enc: str = "f32"  # wire encoding of P(y|x): f32, f16 or topk (protocol.pseudo)
-    dense_enc: str = "f32"  # wire encoding of dense x rows: f32 or f16
+    p_enc: str = "f16"  # wire encoding of P(y|x): f32, f16 or topk (protocol.pseudo)
+    x_dense: str = "f16"  # wire encoding of dense x rows: f32 or f16
     p_k: int = 10  # kept probabilities when p_enc = topk
 
     def __post_init__(self) -> None:
         _check_robot("teacher", self.teacher)
-        if self.p_enc not in ("f32", "f16", "topk") or self.dense_enc not in ("f32", "f16"):
+        if self.p_enc not in ("f32", "f16", "topk") or self.x_dense not in ("f32", "f16"):
             raise ValueError("unknown pseudo-sample encoding")
         if not 1 <= self.p_k <= MAX_CLASSES:
             raise ValueError("p_k out of range")
@@ -135,13 +101,30 @@ class Encounter(Body):
             raise ValueError("strategy name must be 1..32 characters")
 
 
+class Evaluate(Body):
+    """Supervisor -> student: (re)start from the stage-0 model for `strategy`, report it."""
+
+    stage: int
+    strategy: str = ""
+
+    def __post_init__(self) -> None:
+        if self.stage != 0:
+            raise ValueError("evaluate is the stage-0 request")
+        if len(self.strategy) > 32:
+            raise ValueError("strategy name longer than 32 characters")
+
+
 class StageReport(Body):
     stage: int
     teacher: str  # "" for stage 0
     accuracy: float
     macro_accuracy: float
-    pseudo_samples: int
+    pseudo_samples: int  # received from the teacher this stage
     known_classes: list[int]
+    payload_bytes: int = 0  # pseudo-sample x and p bytes in the teacher's answer
+    query_bytes: int = 0  # explicit query bytes the student sent (Prior)
+    self_samples: int = 0  # I(M): pseudo-samples the student rebuilt from itself
+    teacher_queries: int = 0  # black-box evaluations the teacher spent
 
     def __post_init__(self) -> None:
         for name in ("accuracy", "macro_accuracy"):
@@ -161,8 +144,6 @@ REGISTRY: dict[str, type[Body]] = {
     ACK: Ack,
     CLASSES_QUERY: ClassesQuery,
     CLASSES_REPLY: ClassesReply,
-    CPM_QUERY: CpmQuery,
-    CPM_REPLY: CpmReply,
     EVALUATE: Evaluate,
     ENCOUNTER: Encounter,
     STAGE_REPORT: StageReport,

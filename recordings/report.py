@@ -7,8 +7,7 @@ from pathlib import Path
 
 import msgspec
 
-from protocol import messages as m
-from protocol.ccl import PSEUDO_REPLY, PseudoReply
+from protocol.ccl import CPM_REPLY, PSEUDO_REPLY, CpmReply, PseudoReply
 from protocol.envelope import ProtocolError, decode
 from recordings.mcap_io import iter_fleet
 
@@ -20,9 +19,9 @@ def _row() -> dict[str, int]:
 def pseudo_samples(kind: str, body: msgspec.Struct) -> int:
     """Pseudo-samples a message carries: program answers and CPM answers (one per row)."""
     if kind == PSEUDO_REPLY and isinstance(body, PseudoReply):
-        return sum(b.n for b in (body.khot, body.dense) if b is not None)
-    if kind == m.CPM_REPLY and isinstance(body, m.CpmReply):
-        return int(body.p.shape[0]) if body.p.shape else 0
+        return body.pseudo.khot.n + body.pseudo.dense.n
+    if kind == CPM_REPLY and isinstance(body, CpmReply):
+        return body.cpms.n
     return 0
 
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import zenoh
 import pytest
+import zenoh
 
 from bus_sim.zenoh_config import endpoint, free_port, hub_config
 

@@ -12,8 +12,7 @@ import zenoh
 from bus_sim.bus import BusUnavailable, RemoteError
 from bus_sim.zenoh_bus import ZenohBus
 from bus_sim.zenoh_config import robot_config
-from protocol import PROTOCOL_VERSION, keys
-from protocol import arrays as A
+from protocol import PROTOCOL_VERSION, ccl, keys, pseudo
 from protocol import messages as m
 from protocol.envelope import decode
 from recordings.ledger import Ledger
@@ -27,7 +26,7 @@ class Server:
         self.bus = bus
         self.calls = 0
         bus.serve(keys.CLASSES, self.classes, {m.CLASSES_QUERY})
-        bus.serve(keys.CPM, self.cpm, {m.CPM_QUERY})
+        bus.serve(keys.CPM, self.cpm, {ccl.CPM_QUERY})
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)
         self._thread.start()
@@ -38,9 +37,10 @@ class Server:
 
     def cpm(self, env, body):
         self.calls += 1
-        x = A.unpack(body.x)
+        x = pseudo.decode_queries(ccl.to_plain(body.queries))
         p = np.full((x.shape[0], 10), 0.1, dtype=np.float32)
-        return m.CpmReply(p=A.pack(p))
+        return ccl.from_plain(ccl.CpmReply, {"classes": [1, 2, 3], "cpms": pseudo.encode_cpms(
+            p, num_classes=10, p_enc="f16")})
 
     def _loop(self):
         while not self._stop.is_set():
@@ -68,8 +68,9 @@ def test_request_reply_and_ledger_equality(pair, tmp_path):
     assert reply.classes == [1, 2, 3]
     a.stage = 1
     x = np.random.default_rng(0).random((5, 10)).astype(np.float32)
-    env, reply = a.request("teacher1", keys.CPM, m.CpmQuery(x=A.pack(x)), timeout=5)
-    assert env.stage == 1 and A.unpack(reply.p).shape == (5, 10)
+    q = ccl.from_plain(ccl.QueryBlock, pseudo.encode_queries(x, num_classes=10, x_enc="f16"))
+    env, reply = a.request("teacher1", keys.CPM, ccl.CpmQuery(queries=q), timeout=5)
+    assert env.stage == 1 and pseudo.decode_cpms(ccl.to_plain(reply.cpms)).shape == (5, 10)
     server.stop()
     a.close()
     b.close()
@@ -93,7 +94,7 @@ def test_malformed_query_from_raw_zenoh_gets_typed_error_and_no_state_change(pai
                msgpack.packb([PROTOCOL_VERSION + 5, "cpm.query", "run1", "x", "teacher1", 0, 0,
                               0, {}]),
                msgpack.packb([PROTOCOL_VERSION, "cpm.query", "run1", "x", "teacher1", 0, 0, 0,
-                              {"x": ["<f4", [1, 10], b"\0" * 39]}]),
+                              {"queries": {"n": 1, "C": 10, "k": 0, "x_enc": "f16"}}]),
                msgpack.packb([PROTOCOL_VERSION, "classes.query", "run1", "x", "teacher1", 0,
                               0, 0, {}])]
         codes = []

@@ -8,8 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol import PROTOCOL_VERSION, keys
-from protocol import arrays as A
+from protocol import PROTOCOL_VERSION, ccl, keys, pseudo
 from protocol import messages as m
 from protocol.envelope import ProtocolError, decode, encode
 
@@ -29,32 +28,28 @@ def test_envelope_round_trip_and_plain_msgpack_view():
                      123456789, {"classes": [3, 1, 4], "num_classes": 10}]
 
 
-@pytest.mark.parametrize("dtype", ["<f4", "<f2", "<f8", "<i8", "|u1"])
-def test_array_round_trip(dtype):
-    a = (np.arange(24).reshape(4, 6) / 7).astype(dtype)
-    back = A.unpack(A.pack(a))
-    assert back.dtype == a.dtype and back.shape == a.shape
-    np.testing.assert_array_equal(back, a)
-
-
-def test_array_big_endian_is_normalised():
-    a = np.arange(5, dtype=">f4")
-    packed = A.pack(a)
-    assert packed.dtype == "<f4"
-    np.testing.assert_array_equal(A.unpack(packed), a.astype("<f4"))
-
-
-def test_cpm_query_round_trip_float16():
-    x = np.random.default_rng(0).random((3, 10)).astype(np.float16)
-    payload = encode(m.CpmQuery(x=A.pack(x)), **META)
+@pytest.mark.parametrize("x_enc", ["f16", "f32"])
+def test_cpm_query_round_trip(x_enc):
+    x = np.random.default_rng(0).random((3, 10)).astype(np.float32)
+    block = pseudo.encode_queries(x, num_classes=10, x_enc=x_enc)
+    payload = encode(ccl.CpmQuery(queries=ccl.from_plain(ccl.QueryBlock, block)), **META)
     _, body = decode(payload)
-    np.testing.assert_array_equal(A.unpack(body.x), x)
+    back = pseudo.decode_queries(ccl.to_plain(body.queries))
+    np.testing.assert_allclose(back, x, rtol=1e-3 if x_enc == "f16" else 0)
 
 
-def test_nan_array_rejected_on_unpack():
-    arr = A.pack(np.array([[1.0, np.nan]], dtype=np.float32))
-    with pytest.raises(ValueError, match="NaN"):
-        A.unpack(arr)
+def test_program_reply_keeps_bytes_through_plain_dicts():
+    P = np.full((2, 10), 0.1, np.float32)
+    khot = pseudo.encode_pseudo(np.array([[1, 2], [3, 4]]), P, num_classes=10, x_enc="khot",
+                                p_enc="f16")
+    dense = pseudo.encode_pseudo(np.zeros((0, 10), np.float32), P[:0], num_classes=10,
+                                 x_enc="f16", p_enc="f16")
+    reply = {"classes": [1, 3], "pseudo": {"C": 10, "khot": khot, "dense": dense,
+                                           "khot_counts": [1, 1], "dense_counts": [0, 0]},
+             "shortfall": {}, "queries": 4}
+    body = ccl.from_plain(ccl.PseudoReply, reply)
+    _, got = decode(encode(body, **META))
+    assert ccl.to_plain(got) == reply
 
 
 def _raw(env_list) -> bytes:
@@ -77,10 +72,13 @@ GOOD = [PROTOCOL_VERSION, "classes.query", "run1", "student0", "teacher1", 0, 0,
         (_raw(GOOD[:1] + ["weights.dump"] + GOOD[2:]), "unknown_kind"),
         (_raw(GOOD[:1] + ["control.shutdown"] + GOOD[2:]), "unexpected_kind"),
         (_raw(GOOD[:8] + [{"extra": 1}]), "invalid_body"),
-        (_raw(GOOD[:1] + ["cpm.query"] + GOOD[2:8] + [{"x": ["<f4", [2, 2], b"\0" * 3]}]),
+        (_raw(GOOD[:1] + ["cpm.query"] + GOOD[2:8] + [{"queries": {"n": "2"}}]),
          "invalid_body"),
-        (_raw(GOOD[:1] + ["cpm.query"] + GOOD[2:8] + [{"x": ["|O", [1], b"\0"]}]),
+        (_raw(GOOD[:1] + ["cpm.query"] + GOOD[2:8] + [{"queries": [1, 2, 3]}]),
          "invalid_body"),
+        (_raw(GOOD[:1] + ["cpm.query"] + GOOD[2:8] +
+              [{"queries": {"n": 1, "C": 10, "k": 0, "x_enc": "f16", "x": b""},
+                "p_enc": "f64"}]), "invalid_body"),
         (_raw(GOOD[:1] + ["classes.reply"] + GOOD[2:8] +
               [{"classes": [1, 99], "num_classes": 10}]), "invalid_body"),
         (b"\x00" * 2000, "too_large"),

@@ -1,1 +1,1 @@
-"""Learning code (MLP, distillation, query strategies, analytic statistics); imports neither zenoh nor the fleet."""
+"""Learning code (MLP, distillation, query strategies, analytic statistics); no zenoh, no fleet."""
