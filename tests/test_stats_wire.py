@@ -121,9 +121,10 @@ def test_every_kind_of_bad_message_is_rejected() -> None:
         (_bad(raw, xdtype="<f2"), "format"),
     ]
     for msg, code in cases:
-        with pytest.raises(StatsValidationError) as e:
-            wire.unpack_stats(msg)
-        assert e.value.code == code, (code, str(e.value))
+        for fn in (wire.unpack_stats, wire.decode_stats):  # scipy and numpy-only paths
+            with pytest.raises(StatsValidationError) as e:
+                fn(msg)
+            assert e.value.code == code, (fn.__name__, code, str(e.value))
 
 
 def test_asymmetric_dense_sums_are_rejected() -> None:

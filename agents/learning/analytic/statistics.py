@@ -184,13 +184,17 @@ class Statistics:
             self._cache = None
             self._maybe_densify()
             return self
+        self._accumulate(X, Y)
+        return self
+
+    def _accumulate(self, X: np.ndarray, Y: np.ndarray) -> None:
+        """Dense-mode sums += validated samples (syrk straight into R: no D x D temporary)."""
         X64 = np.ascontiguousarray(X, dtype=np.float64)
         Y64 = _dense_Y(Y, self.classes)
         _gram_upper(X64, out=self._Ru)
         self._Q += X64.T @ Y64
         self._yy += np.sum(Y64 * Y64, axis=0)
         self._n += X.shape[0]
-        return self
 
     def _maybe_densify(self) -> None:
         dt = self.raw_dtypes()
@@ -255,6 +259,10 @@ class Statistics:
         if not isinstance(other, Statistics):
             return NotImplemented
         if not self.is_raw and (self.dim, self.classes) == (other.dim, other.classes):
+            if other.is_raw:  # add the few samples directly (cheaper than their D x D Gram)
+                if other._n:
+                    self._accumulate(*other.raw_samples())
+                return self
             Ru, Q, yy = other._sums()
             self._Ru += Ru  # type: ignore[operator]
             self._Q += Q  # type: ignore[operator]
@@ -285,6 +293,23 @@ class Statistics:
         """W = (R + lam I)^-1 Q (Appendix A, closed-form solution), dim x classes."""
         factor = self.factor(lam)
         return sla.cho_solve(factor, self._sums()[1] if Q is None else Q, check_finite=False)
+
+    def check_psd(self) -> None:
+        """The wire format's PSD test (protocol.stats.validate_sums) with scipy's in-place
+        Cholesky of R + delta I, delta = PSD_RTOL * max(1, max diag R); raises not_psd."""
+        if self._rx is not None:
+            return  # a Gram matrix of finite samples is PSD by construction
+        A = np.array(self._Ru, order="F", copy=True)
+        diag = np.diagonal(A).copy()
+        if np.any(diag < 0):
+            raise StatsValidationError("not_psd", "R has a negative diagonal entry")
+        A[np.diag_indices(self.dim)] += wire.PSD_RTOL * max(1.0, float(diag.max()))
+        try:
+            sla.cho_factor(A, lower=False, overwrite_a=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            raise StatsValidationError(
+                "not_psd", f"R is not positive semi-definite within {wire.PSD_RTOL:g} relative"
+            ) from None
 
     # ------------------------------------------------------------------ construction
     @classmethod
