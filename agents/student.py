@@ -94,6 +94,8 @@ class Student(Robot):
                                 f"encounter asks {e.strategy!r}; evaluate first")
         self.bus.stage = e.stage
         q = c.timeouts.query_s
+        led = self.bus.ledger
+        before = led.sent["bytes"] + led.received["bytes"]
         _, cls = self.bus.request(e.teacher, keys.CLASSES, m.ClassesQuery(), timeout=q)
         assert isinstance(cls, m.ClassesReply)
         if cls.num_classes != self.num_classes:
@@ -132,6 +134,8 @@ class Student(Robot):
                         seed=derive_seed(c.seed, c.scenario, e.stage, "distill"),
                         config=cfg.train)
         self.student = res.student
+        exchanged = led.sent["bytes"] + led.received["bytes"] - before
         return self._report(e.stage, e.teacher, pseudo_samples=pseudo.n, payload_bytes=sent,
+                            message_bytes=exchanged,
                             query_bytes=qbytes, self_samples=res.self_pseudo.n,
                             teacher_queries=int(reply.get("queries", pseudo.n)))

@@ -20,6 +20,8 @@ def _parser() -> argparse.ArgumentParser:
     up.add_argument("--out", help="run folder (default runs/<scenario>-<timestamp>/)")
     up.add_argument("--run-id", help="run id used in every key expression (default: random)")
     up.add_argument("--quiet", action="store_true", help="no progress display")
+    up.add_argument("--only", metavar="KEY=VALUE[,KEY=VALUE...]",
+                    help="run only these conditions, e.g. strategy=rr,n=10,scenario=0")
     up.add_argument("--rerun", action="store_true", help="stream a live view to a spawned viewer")
     up.add_argument("--rerun-save", metavar="FILE", help="save the live Rerun view to FILE.rrd")
     view = sub.add_parser("view", help="convert a recording to a Rerun .rrd file")
@@ -85,9 +87,18 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             print(f"fleet: {e}", file=sys.stderr)
             return EXIT_INVALID
+    only = None
+    if args.only:
+        try:
+            only = scenario_mod.select(scenario_mod.conditions(sc),
+                                       scenario_mod.parse_only(args.only))
+        except scenario_mod.ScenarioError as e:
+            print(f"fleet: {e}", file=sys.stderr)
+            return EXIT_INVALID
     rerun = "save" if args.rerun_save else ("spawn" if args.rerun else "off")
-    code = up(sc, text, out, run_id=args.run_id, quiet=args.quiet, rerun=rerun,
-              rerun_file=Path(args.rerun_save) if args.rerun_save else None)
+    command = "fleet " + " ".join(argv if argv is not None else sys.argv[1:])
+    code = up(sc, text, out, run_id=args.run_id, quiet=args.quiet, rerun=rerun, only=only,
+              rerun_file=Path(args.rerun_save) if args.rerun_save else None, command=command)
     print(f"run folder: {out}", file=sys.stderr)
     return code
 

@@ -57,13 +57,23 @@ class Progress:
             self.view.event(f"run {results['run_id']}: {results['status']}")
             self.view.close()
         table = Table(title=f"run {results['run_id']} - {results['status']}")
-        for col in ("stage", "teacher", "accuracy", "macro acc.", "pseudo-samples", "messages",
-                    "bytes"):
+        rows = results["stages"]
+        sweep = any("strategy" in r for r in rows) and len(rows) > 4
+        cols = ["stage", "teacher", "accuracy", "macro acc.", "pseudo-samples",
+                "payload bytes", "message bytes"]
+        if sweep:
+            cols = ["strategy", "n", "scenario"] + cols
+            rows = [r for r in rows if r["stage"] == max(x["stage"] for x in rows)]
+            table.title += " (after the last teacher; all stages in results.csv)"
+        for col in cols:
             table.add_column(col, justify="right")
-        for r in results["stages"]:
-            table.add_row(str(r["stage"]), r["teacher"] or "-", f"{r['accuracy']:.3f}",
-                          f"{r['macro_accuracy']:.3f}", str(r["pseudo_samples"]),
-                          str(r.get("messages", "")), str(r.get("bytes", "")))
+        for r in rows:
+            cells = [str(r["stage"]), r["teacher"] or "-", f"{r['accuracy']:.3f}",
+                     f"{r['macro_accuracy']:.3f}", str(r["pseudo_samples"]), str(r["bytes"]),
+                     str(r["message_bytes"])]
+            if sweep:
+                cells = [str(r["strategy"]), str(r["n"]), str(r["scenario"])] + cells
+            table.add_row(*cells)
         self.console.print(table)
         led = results["ledger"]
         self.console.print(f"ledger: {led['total_messages']} messages, {led['total_bytes']} bytes"

@@ -9,7 +9,15 @@ from pathlib import Path
 from fleet import scenario as scenario_mod
 from fleet.progress import Progress
 from fleet.results import package_version
-from fleet.supervisor import SUPERVISOR, RunFailed, RunState, ask_raw, record_stage, up, wait_exit
+from fleet.supervisor import (
+    FleetPlan,
+    RunFailed,
+    RunState,
+    ask_raw,
+    record_stage,
+    up,
+    wait_exit,
+)
 from protocol import messages as m
 from recordings import replay
 from recordings.mcap_io import iter_fleet
@@ -25,14 +33,13 @@ def replay_command(path: str, out: str | None, quiet: bool) -> int:
     if rec.metadata.get("version") != package_version():
         print(f"fleet replay: note: recorded with version {rec.metadata.get('version')}, "
               f"replaying with {package_version()}", file=sys.stderr)
-    requests = rec.requests_from(SUPERVISOR)
-
-    def resend(bus, sc_, state: RunState, progress: Progress) -> None:
-        for r in requests:
+    def resend(bus, sc_, fleet: FleetPlan, state: RunState, progress: Progress) -> None:
+        # Each supervisor identity's recorded requests, verbatim, in its own send order.
+        for r in rec.requests_from(bus.robot):
             reply = ask_raw(bus, r.topic, r.data, sc_.timeouts.stage_s)
             if isinstance(reply, m.StageReport):
-                record_stage(state, progress, reply)
-        wait_exit(state, sc_.timeouts.shutdown_s)
+                record_stage(state, progress, reply, None)
+        wait_exit(fleet.procs, sc_.timeouts.shutdown_s)
 
     out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
     code = up(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet, driver=resend)

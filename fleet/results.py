@@ -40,9 +40,6 @@ def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]
     for robot in merged["incomplete_parts"]:
         state.failures.append({"robot": robot, "error": "log ends early (process killed): "
                                "complete chunks kept, the last chunk is lost"})
-    stage_bytes = ledger.pop("_stage_bytes")
-    for row in state.stages:
-        row.update(stage_bytes.get(str(row["stage"]), {"bytes": 0, "messages": 0}))
     results: dict[str, object] = {
         "scenario": sc.name,
         "run_id": state.run_id,
@@ -99,5 +96,4 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
         "by_stage": dict(sorted(per_stage.items(), key=lambda kv: int(kv[0]))),
         "by_kind": dict(sorted(per_kind.items())),
         "by_link": dict(sorted(links.items())),
-        "_stage_bytes": dict(per_stage),
     }

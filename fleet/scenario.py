@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import tomllib
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Literal
@@ -44,6 +45,41 @@ class CclConfig(BaseModel):
         return v
 
 
+class SweepConfig(BaseModel):
+    """Conditions strategy x N x scenario j; robots are spawned once per scenario j."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    strategies: list[str] = Field(min_length=1)
+    n: list[int] = Field(min_length=1, description="pseudo-samples per class")
+    scenarios: list[int] = Field(default_factory=lambda: list(range(6)), min_length=1)
+    parallel: int = Field(1, ge=1, le=8, description="scenario fleets run at the same time")
+    upper_bound: bool = Field(True, description="also train the all-classes supervised model")
+
+    @field_validator("strategies")
+    @classmethod
+    def _known(cls, v: list[str]) -> list[str]:
+        for name in v:
+            CclConfig._known_strategy(name)
+        if len(set(v)) != len(v):
+            raise ValueError("strategies repeat")
+        return v
+
+    @field_validator("n")
+    @classmethod
+    def _n(cls, v: list[int]) -> list[int]:
+        if any(not 1 <= x <= 10_000 for x in v) or len(set(v)) != len(v):
+            raise ValueError("n values must be distinct and in 1..10000")
+        return v
+
+    @field_validator("scenarios")
+    @classmethod
+    def _scenarios(cls, v: list[int]) -> list[int]:
+        if any(not 0 <= x <= 24 for x in v) or len(set(v)) != len(v):
+            raise ValueError("scenarios must be distinct and in 0..24")
+        return v
+
+
 class Scenario(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -51,6 +87,7 @@ class Scenario(BaseModel):
     seed: int = Field(0, ge=0, le=2**31 - 1)
     mode: Literal["ccl"] = "ccl"
     ccl: CclConfig = Field(default_factory=CclConfig)
+    sweep: SweepConfig | None = None
     learning: LearningConfig = Field(default_factory=LearningConfig)
     world: WorldConfig = Field(default_factory=WorldConfig)
     timeouts: Timeouts = Field(default_factory=Timeouts)
@@ -60,6 +97,43 @@ class Scenario(BaseModel):
     def _name_is_id(cls, v: str) -> str:
         keys.check_id(v, "scenario name")
         return v
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One row group of the results: a strategy, an N and a scenario j."""
+
+    strategy: str
+    n: int
+    scenario: int
+
+
+def conditions(sc: Scenario) -> list[Condition]:
+    """Every condition of the scenario, scenario-major (robots are built once per j)."""
+    if sc.sweep is None:
+        return [Condition(sc.ccl.strategy, sc.ccl.n, sc.ccl.scenario)]
+    return [Condition(s, n, j) for j in sc.sweep.scenarios for s in sc.sweep.strategies
+            for n in sc.sweep.n]
+
+
+def parse_only(spec: str) -> dict[str, set[str]]:
+    """`strategy=rr,n=10,scenario=0` (a key may repeat: `n=5,n=10`) -> {key: values}."""
+    out: dict[str, set[str]] = {}
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        key, sep, value = part.partition("=")
+        if not sep or key not in ("strategy", "n", "scenario") or not value:
+            raise ScenarioError(f"--only: {part!r} is not KEY=VALUE with KEY in "
+                                "strategy, n, scenario")
+        out.setdefault(key, set()).add(value)
+    return out
+
+
+def select(conds: list[Condition], only: dict[str, set[str]]) -> list[Condition]:
+    picked = [c for c in conds
+              if all(str(getattr(c, k)) in vals for k, vals in only.items())]
+    if not picked:
+        raise ScenarioError(f"--only matches no condition of this scenario: {only}")
+    return picked
 
 
 def default_text() -> str:

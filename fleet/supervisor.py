@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 import signal
@@ -21,7 +22,7 @@ from bus_sim.zenoh_config import endpoint, free_port, hub_config
 from fleet import launcher
 from fleet.progress import Progress
 from fleet.results import write_results
-from fleet.scenario import Scenario
+from fleet.scenario import Condition, Scenario, conditions
 from protocol import keys
 from protocol import messages as m
 from protocol.envelope import ProtocolError
@@ -47,45 +48,79 @@ class RunState:
     stages: list[dict[str, object]] = field(default_factory=list)
     failures: list[dict[str, object]] = field(default_factory=list)
     status: str = "running"
+    lock: threading.Lock = field(default_factory=threading.Lock)
 
 
-def plan_sessions(sc: Scenario, world: World) -> dict[str, str]:
+@dataclass
+class FleetPlan:
+    """The robots of one scenario j and the conditions they serve, in order."""
+
+    scenario: int
+    driver_id: str  # the supervisor's bus identity towards these robots
+    robots: list[RobotConfig]
+    conditions: list[Condition]
+    procs: list[launcher.RobotProcess] = field(default_factory=list)
+
+    @property
+    def student(self) -> str:
+        return self.robots[0].robot
+
+    @property
+    def teachers(self) -> list[str]:
+        return [r.robot for r in self.robots[1:]]
+
+
+def robot_ids(teachers: int, prefix: str = "") -> list[str]:
+    return [f"{prefix}student0"] + [f"{prefix}teacher{i}" for i in range(1, teachers + 1)]
+
+
+def plan_sessions(sc: Scenario, world: World, scenario: int | None = None,
+                  prefix: str = "") -> dict[str, str]:
     """Model i of scenario j learns training session (6i + j) mod 25 (paper Sec. V-A (3))."""
+    j = sc.ccl.scenario if scenario is None else scenario
     dates = world.training_dates
-    return {("student0" if i == 0 else f"teacher{i}"): dates[(6 * i + sc.ccl.scenario) % len(dates)]
-            for i in range(sc.ccl.teachers + 1)}
+    return {rid: dates[(6 * i + j) % len(dates)]
+            for i, rid in enumerate(robot_ids(sc.ccl.teachers, prefix))}
 
 
-def plan_robots(sc: Scenario, run_id: str, hub: str, out_dir: Path) -> list[RobotConfig]:
-    """One student (model 0) and the scenario's teachers (models 1..T)."""
-    sessions = plan_sessions(sc, World(sc.world, seed=sc.seed))
-    out = []
-    for i, (robot, date) in enumerate(sessions.items()):
-        role = "student" if i == 0 else "teacher"
-        out.append(RobotConfig(
-            run=run_id, robot=robot, role=role, index=i,
-            hub=hub, out_dir=str(out_dir / "robots"), seed=sc.seed,
-            session=date,
-            world=sc.world.model_dump(mode="json"), learning=sc.learning,
-            timeouts=sc.timeouts, parent_pid=os.getpid(), scenario=sc.ccl.scenario,
-        ))
-    return out
+def plan_fleets(sc: Scenario, conds: list[Condition], run_id: str, hub: str,
+                out_dir: Path) -> list[FleetPlan]:
+    """One fleet per scenario j; a single-condition run keeps the plain robot ids."""
+    world = World(sc.world, seed=sc.seed)
+    sweep = sc.sweep is not None
+    fleets = []
+    for j in dict.fromkeys(c.scenario for c in conds):
+        prefix = f"j{j}-" if sweep else ""
+        sessions = plan_sessions(sc, world, j, prefix)
+        cfgs = [RobotConfig(run=run_id, robot=rid, role="student" if i == 0 else "teacher",
+                            index=i, hub=hub, out_dir=str(out_dir / "robots"), seed=sc.seed,
+                            session=date, world=sc.world.model_dump(mode="json"),
+                            learning=sc.learning, timeouts=sc.timeouts,
+                            parent_pid=os.getpid(), scenario=j)
+                for i, (rid, date) in enumerate(sessions.items())]
+        fleets.append(FleetPlan(j, f"{SUPERVISOR}-j{j}" if sweep else SUPERVISOR, cfgs,
+                                [c for c in conds if c.scenario == j]))
+    return fleets
 
 
-Driver = Callable[[ZenohBus, Scenario, "RunState", Progress], None]
+Driver = Callable[[ZenohBus, Scenario, FleetPlan, RunState, Progress], None]
 
 
 def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
-       quiet: bool = False, driver: Driver | None = None,
-       rerun: Literal["off", "spawn", "save"] = "off", rerun_file: Path | None = None) -> int:
-    """Run one scenario end to end; return the process exit code.
+       quiet: bool = False, driver: Driver | None = None, only: list[Condition] | None = None,
+       rerun: Literal["off", "spawn", "save"] = "off", rerun_file: Path | None = None,
+       command: str = "fleet up") -> int:
+    """Run a scenario (every condition, or `only` these) end to end; return the exit code.
 
-    `driver` talks to the ready fleet and must leave it shut down; the default drives the
-    scenario's encounters (`fleet replay` passes one that re-sends a recording instead).
+    Robots are spawned once per scenario j; `sweep.parallel` scenario fleets run at a time,
+    each driven on its own thread through its own bus identity, so every bus identity sends
+    in a deterministic order. `driver` talks to one ready fleet and must leave it shut down;
+    the default runs its conditions (`fleet replay` passes one that re-sends a recording).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "scenario.toml").write_text(text)
     state = RunState(run_id or f"{sc.name}-{secrets.token_hex(4)}", out_dir)
+    conds = only if only is not None else conditions(sc)
     progress = Progress(quiet=quiet)
     if rerun != "off":
         from recordings.rerun_view import FleetView
@@ -94,17 +129,34 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
                                   spawn=rerun == "spawn")
     old = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     port = free_port()
-    bus: ZenohBus | None = None
+    hub: ZenohBus | None = None
+    buses: list[ZenohBus] = []
     code = EXIT_FAILED
     try:
-        bus = ZenohBus(state.run_id, SUPERVISOR,
+        hub = ZenohBus(state.run_id, SUPERVISOR,
                        Ledger(SUPERVISOR, state.run_id, out_dir / "robots"),
                        config=hub_config(port))
-        cfgs = plan_robots(sc, state.run_id, endpoint(port), out_dir)
-        progress.start(state.run_id, [c.robot for c in cfgs], stages=sc.ccl.teachers + 1)
-        state.robots = [launcher.spawn(c, out_dir / "robots") for c in cfgs]
-        _wait_ready(bus, state, sc.timeouts.ready_s, progress)
-        (driver or drive_encounters)(bus, sc, state, progress)
+        fleets = plan_fleets(sc, conds, state.run_id, endpoint(port), out_dir)
+        progress.start(state.run_id, [r.robot for f in fleets for r in f.robots],
+                       stages=len(conds) * (sc.ccl.teachers + 1))
+        ready = _watch_ready(hub)
+        wave = sc.sweep.parallel if sc.sweep is not None else 1
+        for w in range(0, len(fleets), wave):
+            group = fleets[w:w + wave]
+            for f in group:
+                f.procs = [launcher.spawn(c, out_dir / "robots") for c in f.robots]
+                state.robots.extend(f.procs)
+            _wait_ready(ready, [p for f in group for p in f.procs], sc.timeouts.ready_s,
+                        progress)
+            for f in group:
+                if f.driver_id != SUPERVISOR:
+                    buses.append(ZenohBus(state.run_id, f.driver_id,
+                                          Ledger(f.driver_id, state.run_id, out_dir / "robots"),
+                                          hub=endpoint(port)))
+            drivers = {f.driver_id: (hub if f.driver_id == SUPERVISOR else
+                                     next(b for b in buses if b.robot == f.driver_id))
+                       for f in group}
+            _run_drivers(group, drivers, driver or drive_conditions, sc, state, progress)
         state.status = "ok"
         code = EXIT_OK
     except Interrupted:
@@ -118,44 +170,97 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, signal.SIG_IGN)  # finish the logs even on a second Ctrl-C
         launcher.stop_all(state.robots, sc.timeouts.shutdown_s)
-        if bus is not None:
-            bus.close()
+        for b in buses:
+            b.close()
+        if hub is not None:
+            hub.close()
         _note_crashes(state)
         if state.status == "ok" and state.failures:
             state.status, code = "failed", EXIT_FAILED
         results = write_results(sc, text, state)
+        if state.status == "ok" and sc.sweep is not None:
+            _sweep_outputs(sc, state, progress, command)
         progress.finish(results, out_dir / "fleet.mcap")
         for s, h in old.items():
             signal.signal(s, h)
     return code
 
 
+def _run_drivers(group: list[FleetPlan], buses: dict[str, ZenohBus], driver: Driver,
+                 sc: Scenario, state: RunState, progress: Progress) -> None:
+    """Drive the fleets of one wave, each on its own thread; re-raise the first failure."""
+    errors: list[BaseException] = []
+
+    def work(f: FleetPlan) -> None:
+        try:
+            driver(buses[f.driver_id], sc, f, state, progress)
+        except BaseException as e:  # noqa: BLE001 - handed to the main thread
+            errors.append(e)
+
+    if len(group) == 1:
+        work(group[0])
+    else:
+        threads = [threading.Thread(target=work, args=(f,), daemon=True) for f in group]
+        for t in threads:
+            t.start()
+        for t in threads:
+            while t.is_alive():
+                t.join(0.2)  # short joins keep the main thread responsive to Ctrl-C
+    if errors:
+        raise errors[0]
+
+
+def _sweep_outputs(sc: Scenario, state: RunState, progress: Progress, command: str) -> None:
+    """results.csv always; the Fig. C plot, reference levels and claims summary."""
+    from fleet import ccl_report
+
+    rows = [r for r in state.stages if "strategy" in r]
+    ccl_report.write_csv(rows, state.out_dir / "results.csv")
+    progress.console.print("computing chance level and the supervised upper bound ...")
+    levels = ccl_report.reference_levels(sc)
+    (state.out_dir / "levels.json").write_text(json.dumps(levels, indent=1))
+    ccl_report.plot_fig_c(rows, levels, state.out_dir / "fig_c.png")
+    ccl_report.write_summary(rows, levels, state.out_dir / "summary.md", command=command)
+    progress.console.print(f"wrote results.csv, fig_c.png, summary.md in {state.out_dir}")
+
+
 def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
     raise Interrupted(signal.Signals(signum).name)
 
 
-def _wait_ready(bus: ZenohBus, state: RunState, timeout_s: float, progress: Progress) -> None:
-    ready: set[str] = set()
-    lock = threading.Lock()
-    wanted = {p.id for p in state.robots}
+class _Ready:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.alive: set[str] = set()
 
-    def on_change(robot: str, alive: bool) -> None:
-        with lock:
-            if alive and robot in wanted:
-                ready.add(robot)
+    def on_change(self, robot: str, alive: bool) -> None:
+        with self.lock:
+            (self.alive.add if alive else self.alive.discard)(robot)
 
-    bus.watch_alive(on_change)
+    def snapshot(self) -> set[str]:
+        with self.lock:
+            return set(self.alive)
+
+
+def _watch_ready(hub: ZenohBus) -> _Ready:
+    ready = _Ready()
+    hub.watch_alive(ready.on_change)
+    return ready
+
+
+def _wait_ready(ready: _Ready, procs: list[launcher.RobotProcess], timeout_s: float,
+                progress: Progress) -> None:
+    wanted = {p.id for p in procs}
     deadline = time.monotonic() + timeout_s
     shown: set[str] = set()
     while True:
-        with lock:
-            now_ready = set(ready)
+        now_ready = ready.snapshot() & wanted
         for r in sorted(now_ready - shown):
             progress.joined(r)
         shown = now_ready
         if now_ready == wanted:
             return
-        dead = [p for p in state.robots if p.exit_code() is not None]
+        dead = [p for p in procs if p.exit_code() is not None]
         if dead:
             raise RunFailed(f"robot {dead[0].id} exited with code {dead[0].exit_code()} "
                             "before it was ready")
@@ -186,41 +291,49 @@ def ask_raw(bus: ZenohBus, key: str, payload: bytes, timeout: float) -> m.Body:
     return reply
 
 
-def drive_encounters(bus: ZenohBus, sc: Scenario, state: RunState, progress: Progress) -> None:
-    """Stage 0, then one encounter per teacher in order, then shut every robot down."""
-    student = state.robots[0].id
-    teachers = [p.id for p in state.robots[1:]]
-    for stage in range(len(teachers) + 1):
-        bus.stage = stage
-        if stage == 0:
-            body: m.Body = m.Evaluate(stage=0, strategy=sc.ccl.strategy)
-        else:
-            body = m.Encounter(teacher=teachers[stage - 1], stage=stage,
-                               strategy=sc.ccl.strategy, n=sc.ccl.n, p_enc=sc.ccl.p_enc,
-                               x_dense=sc.ccl.x_dense, p_k=sc.ccl.p_k)
-        progress.stage_started(stage, teachers[stage - 1] if stage else None)
-        report = ask(bus, state, student, body, sc.timeouts.stage_s)
-        if not isinstance(report, m.StageReport):
-            raise RunFailed(f"{student} answered {type(report).__name__} to a stage request")
-        record_stage(state, progress, report)
-    bus.stage = len(state.stages)
-    for p in state.robots:
-        ask(bus, state, p.id, m.Shutdown(reason="run complete"), timeout=10.0)
-    wait_exit(state, sc.timeouts.shutdown_s)
+def drive_conditions(bus: ZenohBus, sc: Scenario, fleet: FleetPlan, state: RunState,
+                     progress: Progress) -> None:
+    """For each condition: stage 0, then one encounter per teacher; then shut down."""
+    for cond in fleet.conditions:
+        for stage in range(len(fleet.teachers) + 1):
+            bus.stage = stage
+            if stage == 0:
+                body: m.Body = m.Evaluate(stage=0, strategy=cond.strategy)
+            else:
+                body = m.Encounter(teacher=fleet.teachers[stage - 1], stage=stage,
+                                   strategy=cond.strategy, n=cond.n, p_enc=sc.ccl.p_enc,
+                                   x_dense=sc.ccl.x_dense, p_k=sc.ccl.p_k)
+            progress.stage_started(stage, fleet.teachers[stage - 1] if stage else None)
+            report = ask(bus, state, fleet.student, body, sc.timeouts.stage_s)
+            if not isinstance(report, m.StageReport):
+                raise RunFailed(f"{fleet.student} answered {type(report).__name__} "
+                                "to a stage request")
+            record_stage(state, progress, report, cond)
+    bus.stage = len(fleet.teachers) + 1
+    for r in fleet.robots:
+        ask(bus, state, r.robot, m.Shutdown(reason="run complete"), timeout=10.0)
+    wait_exit(fleet.procs, sc.timeouts.shutdown_s)
 
 
-def record_stage(state: RunState, progress: Progress, report: m.StageReport) -> None:
-    row = {"stage": report.stage, "teacher": report.teacher,
-           "accuracy": report.accuracy, "macro_accuracy": report.macro_accuracy,
-           "pseudo_samples": report.pseudo_samples,
-           "known_classes": list(report.known_classes)}
-    state.stages.append(row)
+def record_stage(state: RunState, progress: Progress, report: m.StageReport,
+                 cond: Condition | None) -> None:
+    row: dict[str, object] = {}
+    if cond is not None:
+        row.update(strategy=cond.strategy, n=cond.n, scenario=cond.scenario)
+    row.update(stage=report.stage, teacher=report.teacher, accuracy=report.accuracy,
+               macro_accuracy=report.macro_accuracy, pseudo_samples=report.pseudo_samples,
+               bytes=report.payload_bytes, message_bytes=report.message_bytes,
+               query_bytes=report.query_bytes, self_samples=report.self_samples,
+               teacher_queries=report.teacher_queries,
+               known_classes=list(report.known_classes))
+    with state.lock:
+        state.stages.append(row)
     progress.stage_done(row)
 
 
-def wait_exit(state: RunState, grace_s: float) -> None:
+def wait_exit(procs: list[launcher.RobotProcess], grace_s: float) -> None:
     """After the shutdown messages: every robot must exit on its own."""
-    if not launcher.wait_all(state.robots, grace_s + 10.0):
+    if not launcher.wait_all(procs, grace_s + 10.0):
         raise RunFailed("robots did not exit after shutdown")
 
 

@@ -125,6 +125,7 @@ class StageReport(Body):
     query_bytes: int = 0  # explicit query bytes the student sent (Prior)
     self_samples: int = 0  # I(M): pseudo-samples the student rebuilt from itself
     teacher_queries: int = 0  # black-box evaluations the teacher spent
+    message_bytes: int = 0  # whole messages of the student-teacher exchange (both ways)
 
     def __post_init__(self) -> None:
         for name in ("accuracy", "macro_accuracy"):
