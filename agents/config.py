@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Role = Literal["student", "teacher"]
+Role = Literal["student", "teacher", "dsi", "aggregator"]
 
 
 class Timeouts(BaseModel):
@@ -60,6 +60,7 @@ class RobotConfig(BaseModel):
     learning: LearningConfig = Field(default_factory=LearningConfig)
     timeouts: Timeouts = Field(default_factory=Timeouts)
     parent_pid: int = 0
+    params: dict[str, Any] = Field(default_factory=dict, description="role-specific settings")
 
     @classmethod
     def load(cls, path: str | Path) -> RobotConfig:

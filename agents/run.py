@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import importlib
 import os
 import signal
 import sys
@@ -34,6 +35,16 @@ def _on_signal(signum: int, frame: FrameType | None) -> None:
     raise Terminated(signal.Signals(signum).name)
 
 
+ROLES = {"student": "agents.student:Student", "teacher": "agents.teacher:Teacher",
+         "dsi": "agents.dsi_node:DsiNodeRobot", "aggregator": "agents.aggregator:Aggregator"}
+
+
+def role_class(role: str) -> type:
+    """The Robot subclass implementing `role` (imported only in the process that needs it)."""
+    module, name = ROLES[role].split(":")
+    return getattr(importlib.import_module(module), name)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
@@ -43,10 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     _die_with_parent(cfg.parent_pid)
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    if cfg.role == "teacher":
-        from agents.teacher import Teacher as Role
-    else:
-        from agents.student import Student as Role
+    Role = role_class(cfg.role)
     bus = None
     ledger = Ledger(cfg.robot, cfg.run, cfg.out_dir)
     try:

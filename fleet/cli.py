@@ -75,6 +75,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "check":
         print(f"{args.scenario or 'embedded default'}: valid scenario {sc.name!r}")
         return 0
+    if sc.mode == "dsi":
+        from fleet.dsi_run import up_dsi
+
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{stamp}"
+        code = up_dsi(sc, text, out, run_id=args.run_id, quiet=args.quiet)
+        print(f"run folder: {out}", file=sys.stderr)
+        return code
     from fleet.supervisor import up
 
     stamp = time.strftime("%Y%m%d-%H%M%S")

@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from agents.config import LearningConfig, Timeouts
 from bus_sim.world import WorldConfig
+from fleet.dsi_config import DsiConfig
 from protocol import keys
 
 DEFAULT_SCENARIO = "quickstart.toml"
@@ -85,9 +86,10 @@ class Scenario(BaseModel):
 
     name: str = Field(description="scenario name; also the run-folder prefix")
     seed: int = Field(0, ge=0, le=2**31 - 1)
-    mode: Literal["ccl"] = "ccl"
+    mode: Literal["ccl", "dsi"] = "ccl"
     ccl: CclConfig = Field(default_factory=CclConfig)
     sweep: SweepConfig | None = None
+    dsi: DsiConfig = Field(default_factory=DsiConfig)
     learning: LearningConfig = Field(default_factory=LearningConfig)
     world: WorldConfig = Field(default_factory=WorldConfig)
     timeouts: Timeouts = Field(default_factory=Timeouts)
