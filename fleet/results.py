@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from collections import defaultdict
 from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
@@ -47,6 +48,7 @@ def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]
         "version": package_version(),
         "protocol_version": PROTOCOL_VERSION,
         "status": state.status,
+        "wall_seconds": round(time.monotonic() - state.started, 3),
         "robots": [{"id": p.id, "role": p.cfg.role, "pid": p.pid, "session": p.cfg.session,
                     "exit_code": p.exit_code(), "log": str(p.log_path.relative_to(state.out_dir))}
                    for p in state.robots],

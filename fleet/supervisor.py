@@ -49,6 +49,7 @@ class RunState:
     failures: list[dict[str, object]] = field(default_factory=list)
     status: str = "running"
     lock: threading.Lock = field(default_factory=threading.Lock)
+    started: float = field(default_factory=time.monotonic)
 
 
 @dataclass
