@@ -12,6 +12,7 @@ from types import FrameType
 
 from agents.config import RobotConfig
 from bus_sim.zenoh_bus import ZenohBus
+from bus_sim.zenoh_config import Credentials
 from recordings.ledger import Ledger
 
 PR_SET_PDEATHSIG = 1
@@ -58,7 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     bus = None
     ledger = Ledger(cfg.robot, cfg.run, cfg.out_dir)
     try:
-        bus = ZenohBus(cfg.run, cfg.robot, ledger, hub=cfg.hub)
+        bus = ZenohBus(cfg.run, cfg.robot, ledger, hub=cfg.hub,
+                       credentials=Credentials.from_env())
         Role(cfg, bus).run()
         return 0
     except Terminated as e:

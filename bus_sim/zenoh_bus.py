@@ -7,7 +7,7 @@ from collections.abc import Callable
 import zenoh
 
 from bus_sim.bus import Bus, IncomingQuery
-from bus_sim.zenoh_config import robot_config
+from bus_sim.zenoh_config import Credentials, robot_config
 from protocol import keys
 from recordings.ledger import Ledger
 
@@ -18,12 +18,13 @@ class ZenohBus(Bus):
     """One Zenoh session per robot; queries go through the hub with reliable transport."""
 
     def __init__(self, run: str, robot: str, ledger: Ledger, *, hub: str | None = None,
-                 config: zenoh.Config | None = None, **kw: object) -> None:
+                 config: zenoh.Config | None = None, credentials: Credentials | None = None,
+                 **kw: object) -> None:
         super().__init__(run, robot, ledger, **kw)  # type: ignore[arg-type]
         if config is None:
             if hub is None:
                 raise ValueError("ZenohBus needs a hub endpoint or an explicit config")
-            config = robot_config(hub)
+            config = robot_config(hub, credentials)
         self.session = zenoh.open(config)
         self._entities: list[object] = []
         self._closed = False

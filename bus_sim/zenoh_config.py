@@ -1,13 +1,46 @@
-"""Explicit loopback-only Zenoh configurations: no multicast scouting, tcp/127.0.0.1 only."""
+"""Explicit loopback-only Zenoh configurations: no multicast scouting, tcp/127.0.0.1 only.
+
+Access control is Zenoh's own user/password authentication: the hub accepts only sessions
+that prove they hold the fleet's credential (a challenge-response; the password itself
+never crosses the link), so an outsider cannot connect at all — it can neither query a
+teacher, nor publish statistics, nor see an answer.
+"""
 
 from __future__ import annotations
 
 import json
+import os
+import secrets
 import socket
+from dataclasses import dataclass, field
 
 import zenoh
 
 LOOPBACK = "127.0.0.1"
+SECRET_ENV = "FLEET_SECRET"  # the fleet credential, handed to robots through the environment
+FLEET_USER = "fleet"
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """The fleet's shared credential; its repr never shows the password."""
+
+    user: str
+    password: str = field(repr=False)
+
+    @classmethod
+    def from_env(cls, env: dict[str, str] | None = None) -> Credentials | None:
+        secret = (os.environ if env is None else env).get(SECRET_ENV)
+        return cls(FLEET_USER, secret) if secret else None
+
+    @classmethod
+    def random(cls) -> Credentials:
+        return cls(FLEET_USER, secrets.token_urlsafe(24))
+
+    def check(self) -> Credentials:
+        if ":" in self.user or "\n" in self.password or not self.password:
+            raise ValueError("fleet credential must be non-empty, one line, user without ':'")
+        return self
 
 
 def free_port() -> int:
@@ -37,14 +70,31 @@ def _base(mode: str, listen: list[str], connect: list[str]) -> zenoh.Config:
     return cfg
 
 
-def hub_config(port: int) -> zenoh.Config:
-    """The supervisor's router: listens on one loopback port and connects nowhere."""
-    return _base("router", [endpoint(port)], [])
+def _auth(cfg: zenoh.Config, creds: Credentials) -> None:
+    creds.check()
+    cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(creds.user))
+    cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(creds.password))
 
 
-def robot_config(hub_endpoint: str) -> zenoh.Config:
+def hub_config(port: int, credentials: Credentials | None = None,
+               dictionary_file: str | None = None) -> zenoh.Config:
+    """The supervisor's router: listens on one loopback port and connects nowhere.
+
+    With `dictionary_file` (lines `user:password`) it admits only sessions that hold one.
+    """
+    cfg = _base("router", [endpoint(port)], [])
+    if credentials is not None:
+        _auth(cfg, credentials)
+    if dictionary_file is not None:
+        cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(dictionary_file))
+    return cfg
+
+
+def robot_config(hub_endpoint: str, credentials: Credentials | None = None) -> zenoh.Config:
     """A robot: a client of the hub, so it listens on nothing and all traffic goes via the hub."""
     cfg = _base("client", [], [hub_endpoint])
     # Keep retrying the hub for a while at start-up instead of failing at once.
     cfg.insert_json5("connect/timeout_ms", "10000")
+    if credentials is not None:
+        _auth(cfg, credentials)
     return cfg

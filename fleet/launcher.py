@@ -40,8 +40,12 @@ class RobotProcess:
         return "\n".join(text.splitlines()[-lines:])
 
 
-def spawn(cfg: RobotConfig, robots_dir: Path) -> RobotProcess:
-    """Start `python -m agents.run CONFIG` with its output in robots/<id>.log."""
+def spawn(cfg: RobotConfig, robots_dir: Path,
+          extra_env: dict[str, str] | None = None) -> RobotProcess:
+    """Start `python -m agents.run CONFIG` with its output in robots/<id>.log.
+
+    `extra_env` carries what must not be written to disk, such as the fleet credential.
+    """
     robots_dir.mkdir(parents=True, exist_ok=True)
     cfg_path = robots_dir / f"{cfg.robot}.config.json"
     cfg_path.write_text(cfg.model_dump_json(indent=1))
@@ -49,6 +53,7 @@ def spawn(cfg: RobotConfig, robots_dir: Path) -> RobotProcess:
     env = dict(os.environ)
     # Each robot is one thread of compute; the machine's cores are shared by the fleet.
     env.update(PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env.update(extra_env or {})
     with open(log_path, "wb") as log:
         popen = subprocess.Popen(
             [sys.executable, "-m", "agents.run", str(cfg_path)],

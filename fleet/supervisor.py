@@ -18,15 +18,14 @@ from agents.config import RobotConfig
 from bus_sim.bus import BusUnavailable
 from bus_sim.world import World
 from bus_sim.zenoh_bus import ZenohBus
-from bus_sim.zenoh_config import endpoint, free_port, hub_config
 from fleet import launcher
+from fleet.hub import open_hub
 from fleet.progress import Progress
 from fleet.results import write_results
 from fleet.scenario import Condition, Scenario, conditions
 from protocol import keys
 from protocol import messages as m
 from protocol.envelope import ProtocolError
-from recordings.ledger import Ledger
 
 SUPERVISOR = "supervisor"
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -129,15 +128,13 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
         progress.view = FleetView(state.run_id, save=rerun_file if rerun == "save" else None,
                                   spawn=rerun == "spawn")
     old = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
-    port = free_port()
     hub: ZenohBus | None = None
     buses: list[ZenohBus] = []
     code = EXIT_FAILED
     try:
-        hub = ZenohBus(state.run_id, SUPERVISOR,
-                       Ledger(SUPERVISOR, state.run_id, out_dir / "robots"),
-                       config=hub_config(port))
-        fleets = plan_fleets(sc, conds, state.run_id, endpoint(port), out_dir)
+        gate = open_hub(state.run_id, SUPERVISOR, out_dir / "robots")
+        hub = gate.bus
+        fleets = plan_fleets(sc, conds, state.run_id, gate.endpoint, out_dir)
         progress.start(state.run_id, [r.robot for f in fleets for r in f.robots],
                        stages=len(conds) * (sc.ccl.teachers + 1))
         ready = _watch_ready(hub)
@@ -145,15 +142,14 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
         for w in range(0, len(fleets), wave):
             group = fleets[w:w + wave]
             for f in group:
-                f.procs = [launcher.spawn(c, out_dir / "robots") for c in f.robots]
+                f.procs = [launcher.spawn(c, out_dir / "robots", gate.robot_env())
+                           for c in f.robots]
                 state.robots.extend(f.procs)
             _wait_ready(ready, [p for f in group for p in f.procs], sc.timeouts.ready_s,
                         progress)
             for f in group:
                 if f.driver_id != SUPERVISOR:
-                    buses.append(ZenohBus(state.run_id, f.driver_id,
-                                          Ledger(f.driver_id, state.run_id, out_dir / "robots"),
-                                          hub=endpoint(port)))
+                    buses.append(gate.client(state.run_id, f.driver_id, out_dir / "robots"))
             drivers = {f.driver_id: (hub if f.driver_id == SUPERVISOR else
                                      next(b for b in buses if b.robot == f.driver_id))
                        for f in group}

@@ -28,8 +28,11 @@ def fleet_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "fleet.cli", *args]
 
 
-def run_fleet(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(fleet_cmd(*args), capture_output=True, text=True, timeout=timeout)
+def run_fleet(*args: str, timeout: float = 300,
+              env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    full = None if env is None else {**os.environ, **env}
+    return subprocess.run(fleet_cmd(*args), capture_output=True, text=True, timeout=timeout,
+                          env=full)
 
 
 def pid_alive(pid: int) -> bool:

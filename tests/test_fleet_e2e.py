@@ -22,9 +22,20 @@ def finished_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("e2e")
     out = tmp / "run"
     proc = run_fleet("up", str(small_scenario(tmp)), "--out", str(out), "--quiet",
-                     "--rerun-save", str(tmp / "live.rrd"))
+                     "--rerun-save", str(tmp / "live.rrd"), env={"FLEET_SECRET": SECRET})
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, json.loads((out / "results.json").read_text())
+
+
+SECRET = "e2e-fleet-secret-7f3a9c"
+
+
+def test_the_fleet_credential_is_never_written(finished_run):
+    out, _ = finished_run
+    for path in out.rglob("*"):
+        if path.is_file():
+            assert SECRET.encode() not in path.read_bytes(), f"credential leaked into {path}"
+
 
 
 def test_run_has_distinct_robot_processes_and_all_stages(finished_run):

@@ -1,0 +1,49 @@
+"""The fleet's hub: a router-mode Zenoh session on loopback that admits only fleet members."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from bus_sim.zenoh_bus import ZenohBus
+from bus_sim.zenoh_config import SECRET_ENV, Credentials, endpoint, free_port, hub_config
+from recordings.ledger import Ledger
+
+
+@dataclass
+class Hub:
+    bus: ZenohBus  # the supervisor's own bus identity, living in the router session
+    endpoint: str
+    credentials: Credentials
+
+    def robot_env(self) -> dict[str, str]:
+        """Environment a robot process needs to join (the credential never goes to disk)."""
+        return {SECRET_ENV: self.credentials.password}
+
+    def client(self, run: str, robot: str, ledger_dir: Path) -> ZenohBus:
+        """Another bus identity of the supervisor, as a client of this hub."""
+        return ZenohBus(run, robot, Ledger(robot, run, ledger_dir), hub=self.endpoint,
+                        credentials=self.credentials)
+
+
+def open_hub(run: str, robot: str, ledger_dir: Path) -> Hub:
+    """Open the hub on a fresh loopback port, with the fleet credential from $FLEET_SECRET
+    (or a random one for this run) as its only user."""
+    creds = (Credentials.from_env() or Credentials.random()).check()
+    port = free_port()
+    # Zenoh reads its user dictionary from a file: a private one that lives only while the
+    # router starts.
+    private = tempfile.mkdtemp(prefix="fleet-auth-")
+    try:
+        users = Path(private) / "users.txt"
+        fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(f"{creds.user}:{creds.password}\n")
+        bus = ZenohBus(run, robot, Ledger(robot, run, ledger_dir),
+                       config=hub_config(port, creds, dictionary_file=str(users)))
+    finally:
+        shutil.rmtree(private, ignore_errors=True)
+    return Hub(bus, endpoint(port), creds)
