@@ -12,8 +12,10 @@ CONTROL = "control"  # supervisor -> robot: evaluate, encounter, shutdown
 CLASSES = "classes"  # student -> teacher: which classes do you know
 CPM = "cpm"  # student -> teacher: explicit queries answered with class probability maps
 PROGRAM = "program"  # student -> teacher: declarative query programs answered with pseudo-samples
+STATS = "stats"  # DSI: node -> aggregator statistics (star); peer -> node queries (p2p)
+MODEL = "model"  # DSI: the current W of the aggregator (star) or of a node (p2p)
 
-ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM)
+ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL)
 
 _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 

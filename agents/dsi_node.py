@@ -1,0 +1,240 @@
+"""DSI node robot (Appendix A): observes its own sessions, sends sufficient statistics, adopts W.
+
+Each node builds only the sessions the supervisor hands it, from the seed (no data crosses the
+bus), accumulates R = sum x x^T and Q = sum x y^T with `DSINode` and sends them: to the
+aggregator as one increment per session (`topology = "star"`, delta messages), or keeps its
+whole history for peers to fetch (`"p2p"`, cumulative messages). On `control.dsi_evaluate`
+it adopts the fleet's W = (R + lam I)^-1 Q (fetched from the aggregator, or solved locally
+from every peer's statistics) and reports accuracy on its own test frames.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from agents.learning.analytic import Aggregator, DSINode, Statistics, softmax
+from agents.learning.analytic.experiment import split_session
+from agents.robot import Robot
+from bus_sim.bus import BusUnavailable
+from bus_sim.world import World, WorldConfig
+from fleet.dsi_config import DsiConfig
+from protocol import dsi, keys
+from protocol import messages as m
+from protocol import stats as wire
+from protocol.envelope import Envelope, ProtocolError
+
+SEND_ATTEMPTS = 3  # a statistics message whose ack is lost is re-sent with the same seq
+
+
+@dataclass(frozen=True)
+class SessionData:
+    """One session's train and test frames (descriptors float32, labels int64)."""
+
+    X_train: np.ndarray
+    y_train: np.ndarray
+    X_test: np.ndarray
+    y_test: np.ndarray
+
+
+def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig,
+                 seed: int) -> SessionData:
+    """Session `index` exactly as `experiment.world_tasks` cuts it (same seeds, same frames),
+    for one S2 Pattern: 30-frame blocks, 25 % test blocks, then train/test frames drawn."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, index, 0xD51]))
+    X = world.descriptors(date, dsi_cfg.backbone)
+    y = world.s2_labels(date, dsi_cfg.pattern).astype(np.int64)
+    tr, te = split_session(X.shape[0], test_frac=0.25, block=30, rng=rng)
+    tr = np.sort(rng.choice(tr, min(dsi_cfg.train_per_session, tr.size), replace=False))
+    te = np.sort(rng.choice(te, min(dsi_cfg.test_per_session, te.size), replace=False))
+    return SessionData(X[tr].copy(), y[tr], X[te].copy(), y[te])
+
+
+class Teacher:
+    """The black-box teacher of the `labels = "teacher"` mode: a ridge classifier fit on one
+    training session; it answers P(y|x) = softmax(x W_t / T) and nothing else."""
+
+    def __init__(self, world: World, dsi_cfg: DsiConfig, seed: int) -> None:
+        date = world.training_dates[dsi_cfg.teacher_session]
+        d = session_data(world, dsi_cfg.teacher_session, date, dsi_cfg, seed)
+        s = Statistics(d.X_train.shape[1], world.s2_num_classes(dsi_cfg.pattern))
+        s.update(d.X_train, d.y_train)
+        self._W = s.solve(dsi_cfg.lam)
+        self.temperature = dsi_cfg.temperature
+
+    def probs(self, X: np.ndarray) -> np.ndarray:
+        return softmax(X.astype(np.float64) @ self._W, self.temperature)
+
+
+def observe(node: DSINode, data: SessionData, teacher: Teacher | None) -> int:
+    """Accumulate one session's training frames; return how many were admitted."""
+    if teacher is None:
+        return node.observe_labels(data.X_train, data.y_train)
+    return node.observe_teacher(data.X_train, teacher.probs(data.X_train))  # H(P) < tau
+
+
+def w_bytes(W: np.ndarray) -> bytes:
+    return np.ascontiguousarray(W, dtype="<f8").tobytes()
+
+
+def w_digest(W: np.ndarray) -> str:
+    return hashlib.blake2b(w_bytes(W), digest_size=16).hexdigest()
+
+
+def evaluate(W: np.ndarray, tests: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, Any]:
+    """Top-1 accuracy of argmax(x W) and per-class counts over the given test sets."""
+    if not tests:
+        return {"test_samples": 0, "correct": 0, "accuracy": 0.0, "class_correct": {},
+                "class_total": {}}
+    X = np.concatenate([t[0] for t in tests]).astype(np.float64)
+    y = np.concatenate([t[1] for t in tests])
+    pred = np.argmax(X @ W, axis=1)
+    hit = pred == y
+    classes = np.unique(y)
+    return {"test_samples": int(y.size), "correct": int(hit.sum()),
+            "accuracy": float(hit.mean()),
+            "class_correct": {int(c): int(hit[y == c].sum()) for c in classes},
+            "class_total": {int(c): int((y == c).sum()) for c in classes}}
+
+
+class DsiNodeRobot(Robot):
+    """params: `dsi` (the scenario's [dsi] table), `peers` (all node ids), `aggregator`."""
+
+    def setup(self) -> None:
+        c = self.cfg
+        self.dsi = DsiConfig.model_validate(c.params["dsi"])
+        self.peers: list[str] = list(c.params["peers"])
+        self.aggregator: str | None = c.params.get("aggregator")
+        self.world = World(WorldConfig.model_validate(c.world), seed=c.seed)
+        self.dim = self.world.cfg.descriptor_dim
+        self.classes = self.world.s2_num_classes(self.dsi.pattern)
+        mode = "delta" if self.dsi.topology == "star" else "cumulative"
+        self.node = DSINode(c.robot, self.dim, self.classes, tau=self.dsi.tau, mode=mode,
+                            allow_raw=self.dsi.allow_raw)
+        self.teacher = (Teacher(self.world, self.dsi, c.seed) if self.dsi.labels == "teacher"
+                        else None)
+        self.tests: list[tuple[np.ndarray, np.ndarray]] = []
+        self.latest: dsi.StatsBody | None = None  # p2p: the newest cumulative message
+        self.W: np.ndarray | None = None
+        self.W_meta = (0, 0)  # (count, messages) behind self.W
+        self.log(f"DSI node: D = {self.dim}, C = {self.classes}, topology {self.dsi.topology}")
+
+    def control_kinds(self) -> set[str]:
+        return {m.SHUTDOWN, dsi.SESSION, dsi.EVALUATE}
+
+    def endpoints(self) -> None:
+        if self.dsi.topology == "p2p":
+            self.bus.serve(keys.STATS, self.serve_stats, {dsi.STATS_QUERY})
+            self.bus.serve(keys.MODEL, self.serve_model, {dsi.MODEL_QUERY})
+
+    def control(self, env: Envelope, body: m.Body) -> m.Body:
+        self.bus.stage = env.stage  # our own requests belong to the supervisor's stage
+        if isinstance(body, dsi.DsiSession):
+            return self.session(body)
+        if isinstance(body, dsi.DsiEvaluate):
+            return self.evaluate()
+        return super().control(env, body)
+
+    # ------------------------------------------------------------------ sessions
+    def session(self, body: dsi.DsiSession) -> dsi.DsiSessionReport:
+        dates = self.world.training_dates
+        if not 0 <= body.session < len(dates) or dates[body.session] != body.date:
+            raise ProtocolError("rejected", f"session {body.session} is not {body.date!r}")
+        data = session_data(self.world, body.session, body.date, self.dsi, self.cfg.seed)
+        admitted = observe(self.node, data, self.teacher)
+        self.tests.append((data.X_test, data.y_test))
+        report = dict(session=body.session, date=body.date, samples=int(data.y_train.size),
+                      admitted=admitted, test_samples=int(data.y_test.size), seq=-1,
+                      encoding="", payload_bytes=0, message_bytes=0, accepted=True,
+                      total_count=-1)
+        out = self.node.flush()
+        if out is not None:
+            seq, msg = out
+            stats = dsi.from_stats(seq, msg)
+            report.update(seq=seq, encoding=dsi.encoding(stats),
+                          payload_bytes=wire.payload_nbytes(msg))
+            if self.aggregator is None:
+                self.latest = stats
+            else:
+                report.update(self._send(stats))
+        self.log(f"session {body.session} ({body.date}): {admitted}/{data.y_train.size} "
+                 f"admitted, sent {report['encoding'] or 'nothing'} "
+                 f"{report['message_bytes']} B")
+        return dsi.DsiSessionReport(**report)
+
+    def _send(self, stats: dsi.StatsBody) -> dict[str, Any]:
+        """Send one statistics message to the aggregator until it acknowledges it."""
+        assert self.aggregator is not None
+        for attempt in range(1, SEND_ATTEMPTS + 1):
+            before = self.bus.ledger.sent["bytes"]
+            try:
+                _, ack = self.bus.request(self.aggregator, keys.STATS, stats,
+                                          timeout=self.cfg.timeouts.query_s,
+                                          accept={dsi.STATS_ACK})
+            except BusUnavailable:
+                if attempt == SEND_ATTEMPTS:
+                    raise
+                self.log(f"no ack for statistics #{stats.seq}; re-sending (same seq)")
+                continue
+            assert isinstance(ack, dsi.StatsAck)
+            if ack.seq != stats.seq:
+                raise ProtocolError("internal", f"ack for seq {ack.seq}, sent {stats.seq}")
+            return {"message_bytes": self.bus.ledger.sent["bytes"] - before,
+                    "accepted": ack.accepted, "total_count": ack.count}
+        raise AssertionError("unreachable")
+
+    # ------------------------------------------------------------------ the fleet's W
+    def evaluate(self) -> dsi.DsiEvalReport:
+        before = self.bus.ledger.received["bytes"]
+        if self.aggregator is not None:
+            _, reply = self.bus.request(self.aggregator, keys.MODEL, dsi.ModelQuery(),
+                                        timeout=self.cfg.timeouts.query_s,
+                                        accept={dsi.MODEL_REPLY})
+            assert isinstance(reply, dsi.ModelReply)
+            if (reply.dim, reply.classes) != (self.dim, self.classes):
+                raise ProtocolError("internal", "aggregator's W has the wrong shape")
+            self.W = np.frombuffer(reply.W, dtype="<f8").reshape(self.dim, self.classes)
+            self.W_meta = (reply.count, reply.messages)
+        else:
+            self.W, self.W_meta = self._p2p_solve()
+        res = evaluate(self.W, self.tests)
+        fetched = self.bus.ledger.received["bytes"] - before
+        self.log(f"adopted W ({self.W_meta[0]} samples): accuracy {res['accuracy']:.3f} "
+                 f"on {res['test_samples']} own test frames")
+        return dsi.DsiEvalReport(count=self.W_meta[0], messages=self.W_meta[1],
+                                 w_digest=w_digest(self.W), fetched_bytes=fetched, **res)
+
+    def _p2p_solve(self) -> tuple[np.ndarray, tuple[int, int]]:
+        """Fetch every peer's newest (cumulative) statistics; sum in sorted robot order, so
+        every node adds the same messages in the same order and ends with the same W."""
+        agg = Aggregator(self.dim, self.classes, mode="cumulative", check_psd=self.dsi.check_psd)
+        for peer in sorted(self.peers):
+            if peer == self.cfg.robot:
+                stats = self._latest_or_empty()
+            else:
+                _, stats = self.bus.request(peer, keys.STATS, dsi.StatsQuery(),
+                                            timeout=self.cfg.timeouts.query_s,
+                                            accept={dsi.STATS_DENSE, dsi.STATS_RAW})
+            try:
+                agg.add(peer, stats.seq, dsi.to_stats(stats))  # type: ignore[union-attr]
+            except wire.StatsValidationError as e:
+                raise ProtocolError("internal", f"{peer}'s statistics refused: {e}") from None
+        return agg.solve(self.dsi.lam), (agg.count, len(self.peers))
+
+    def _latest_or_empty(self) -> dsi.StatsBody:
+        if self.latest is not None:
+            return self.latest
+        return dsi.from_stats(0, Statistics(self.dim, self.classes).to_message())
+
+    def serve_stats(self, env: Envelope, body: m.Body) -> m.Body:
+        """p2p: our newest cumulative statistics (all we have seen, exact)."""
+        return self._latest_or_empty()
+
+    def serve_model(self, env: Envelope, body: m.Body) -> m.Body:
+        if self.W is None:
+            raise ProtocolError("rejected", "no W yet: evaluate first")
+        return dsi.ModelReply(dim=self.dim, classes=self.classes, count=self.W_meta[0],
+                              messages=self.W_meta[1], lam=self.dsi.lam, W=w_bytes(self.W))

@@ -1,0 +1,200 @@
+"""DSI message bodies (Appendix A): statistics messages, acknowledgements, models, control.
+
+A statistics message has one kind per wire encoding, so the ledger's per-kind counts show
+which encoding was sent and its bytes: `stats.dense` (upper triangle of R, Q, yy as float64)
+and `stats.raw` (the samples X, Y). Their fields are those of `protocol.stats` plus the
+sender's statistics sequence number `seq`; `to_stats` / `from_stats` convert between a body
+and the plain dict that `protocol.stats.decode_stats` validates. The byte strings are
+checked there (length, finiteness, PSD), not here: a body that parses can still be refused.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgspec
+
+from protocol import stats as wire
+from protocol.messages import MAX_CLASSES, Body, register
+
+STATS_DENSE = "stats.dense"
+STATS_RAW = "stats.raw"
+STATS_ACK = "stats.ack"
+STATS_QUERY = "stats.query"
+MODEL_QUERY = "model.query"
+MODEL_REPLY = "model.reply"
+SESSION = "control.dsi_session"
+SESSION_REPORT = "control.dsi_session_report"
+EVALUATE = "control.dsi_evaluate"
+EVAL_REPORT = "control.dsi_eval_report"
+
+MAX_DIM = 16384  # the world's largest descriptor_dim
+MAX_SEQ = 1_000_000
+
+
+def _check_shape(dim: int, classes: int, count: int, seq: int) -> None:
+    if not 1 <= dim <= MAX_DIM:
+        raise ValueError(f"dim {dim} out of range 1..{MAX_DIM}")
+    if not 1 <= classes <= MAX_CLASSES:
+        raise ValueError(f"classes {classes} out of range 1..{MAX_CLASSES}")
+    if count < 0:
+        raise ValueError("count must be >= 0")
+    if not 0 <= seq <= MAX_SEQ:
+        raise ValueError(f"seq {seq} out of range 0..{MAX_SEQ}")
+
+
+class StatsDense(Body):
+    """Sufficient statistics, dense: R's upper triangle (row-major), Q [dim, classes], yy."""
+
+    seq: int
+    dim: int
+    classes: int
+    count: int
+    R: bytes
+    Q: bytes
+    yy: bytes
+
+    def __post_init__(self) -> None:
+        _check_shape(self.dim, self.classes, self.count, self.seq)
+
+
+class StatsRaw(Body):
+    """Sufficient statistics as the samples themselves (smaller while count < ~dim / 2)."""
+
+    seq: int
+    dim: int
+    classes: int
+    count: int
+    xdtype: str
+    ydtype: str
+    X: bytes
+    Y: bytes
+
+    def __post_init__(self) -> None:
+        _check_shape(self.dim, self.classes, self.count, self.seq)
+
+
+StatsBody = StatsDense | StatsRaw
+
+
+class StatsAck(Body):
+    """Aggregator -> node: the message is durably in the total (or was already)."""
+
+    seq: int
+    accepted: bool  # False: a duplicate or re-sent (robot, seq), which changed nothing
+    count: int  # samples in the aggregator's total after this message
+    messages: int  # distinct (robot, seq) messages in the total
+
+
+class StatsQuery(Body):
+    """Peer -> node (p2p topology): send me your statistics message number `seq`."""
+
+    seq: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.seq <= MAX_SEQ:
+            raise ValueError(f"seq {self.seq} out of range 0..{MAX_SEQ}")
+
+
+class ModelQuery(Body):
+    """Ask for the current W = (R + lam I)^-1 Q."""
+
+
+class ModelReply(Body):
+    """W as float64 little-endian, row-major [dim, classes]; `count` samples behind it."""
+
+    dim: int
+    classes: int
+    count: int
+    messages: int
+    lam: float
+    W: bytes
+
+    def __post_init__(self) -> None:
+        _check_shape(self.dim, self.classes, self.count, 0)
+        if not (math.isfinite(self.lam) and self.lam >= 0):
+            raise ValueError("lam must be finite and >= 0")
+        if len(self.W) != 8 * self.dim * self.classes:
+            raise ValueError(f"W has {len(self.W)} bytes, expected 8 * dim * classes")
+
+
+class DsiSession(Body):
+    """Supervisor -> node: observe training session `session` (index in date order) now."""
+
+    session: int
+    date: str
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.session < 1000 or len(self.date) > 32:
+            raise ValueError("session index out of range or date too long")
+
+
+class DsiSessionReport(Body):
+    """Node -> supervisor: what the node accumulated and sent for one session."""
+
+    session: int
+    date: str
+    samples: int  # training frames observed
+    admitted: int  # frames admitted into the statistics (entropy filter, teacher labels)
+    test_samples: int
+    seq: int  # the statistics message's seq (-1: nothing sent)
+    encoding: str  # "dense", "raw" or "" (nothing sent)
+    payload_bytes: int  # array bytes of the statistics (protocol.stats.payload_nbytes)
+    message_bytes: int  # the whole statistics message as it crossed the bus (0 in p2p)
+    accepted: bool  # the aggregator added it (False: duplicate; True in p2p)
+    total_count: int  # samples in the aggregator's total after it (-1 in p2p)
+
+
+class DsiEvaluate(Body):
+    """Supervisor -> node: adopt the fleet's W now and report accuracy on your test data."""
+
+
+class DsiEvalReport(Body):
+    """Node -> supervisor: accuracy of the adopted W on the node's own test frames."""
+
+    count: int  # samples behind the adopted W
+    messages: int  # statistics messages behind it
+    test_samples: int
+    correct: int
+    accuracy: float
+    class_correct: dict[int, int]  # per true class: correct predictions (macro accuracy)
+    class_total: dict[int, int]  # per true class: test frames
+    w_digest: str  # blake2b-128 of W's wire bytes: every robot must hold the same W
+    fetched_bytes: int  # bytes this node received to obtain W (model or peers' statistics)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.accuracy) and 0.0 <= self.accuracy <= 1.0):
+            raise ValueError("accuracy must be a finite number in [0, 1]")
+
+
+def to_stats(body: StatsBody) -> dict[str, Any]:
+    """The plain statistics dict of protocol.stats (seq dropped) for decode/unpack_stats."""
+    d = msgspec.to_builtins(body, builtin_types=(bytes,))
+    d.pop("seq")
+    d["v"] = wire.STATS_FORMAT_VERSION
+    d["mode"] = wire.MODE_DENSE if isinstance(body, StatsDense) else wire.MODE_RAW
+    return d
+
+
+def from_stats(seq: int, msg: dict[str, Any]) -> StatsBody:
+    """A body from a protocol.stats message (`pack_stats` / `DSINode.flush`)."""
+    if msg.get("v") != wire.STATS_FORMAT_VERSION:
+        raise ValueError(f"unsupported statistics format {msg.get('v')!r}")
+    fields = {k: v for k, v in msg.items() if k not in ("v", "mode")}
+    cls = {wire.MODE_DENSE: StatsDense, wire.MODE_RAW: StatsRaw}.get(msg.get("mode"))
+    if cls is None:
+        raise ValueError(f"unknown statistics mode {msg.get('mode')!r}")
+    return msgspec.convert({"seq": seq, **fields}, cls)
+
+
+def encoding(body: StatsBody) -> str:
+    return wire.MODE_DENSE if isinstance(body, StatsDense) else wire.MODE_RAW
+
+
+for _kind, _cls in ((STATS_DENSE, StatsDense), (STATS_RAW, StatsRaw), (STATS_ACK, StatsAck),
+                    (STATS_QUERY, StatsQuery), (MODEL_QUERY, ModelQuery),
+                    (MODEL_REPLY, ModelReply), (SESSION, DsiSession),
+                    (SESSION_REPORT, DsiSessionReport), (EVALUATE, DsiEvaluate),
+                    (EVAL_REPORT, DsiEvalReport)):
+    register(_kind, _cls)
