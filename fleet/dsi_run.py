@@ -145,6 +145,8 @@ def record(out: DsiOutcome, robot: str, reply: m.Body, progress: Progress) -> No
     if isinstance(reply, dsi.DsiSessionReport):
         row = {"node": robot, **{f: getattr(reply, f) for f in reply.__struct_fields__}}
         out.sessions.append(row)
+        if progress._stages is not None:  # the bar counts sessions
+            progress._bar.advance(progress._stages)
         progress.console.log(
             f"session {reply.session:2d} ({reply.date}) -> {robot}: {reply.admitted} samples, "
             f"{reply.encoding or 'nothing'} {reply.message_bytes} B, total {reply.total_count}")
@@ -244,7 +246,12 @@ def up_dsi(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
         results = write_results(sc, text, state)
         results["dsi"] = summary(sc, outcome, check, out_dir / "fleet.mcap", fleet_seconds)
         (out_dir / "results.json").write_text(json.dumps(results, indent=1))
-        progress.finish(results, out_dir / "fleet.mcap")
+        # The terminal table: one row per node's evaluation (results.json keeps `dsi`).
+        rows = [{"stage": len(outcome.sessions) + 1, "teacher": r, "accuracy": e["accuracy"],
+                 "macro_accuracy": _macro(e["class_correct"], e["class_total"]),
+                 "pseudo_samples": e["count"], "bytes": e["fetched_bytes"],
+                 "message_bytes": e["fetched_bytes"]} for r, e in outcome.evals.items()]
+        progress.finish({**results, "stages": rows}, out_dir / "fleet.mcap")
         _print_summary(progress, results["dsi"])
         for s, h in old.items():
             signal.signal(s, h)

@@ -88,13 +88,7 @@ class StatsAck(Body):
 
 
 class StatsQuery(Body):
-    """Peer -> node (p2p topology): send me your statistics message number `seq`."""
-
-    seq: int
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.seq <= MAX_SEQ:
-            raise ValueError(f"seq {self.seq} out of range 0..{MAX_SEQ}")
+    """Peer -> node (p2p topology): send me your newest (cumulative) statistics message."""
 
 
 class ModelQuery(Body):
