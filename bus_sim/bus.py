@@ -185,7 +185,8 @@ def _best_effort_origin(payload: bytes) -> tuple[str, int]:
         v = msgspec.msgpack.decode(payload)
         if isinstance(v, list) and len(v) >= 7:
             src = v[3] if isinstance(v[3], str) and len(v[3]) <= 64 else "unknown"
-            stage = v[6] if isinstance(v[6], int) and 0 <= v[6] <= 1000 else 0
+            # type() rather than isinstance: a msgpack bool is a Python int too.
+            stage = v[6] if type(v[6]) is int and 0 <= v[6] <= 1000 else 0
             return src, stage
     except Exception:  # noqa: BLE001 - garbage in, "unknown" out
         pass
