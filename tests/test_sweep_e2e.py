@@ -19,7 +19,7 @@ seed = 3
 [ccl]
 p_enc = "f16"
 [sweep]
-strategies = ["rr", "entropy"]
+strategies = ["rr", "entropy", "us", "replay", "prior"]
 n = [1, 3]
 scenarios = [2]
 upper_bound = false
@@ -47,8 +47,8 @@ def test_sweep_writes_every_condition_and_the_reports(sweep):
     tmp, _ = sweep
     rows = _rows(tmp / "full" / "results.csv")
     got = {(r["strategy"], r["n"], r["scenario"], r["stage"]) for r in rows}
-    assert got == {(s, n, "2", st) for s in ("rr", "entropy") for n in ("1", "3")
-                   for st in ("0", "1", "2", "3")}
+    assert got == {(s, n, "2", st) for s in ("rr", "entropy", "us", "replay", "prior")
+                   for n in ("1", "3") for st in ("0", "1", "2", "3")}
     for name in ("fig_c.png", "summary.md", "levels.json"):
         assert (tmp / "full" / name).stat().st_size > 0
     assert "| Entropy ≥ RR, especially at small N |" in (tmp / "full" / "summary.md").read_text()
@@ -91,10 +91,22 @@ def test_ledger_bytes_equal_the_encodings_prediction(sweep):
     C = 64
     per_row = pseudo.khot_row_bytes(10, C) + pseudo.p_row_bytes("f16", C, 10)
     for r in res["stages"]:
-        if r["stage"] > 0:  # RR and Entropy answers are all k-hot rows
+        if r["stage"] > 0 and r["strategy"] in ("rr", "entropy"):  # all k-hot rows
             assert r["bytes"] == r["pseudo_samples"] * per_row
+        if r["stage"] > 0 and r["strategy"] in ("us", "replay"):  # all dense f16 rows
+            assert r["bytes"] == r["pseudo_samples"] * (2 * C + pseudo.p_row_bytes("f16", C, 10))
     exchanged = sum(r["message_bytes"] for r in res["stages"])
     kinds = res["ledger"]["by_kind"]
     kt = sum(kinds[k]["bytes"] for k in ("classes.query", "classes.reply", "program.query",
-                                         "program.pseudo"))
+                                         "program.pseudo", "cpm.query", "cpm.reply"))
     assert exchanged == kt
+
+
+def test_privacy_audit_of_the_sweep_recording(sweep):
+    from recordings.privacy import audit
+
+    tmp, _ = sweep
+    a = audit(tmp / "full" / "fleet.mcap")
+    assert a.violations == []
+    assert a.dense_rows["us"] > 0 and a.dense_rows["replay"] > 0  # checked, and allowed
+    assert a.query_rows > 0 and a.kinds["cpm.query"] > 0  # Prior's declared queries
