@@ -42,7 +42,23 @@ def replay_command(path: str, out: str | None, quiet: bool) -> int:
         wait_exit(fleet.procs, sc_.timeouts.shutdown_s)
 
     out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
-    code = up(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet, driver=resend)
+    if sc.mode == "dsi":
+        from fleet.dsi_run import record as dsi_record
+        from fleet.dsi_run import up_dsi
+        from protocol import keys
+
+        def resend_dsi(bus, sc_, plan, state, progress, outcome) -> None:
+            # The supervisor's recorded requests, verbatim, in its send order.
+            for r in rec.requests_from(bus.robot):
+                reply = ask_raw(bus, r.topic, r.data, sc_.timeouts.stage_s)
+                dsi_record(outcome, keys.parse(r.topic)[1], reply, progress)
+            wait_exit(plan.procs, sc_.timeouts.shutdown_s)
+
+        code = up_dsi(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet,
+                      driver=resend_dsi)
+    else:
+        code = up(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet,
+                  driver=resend)
     fresh = list(iter_fleet(out_dir / "fleet.mcap"))
     div = replay.compare(rec.messages, fresh)
     if div is not None:

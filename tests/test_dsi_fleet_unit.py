@@ -1,0 +1,187 @@
+"""DSI fleet roles in-process: session data, wire bodies, the aggregator robot's handler,
+durable state, size planning, and the star data path with teacher labels vs the pooled W."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.aggregator import Aggregator as AggregatorRobot
+from agents.aggregator import read_state, state_path
+from agents.config import RobotConfig
+from agents.dsi_node import Teacher, observe, session_data
+from agents.learning.analytic import Aggregator, DSINode, Statistics
+from agents.learning.analytic.experiment import world_tasks
+from bus_sim.world import World, WorldConfig
+from fleet import scenario as scenario_mod
+from fleet.dsi_config import DsiConfig
+from fleet.dsi_run import centralised, rel_diff, size_check
+from protocol import dsi
+from protocol import stats as wire
+from protocol.envelope import Envelope, ProtocolError, decode, encode
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+WORLD = WorldConfig(descriptor_dim=16)
+RUN = "unit-run"
+
+
+@pytest.fixture(scope="module")
+def world():
+    return World(WORLD, seed=0)
+
+
+def _scenario(**dsi_kw) -> scenario_mod.Scenario:
+    return scenario_mod.Scenario(name="unit", mode="dsi", dsi=DsiConfig(**dsi_kw), world=WORLD)
+
+
+def test_session_data_is_the_experiment_engines_cut(world):
+    cfg = DsiConfig(nodes=1, sessions=2, pattern=2, train_per_session=40, test_per_session=15)
+    tasks, classes = world_tasks(world, "netvlad", patterns=(2,), sessions=2,
+                                 train_per_session=40, test_per_session=15, seed=3)
+    for i, task in enumerate(tasks):
+        d = session_data(world, i, world.training_dates[i], cfg, seed=3)
+        assert np.array_equal(d.X_train, task.X_train) and np.array_equal(d.X_test, task.X_test)
+        assert np.array_equal(d.y_train, task.y_train[:, 0])
+        assert np.array_equal(d.y_test, task.y_test[:, 0])
+    assert classes == (world.s2_num_classes(2),)
+
+
+def _stats(n: int, seed: int, dim: int = 16, classes: int = 23) -> Statistics:
+    rng = np.random.default_rng(seed)
+    s = Statistics(dim, classes)
+    s.update(rng.standard_normal((n, dim)).astype(np.float32), rng.integers(0, classes, n))
+    return s
+
+
+@pytest.mark.parametrize("n", [3, 200])  # raw (few samples) and dense
+def test_stats_bodies_round_trip_through_the_envelope(n):
+    s = _stats(n, 1)
+    body = dsi.from_stats(7, s.to_message())
+    assert dsi.encoding(body) == ("raw" if n == 3 else "dense")
+    payload = encode(body, run=RUN, src="dsi0", dst="aggregator", seq=0, stage=1, t=0)
+    _, back = decode(payload, run=RUN)
+    assert back == body and back.seq == 7
+    t = wire.unpack_stats(dsi.to_stats(back))
+    assert t.count == n and np.array_equal(t.R, s.R) and np.array_equal(t.Q, s.Q)
+    assert len(payload) - wire.payload_nbytes(s.to_message()) < 300  # framing is small
+
+
+def _robot(tmp_path, world_cfg=WORLD) -> AggregatorRobot:
+    cfg = RobotConfig(run=RUN, robot="aggregator", role="aggregator", index=0,
+                      hub="tcp/127.0.0.1:1", out_dir=str(tmp_path), seed=0, session="",
+                      world=world_cfg.model_dump(mode="json"),
+                      params={"dsi": DsiConfig().model_dump(mode="json")})
+    r = AggregatorRobot(cfg, bus=None)  # handlers are called directly: no bus needed
+    r.setup()
+    return r
+
+
+def _env(src: str, kind: str) -> Envelope:
+    return Envelope(1, kind, RUN, src, "aggregator", 0, 1, 0, None)  # type: ignore[arg-type]
+
+
+def _send(robot: AggregatorRobot, src: str, body: dsi.StatsBody):
+    return robot.stats(_env(src, dsi.STATS_DENSE), body)
+
+
+def _snapshot(robot: AggregatorRobot):
+    return robot.agg.count, robot.agg.total.R, len(robot.seen), robot.path.read_bytes()
+
+
+def test_aggregator_dedups_refuses_and_persists_before_ack(tmp_path):
+    robot = _robot(tmp_path)
+    a, b = _stats(5, 1), _stats(300, 2)
+    ack = _send(robot, "dsi0", dsi.from_stats(0, a.to_message()))
+    assert ack.accepted and ack.count == 5 and ack.messages == 1
+    assert read_state(robot.path)["seen"][0][:2] == ["dsi0", 0]  # on disk before the ack
+    ack = _send(robot, "dsi1", dsi.from_stats(0, b.to_message()))
+    assert ack.accepted and ack.count == 305
+    before = _snapshot(robot)
+    dup = _send(robot, "dsi1", dsi.from_stats(0, b.to_message()))  # duplicate: no change
+    assert not dup.accepted and dup.count == 305
+    with pytest.raises(ProtocolError) as e:  # same (robot, seq), other content
+        _send(robot, "dsi1", dsi.from_stats(0, a.to_message()))
+    assert e.value.code == "rejected"
+    good = b.to_message()
+    tri = np.frombuffer(good["R"], "<f8").copy()
+    bad_bodies = {
+        "non_finite": {**good, "R": np.where(np.arange(tri.size) == 3, np.nan, tri).tobytes()},
+        "shape": {**good, "R": good["R"][:-8]},
+        "count": {**good, "count": 0},
+        "not_psd": {**good, "R": (-tri).tobytes()},
+    }
+    full = b.R
+    full[0, 1] += 1.0  # an asymmetric R can only travel as a full D x D matrix
+    bad_bodies["asymmetric"] = {**good, "R": np.ascontiguousarray(full, "<f8").tobytes()}
+    for code, msg in bad_bodies.items():
+        with pytest.raises(ProtocolError) as e:
+            _send(robot, "dsi2", dsi.from_stats(0, msg))
+        assert e.value.code == "invalid_body"
+        want = "shape" if code == "asymmetric" else code  # a full R has the wrong length
+        assert f"[{want}]" in e.value.detail
+        after = _snapshot(robot)
+        assert after[0] == before[0] and np.array_equal(after[1], before[1])
+        assert after[2:] == before[2:]
+    wrong_dim = _stats(300, 3, dim=8)
+    with pytest.raises(ProtocolError) as e:
+        _send(robot, "dsi2", dsi.from_stats(0, wrong_dim.to_message()))
+    assert e.value.code == "invalid_body" and "[shape]" in e.value.detail
+    W = np.frombuffer(robot.model(_env("x", dsi.MODEL_QUERY), dsi.ModelQuery()).W, "<f8")
+    assert rel_diff(W.reshape(16, -1), (a + b).solve(1.0)) < 1e-12
+    # A restarted aggregator reloads its durable total and still knows every (robot, seq).
+    again = _robot(tmp_path)
+    assert again.agg.count == 305 and set(again.seen) == {("dsi0", 0), ("dsi1", 0)}
+    assert not _send(again, "dsi0", dsi.from_stats(0, a.to_message())).accepted
+    W2 = np.frombuffer(again.model(_env("x", dsi.MODEL_QUERY), dsi.ModelQuery()).W, "<f8")
+    assert rel_diff(W2, W) < 1e-12
+    assert state_path(tmp_path, "aggregator") == robot.path
+
+
+def test_star_data_path_with_teacher_labels_equals_the_pooled_solution(world):
+    sc = _scenario(nodes=2, sessions=4, labels="teacher", tau=2.5, train_per_session=30,
+                   test_per_session=10, teacher_session=5)
+    d = sc.dsi
+    C = world.s2_num_classes(d.pattern)
+    teacher = Teacher(world, d, sc.seed)
+    nodes = [DSINode(f"dsi{k}", 16, C, tau=d.tau) for k in range(d.nodes)]
+    agg = Aggregator(16, C)
+    admitted = 0
+    for i, k in d.assignment().items():
+        data = session_data(world, i, world.training_dates[i], d, sc.seed)
+        admitted += observe(nodes[k], data, teacher)
+        out = nodes[k].flush()
+        if out is not None:
+            seq, msg = out
+            body = dsi.from_stats(seq, msg)  # through the wire body and back
+            assert agg.add(nodes[k].robot, body.seq, dsi.to_stats(body))
+    assert 0 < admitted < 4 * 30  # the entropy filter admitted some, not all
+    pooled, tests = centralised(sc, list(range(4)))
+    assert pooled.count == agg.count == admitted
+    assert rel_diff(agg.solve(d.lam), pooled.solve(d.lam)) < 1e-9
+    assert len(tests) == 4
+
+
+def test_size_plan_refuses_what_the_receivers_would_refuse():
+    paper, _ = scenario_mod.load(SCENARIOS / "paper_dsi.toml")
+    assert size_check(paper) == []  # 200-frame raw increments at 4,096-d fit 16 MiB
+    p2p = paper.model_copy(
+        update={"dsi": paper.dsi.model_copy(update={"topology": "p2p", "nodes": 3})})
+    assert "cumulative" in size_check(p2p)[0]  # 9 sessions x 200 frames raw: 29.5 MB
+    dense = paper.model_copy(update={"dsi": paper.dsi.model_copy(update={"allow_raw": False})})
+    assert "dense" in size_check(dense)[0]
+    quick, _ = scenario_mod.load(SCENARIOS / "dsi_quick.toml")
+    assert size_check(quick) == []
+
+
+@pytest.mark.parametrize("text, what", [
+    ("[dsi]\nnodes = 4\nsessions = 3\n", "must not exceed sessions"),
+    ("[dsi]\ntau = 1.0\n", "labels = 'teacher'"),
+    ("[dsi]\ntopology = \"ring\"\n", "dsi.topology"),
+    ("[dsi]\nlambda = 1.0\n", "unknown key"),
+])
+def test_bad_dsi_table_is_named(text, what):
+    with pytest.raises(scenario_mod.ScenarioError) as e:
+        scenario_mod.parse('name = "x"\nmode = "dsi"\n' + text)
+    assert what in str(e.value)
