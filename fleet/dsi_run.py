@@ -147,9 +147,11 @@ def record(out: DsiOutcome, robot: str, reply: m.Body, progress: Progress) -> No
         out.sessions.append(row)
         if progress._stages is not None:  # the bar counts sessions
             progress._bar.advance(progress._stages)
-        progress.console.log(
-            f"session {reply.session:2d} ({reply.date}) -> {robot}: {reply.admitted} samples, "
-            f"{reply.encoding or 'nothing'} {reply.message_bytes} B, total {reply.total_count}")
+        sent = (f"sent {reply.encoding} {reply.message_bytes} B, aggregator total "
+                f"{reply.total_count}" if reply.message_bytes else
+                f"holds {reply.encoding or 'nothing'} {reply.payload_bytes} B for its peers")
+        progress.console.log(f"session {reply.session:2d} ({reply.date}) -> {robot}: "
+                             f"{reply.admitted} samples, {sent}")
     elif isinstance(reply, dsi.DsiEvalReport):
         out.evals[robot] = {f: getattr(reply, f) for f in reply.__struct_fields__}
         progress.console.log(f"{robot}: W of {reply.count} samples, accuracy "
@@ -187,9 +189,14 @@ def up_dsi(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
     """Run a DSI scenario end to end; return the exit code (0 ok and W exact, 1 failed)."""
     progress = Progress(quiet=quiet)
     problems = size_check(sc)
+    if run_id is not None:
+        try:
+            keys.check_id(run_id, "run id")
+        except ValueError as e:
+            problems.append(str(e))
     if problems:
         for msg in problems:
-            progress.console.print(f"[red]fleet: invalid DSI plan[/]: {msg}")
+            progress.console.print(f"[red]fleet: invalid DSI run[/]: {msg}")
         return EXIT_INVALID
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "scenario.toml").write_text(text)
