@@ -29,8 +29,8 @@ from agents.learning.analytic import Statistics, entropy_filter
 from bus_sim.bus import BusUnavailable
 from bus_sim.world import World
 from bus_sim.zenoh_bus import ZenohBus
-from bus_sim.zenoh_config import endpoint, free_port, hub_config
 from fleet import launcher
+from fleet.hub import open_hub
 from fleet.progress import Progress
 from fleet.results import write_results
 from fleet.scenario import Scenario
@@ -53,7 +53,6 @@ from protocol import dsi, keys
 from protocol import messages as m
 from protocol import stats as wire
 from protocol.envelope import DEFAULT_MAX_BYTES, ProtocolError
-from recordings.ledger import Ledger
 from recordings.mcap_io import iter_fleet
 
 AGGREGATOR = "aggregator"
@@ -208,14 +207,12 @@ def up_dsi(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
     t0 = time.perf_counter()
     check: dict[str, Any] = {}
     try:
-        port = free_port()
-        hub = ZenohBus(state.run_id, SUPERVISOR,
-                       Ledger(SUPERVISOR, state.run_id, out_dir / "robots"),
-                       config=hub_config(port))
-        p = plan(sc, state.run_id, endpoint(port), out_dir)
+        gate = open_hub(state.run_id, SUPERVISOR, out_dir / "robots")  # admits members only
+        hub = gate.bus
+        p = plan(sc, state.run_id, gate.endpoint, out_dir)
         progress.start(state.run_id, [r.robot for r in p.robots], stages=len(p.dates))
         ready = _watch_ready(hub)
-        p.procs = [launcher.spawn(c, out_dir / "robots") for c in p.robots]
+        p.procs = [launcher.spawn(c, out_dir / "robots", gate.robot_env()) for c in p.robots]
         state.robots.extend(p.procs)
         _wait_ready(ready, p.procs, sc.timeouts.ready_s, progress)
         (driver or drive)(hub, sc, p, state, progress, outcome)
@@ -247,6 +244,9 @@ def up_dsi(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
                                            f"centralised W by {check['w_max_rel_diff']:.3g}"})
             except Interrupted:
                 state.status, code = "interrupted", EXIT_INTERRUPTED
+            except (ValueError, KeyError) as e:  # the fleet's reports do not add up
+                state.status, code = "failed", EXIT_FAILED
+                state.failures.append({"robot": None, "error": f"W check failed: {e}"})
             finally:
                 for s in (signal.SIGINT, signal.SIGTERM):
                     signal.signal(s, signal.SIG_IGN)
