@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import signal
+
 from agents.experience import LazySessions
 from agents.learning.ccl.experiment import build_teacher
 from agents.learning.ccl.pipeline import teacher_answer, teacher_serve
@@ -61,6 +64,11 @@ class Teacher(Robot):
 
     def program(self, env: Envelope, body: m.Body) -> m.Body:
         assert isinstance(body, ProgramQuery)
+        if self.cfg.params.get("kill_on_program_stage") == env.stage:
+            # An injected fault (scenario [[faults]] kill, mid_transfer): die for real, with
+            # the query received and its answer never sent.
+            self.log(f"fault: SIGKILL on receiving the stage-{env.stage} program")
+            os.kill(os.getpid(), signal.SIGKILL)
         try:
             enc = WireEncoding(x_dense=body.x_dense, p=body.p_enc, p_k=body.p_k)
             strategy = get_strategy(str(body.request.get("strategy", "")))

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import msgspec
 
+from bus_sim.link import LinkSession, Lost
 from protocol import keys
 from protocol.envelope import DEFAULT_MAX_BYTES, Envelope, ProtocolError, decode, encode
 from protocol.messages import KIND_OF, Body, Error
@@ -107,11 +108,40 @@ class Bus(ABC):
         return payload
 
     def request(self, robot: str, endpoint: str, body: Body, *, timeout: float,
-                accept: Iterable[str] | None = None) -> tuple[Envelope, Body]:
-        """Query one robot's endpoint; return its validated reply or raise a ProtocolError."""
+                accept: Iterable[str] | None = None, link: LinkSession | None = None,
+                duplicate: bool = False) -> tuple[Envelope, Body]:
+        """Query one robot's endpoint; return its validated reply or raise a ProtocolError.
+
+        With a `link`, each attempt's request and reply cross the simulated link: a lost one
+        is retried per the link's policy (each attempt is a real, counted message), and
+        WindowClosed / Lost end the exchange. `duplicate` sends every request twice (a
+        fault): the receiver must answer both identically; the second answer is dropped.
+        """
         key = keys.key(self.run, robot, endpoint)
-        payload = self._send(key, body, robot, self.stage)
-        return self._reply(key, payload, robot, timeout, accept)
+        if link is None:
+            payload = self._send(key, body, robot, self.stage)
+            return self._reply(key, payload, robot, timeout, accept)
+        for attempt in range(link.spec.retries + 1):
+            if attempt:
+                link.backoff(attempt)
+            payload = self._send(key, body, robot, self.stage)
+            if not link.transfer(len(payload)):
+                self.ledger.on_lost(payload)  # lost on the way: the peer never hears it
+                continue
+            if duplicate:  # the same bytes again: logged and counted as a second message
+                env0, _ = decode(payload, max_bytes=len(payload))
+                self.ledger.on_send(key, payload, kind=env0.kind, dst=env0.dst, seq=env0.seq,
+                                    stage=env0.stage, t=env0.t)
+                link.transfer(len(payload))
+                first = self._get_one(key, payload, timeout)
+                self.ledger.on_lost(first)  # the duplicate's answer is discarded unread
+                link.transfer(len(first))
+            raw = self._get_one(key, payload, timeout)
+            if not link.transfer(len(raw)):
+                self.ledger.on_lost(raw)  # the answer was sent, but lost on the way back
+                continue
+            return self._decode_reply(raw, robot, key, accept)
+        raise Lost(f"{key}: all {link.spec.retries + 1} attempts lost")
 
     def request_raw(self, key: str, payload: bytes, *, timeout: float) -> tuple[Envelope, Body]:
         """Re-send recorded request bytes verbatim (replay); counted like any request."""
@@ -125,10 +155,16 @@ class Bus(ABC):
 
     def _reply(self, key: str, payload: bytes, robot: str, timeout: float,
                accept: Iterable[str] | None) -> tuple[Envelope, Body]:
+        return self._decode_reply(self._get_one(key, payload, timeout), robot, key, accept)
+
+    def _get_one(self, key: str, payload: bytes, timeout: float) -> bytes:
         replies = self._get(key, payload, timeout)
         if not replies:
             raise BusUnavailable(f"no reply from {key} within {timeout:g} s")
-        raw = replies[0]
+        return replies[0]
+
+    def _decode_reply(self, raw: bytes, robot: str, key: str,
+                      accept: Iterable[str] | None) -> tuple[Envelope, Body]:
         try:
             env, reply = decode(raw, run=self.run, dst=self.robot, max_bytes=self.max_bytes)
         except ProtocolError:

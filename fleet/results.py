@@ -38,9 +38,10 @@ def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]
                       "name": sc.name}}
     merged = merge(parts, state.out_dir / "fleet.mcap", meta)
     ledger = _ledger_totals(ledgers)
-    for robot in merged["incomplete_parts"]:
-        state.failures.append({"robot": robot, "error": "log ends early (process killed): "
-                               "complete chunks kept, the last chunk is lost"})
+    exits = {p.id: p.exit_code() for p in state.robots}
+    for f in state.faults:
+        if f.get("robot"):
+            f["robot_exit_code"] = exits.get(f["robot"])
     results: dict[str, object] = {
         "scenario": sc.name,
         "run_id": state.run_id,
@@ -57,10 +58,22 @@ def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]
         "mcap": {"path": "fleet.mcap", "messages": merged["messages"],
                  "bytes": merged["bytes"], "incomplete_parts": merged["incomplete_parts"]},
         "failures": state.failures,
+        "faults": state.faults,
+        "encounters": [{"student": r.get("student"), "teacher": r["teacher"],
+                        "stage": r["stage"], "strategy": r.get("strategy"), "n": r.get("n"),
+                        "n_used": r.get("n_used"), "p_enc_used": r.get("p_enc_used"),
+                        "outcome": r.get("outcome"), **_link_fields(r.get("link") or {})}
+                       for r in state.stages if r["stage"] > 0],
     }
     path = state.out_dir / "results.json"
     path.write_text(json.dumps(results, indent=1))
     return results
+
+
+def _link_fields(link: dict) -> dict[str, object]:
+    keep = ("window_s", "bandwidth_bps", "latency_s", "loss", "bytes_delivered",
+            "messages_delivered", "messages_lost", "retries", "virtual_time_s", "window_closed")
+    return {k: link.get(k) for k in keep}
 
 
 def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
@@ -69,7 +82,7 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
     per_stage: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
     per_kind: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
     links: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
-    sent_b = sent_m = recv_b = recv_m = 0
+    sent_b = sent_m = recv_b = recv_m = lost_b = lost_m = 0
     for robot, d in sorted(ledgers.items()):
         per_robot[robot] = {"sent_bytes": d["sent"]["bytes"],
                             "sent_messages": d["sent"]["messages"],
@@ -80,6 +93,8 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
         sent_m += d["sent"]["messages"]
         recv_b += d["received"]["bytes"]
         recv_m += d["received"]["messages"]
+        lost_b += d.get("lost", {}).get("bytes", 0)
+        lost_m += d.get("lost", {}).get("messages", 0)
         for stage, s in d["by_stage"].items():
             per_stage[stage]["bytes"] += s["sent_bytes"]
             per_stage[stage]["messages"] += s["sent_messages"]
@@ -94,6 +109,8 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
         "total_messages": sent_m,
         "received_bytes": recv_b,
         "received_messages": recv_m,
+        "lost_bytes": lost_b,
+        "lost_messages": lost_m,
         "by_robot": per_robot,
         "by_stage": dict(sorted(per_stage.items(), key=lambda kv: int(kv[0]))),
         "by_kind": dict(sorted(per_kind.items())),

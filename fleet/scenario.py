@@ -29,7 +29,7 @@ class CclConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     scenario: int = Field(0, ge=0, le=24, description="j: model i learns session (6i+j) mod 25")
-    teachers: int = Field(3, ge=1, le=8, description="teachers met in sequence")
+    teachers: int = Field(3, ge=1, le=3, description="teachers met in sequence (paper: 3)")
     strategy: str = Field("rr", description="membership-inference query strategy")
     n: int = Field(10, ge=1, le=10_000, description="pseudo-samples per place class")
     p_enc: Literal["f32", "f16", "topk"] = Field("f16", description="wire encoding of P(y|x)")
@@ -81,6 +81,38 @@ class SweepConfig(BaseModel):
         return v
 
 
+class LinkConfig(BaseModel):
+    """A wireless link in virtual time (bus_sim/link.py); 0 bandwidth or window = unlimited."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    bandwidth_bps: float = Field(0.0, ge=0, description="bit/s; 0 = unlimited")
+    latency_s: float = Field(0.0, ge=0, le=60)
+    loss: float = Field(0.0, ge=0, lt=1, description="probability a message is lost")
+    window_s: float = Field(0.0, ge=0, description="time in range; 0 = unlimited")
+    retries: int = Field(3, ge=0, le=100, description="re-sends of a lost exchange")
+    backoff_s: float = Field(0.5, ge=0, le=60, description="wait before retry k: b * 2^(k-1)")
+    budget_aware: bool = Field(False, description="the student fits N and encoding to it")
+
+
+class StageLink(LinkConfig):
+    stage: int = Field(ge=1, le=1000, description="the encounter this link applies to")
+
+
+class Fault(BaseModel):
+    """A fault injected into the first condition's encounter `stage`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: Literal["kill", "stop", "partition", "drop", "duplicate"]
+    stage: int = Field(ge=1, le=1000)
+    robot: str | None = Field(None, description="kill/stop: default the stage's teacher")
+    after_s: float = Field(0.0, ge=0, le=600, description="kill/stop this long into the stage")
+    mid_transfer: bool = Field(False, description="kill: the teacher dies (SIGKILL) on "
+                               "receiving the stage's query program, before it answers")
+    loss: float = Field(0.5, ge=0, lt=1, description="drop: loss probability of the link")
+
+
 class Scenario(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -90,6 +122,9 @@ class Scenario(BaseModel):
     ccl: CclConfig = Field(default_factory=CclConfig)
     sweep: SweepConfig | None = None
     dsi: DsiConfig = Field(default_factory=DsiConfig)
+    link: LinkConfig | None = None
+    encounters: list[StageLink] = Field(default_factory=list)
+    faults: list[Fault] = Field(default_factory=list)
     learning: LearningConfig = Field(default_factory=LearningConfig)
     world: WorldConfig = Field(default_factory=WorldConfig)
     timeouts: Timeouts = Field(default_factory=Timeouts)

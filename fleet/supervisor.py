@@ -14,6 +14,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Literal
 
+import msgspec
+
 from agents.config import RobotConfig
 from bus_sim.bus import BusUnavailable
 from bus_sim.world import World
@@ -22,7 +24,7 @@ from fleet import launcher
 from fleet.hub import open_hub
 from fleet.progress import Progress
 from fleet.results import write_results
-from fleet.scenario import Condition, Scenario, conditions
+from fleet.scenario import Condition, Fault, Scenario, conditions
 from protocol import keys
 from protocol import messages as m
 from protocol.envelope import ProtocolError
@@ -49,6 +51,7 @@ class RunState:
     status: str = "running"
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.monotonic)
+    faults: list[dict[str, object]] = field(default_factory=list)
 
 
 @dataclass
@@ -98,6 +101,12 @@ def plan_fleets(sc: Scenario, conds: list[Condition], run_id: str, hub: str,
                             learning=sc.learning, timeouts=sc.timeouts,
                             parent_pid=os.getpid(), scenario=j)
                 for i, (rid, date) in enumerate(sessions.items())]
+        for f in sc.faults:  # a mid-transfer kill is armed inside the teacher itself
+            if f.kind == "kill" and f.mid_transfer:
+                target = f.robot or f"{prefix}teacher{f.stage}"
+                for cfg in cfgs:
+                    if cfg.robot == target:
+                        cfg.params["kill_on_program_stage"] = f.stage
         fleets.append(FleetPlan(j, f"{SUPERVISOR}-j{j}" if sweep else SUPERVISOR, cfgs,
                                 [c for c in conds if c.scenario == j]))
     return fleets
@@ -290,42 +299,134 @@ def ask_raw(bus: ZenohBus, key: str, payload: bytes, timeout: float) -> m.Body:
 
 def drive_conditions(bus: ZenohBus, sc: Scenario, fleet: FleetPlan, state: RunState,
                      progress: Progress) -> None:
-    """For each condition: stage 0, then one encounter per teacher; then shut down."""
-    for cond in fleet.conditions:
+    """For each condition: stage 0, then one encounter per teacher; then shut down.
+
+    Faults of the scenario are injected into the first condition (docs/reliability.md).
+    """
+    injector = FaultInjector(sc, fleet, state)
+    for ci, cond in enumerate(fleet.conditions):
         for stage in range(len(fleet.teachers) + 1):
             bus.stage = stage
+            faults = injector.for_stage(stage) if ci == 0 and stage else []
             if stage == 0:
                 body: m.Body = m.Evaluate(stage=0, strategy=cond.strategy)
             else:
+                link, budget = stage_link(sc, stage, faults)
                 body = m.Encounter(teacher=fleet.teachers[stage - 1], stage=stage,
                                    strategy=cond.strategy, n=cond.n, p_enc=sc.ccl.p_enc,
-                                   x_dense=sc.ccl.x_dense, p_k=sc.ccl.p_k)
+                                   x_dense=sc.ccl.x_dense, p_k=sc.ccl.p_k, link=link,
+                                   budget_aware=budget,
+                                   duplicate=any(f.kind == "duplicate" for f in faults))
             progress.stage_started(stage, fleet.teachers[stage - 1] if stage else None)
+            injector.inject(faults, stage)
             report = ask(bus, state, fleet.student, body, sc.timeouts.stage_s)
             if not isinstance(report, m.StageReport):
                 raise RunFailed(f"{fleet.student} answered {type(report).__name__} "
                                 "to a stage request")
-            record_stage(state, progress, report, cond)
+            row = record_stage(state, progress, report, cond, student=fleet.student)
+            injector.settle(faults, row)
+    injector.resume_all()
     bus.stage = len(fleet.teachers) + 1
-    for r in fleet.robots:
-        ask(bus, state, r.robot, m.Shutdown(reason="run complete"), timeout=10.0)
+    for r, p in zip(fleet.robots, fleet.procs, strict=True):
+        if p.exit_code() is None:
+            ask(bus, state, r.robot, m.Shutdown(reason="run complete"), timeout=10.0)
     wait_exit(fleet.procs, sc.timeouts.shutdown_s)
 
 
+def stage_link(sc: Scenario, stage: int, faults: list[Fault]) -> tuple[m.Link | None, bool]:
+    """The encounter's link: the scenario's default, its per-stage override, then faults."""
+    base = next((e for e in sc.encounters if e.stage == stage), None) or sc.link
+    if base is None and not any(f.kind in ("partition", "drop") for f in faults):
+        return None, False
+    fields = base.model_dump(exclude={"stage", "budget_aware"}) if base is not None else {}
+    link = m.Link(**fields, seed=stage)
+    for f in faults:
+        if f.kind == "partition":  # out of range for the whole encounter
+            link = msgspec.structs.replace(link, window_s=1e-9)
+        elif f.kind == "drop":
+            link = msgspec.structs.replace(link, loss=f.loss)
+    return link, bool(base is not None and base.budget_aware)
+
+
+class FaultInjector:
+    """Kills or stops robots on cue and writes down how each fault ended."""
+
+    def __init__(self, sc: Scenario, fleet: FleetPlan, state: RunState) -> None:
+        self.sc, self.fleet, self.state = sc, fleet, state
+        self.procs = {p.id: p for p in fleet.procs}
+        self.stopped: list[launcher.RobotProcess] = []
+        self.timers: list[threading.Timer] = []
+
+    def for_stage(self, stage: int) -> list[Fault]:
+        return [f for f in self.sc.faults if f.stage == stage]
+
+    def _target(self, f: Fault, stage: int) -> launcher.RobotProcess:
+        rid = f.robot or self.fleet.teachers[stage - 1]
+        if rid not in self.procs:
+            raise RunFailed(f"fault {f.kind} names unknown robot {rid!r}")
+        return self.procs[rid]
+
+    def _hit(self, f: Fault, p: launcher.RobotProcess) -> None:
+        if p.exit_code() is not None:
+            return
+        p.stopped = True  # injected on purpose: its exit is the fault, not a crash
+        if f.kind == "kill":
+            os.kill(p.pid, signal.SIGKILL)
+        else:
+            os.kill(p.pid, signal.SIGSTOP)
+            self.stopped.append(p)
+
+    def inject(self, faults: list[Fault], stage: int) -> None:
+        for f in faults:
+            entry = {"kind": f.kind, "stage": stage, "after_s": f.after_s,
+                     "robot": self._target(f, stage).id if f.kind in ("kill", "stop") else None}
+            with self.state.lock:
+                self.state.faults.append(entry)
+            if f.kind in ("kill", "stop"):
+                p = self._target(f, stage)
+                if f.mid_transfer:
+                    p.stopped = True  # it will kill itself mid-transfer: no crash
+                elif f.after_s:
+                    t = threading.Timer(f.after_s, self._hit, (f, p))
+                    t.daemon = True
+                    t.start()
+                    self.timers.append(t)
+                else:
+                    self._hit(f, p)
+
+    def settle(self, faults: list[Fault], row: dict[str, object]) -> None:
+        """Record how the stage ended under each of its faults."""
+        with self.state.lock:
+            for entry in self.state.faults:
+                if entry["stage"] == row["stage"] and "outcome" not in entry:
+                    entry.update(outcome=row["outcome"], pseudo_samples=row["pseudo_samples"],
+                                 accuracy=row["accuracy"])
+
+    def resume_all(self) -> None:
+        """Stopped robots are continued so that they shut down in order."""
+        for t in self.timers:
+            t.cancel()
+        for p in self.stopped:
+            if p.exit_code() is None:
+                os.kill(p.pid, signal.SIGCONT)
+
+
 def record_stage(state: RunState, progress: Progress, report: m.StageReport,
-                 cond: Condition | None) -> None:
-    row: dict[str, object] = {}
+                 cond: Condition | None, student: str = "") -> dict[str, object]:
+    row: dict[str, object] = {"student": student}
     if cond is not None:
         row.update(strategy=cond.strategy, n=cond.n, scenario=cond.scenario)
     row.update(stage=report.stage, teacher=report.teacher, accuracy=report.accuracy,
                macro_accuracy=report.macro_accuracy, pseudo_samples=report.pseudo_samples,
                bytes=report.payload_bytes, message_bytes=report.message_bytes,
                query_bytes=report.query_bytes, self_samples=report.self_samples,
-               teacher_queries=report.teacher_queries,
+               teacher_queries=report.teacher_queries, outcome=report.outcome,
+               n_used=report.n_used, p_enc_used=report.p_enc_used, link=dict(report.link),
                known_classes=list(report.known_classes))
     with state.lock:
         state.stages.append(row)
     progress.stage_done(row)
+    return row
 
 
 def wait_exit(procs: list[launcher.RobotProcess], grace_s: float) -> None:

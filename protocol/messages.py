@@ -76,6 +76,26 @@ def _check_robot(name: str, value: str) -> None:
         raise ValueError(f"{name} must be a robot id of 1..{MAX_ID_LEN} characters")
 
 
+class Link(Body):
+    """A link in virtual time (bus_sim.link.LinkSpec); 0 bandwidth / window = unlimited."""
+
+    bandwidth_bps: float = 0.0
+    latency_s: float = 0.0
+    loss: float = 0.0
+    window_s: float = 0.0
+    retries: int = 3
+    backoff_s: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("bandwidth_bps", "latency_s", "window_s", "backoff_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"link {name} must be finite and >= 0")
+        if not 0.0 <= self.loss < 1.0 or not 0 <= self.retries <= 100:
+            raise ValueError("link loss must be in [0, 1) and retries in 0..100")
+
+
 class Encounter(Body):
     """Supervisor -> student: meet `teacher` now, learn from it, report the new accuracy."""
 
@@ -86,6 +106,9 @@ class Encounter(Body):
     p_enc: str = "f16"  # wire encoding of P(y|x): f32, f16 or topk (protocol.pseudo)
     x_dense: str = "f16"  # wire encoding of dense x rows: f32 or f16
     p_k: int = 10  # kept probabilities when p_enc = topk
+    link: Link | None = None  # the encounter's simulated link; None = ideal
+    budget_aware: bool = False  # fit N and the encoding to the link's window
+    duplicate: bool = False  # fault: send every request twice
 
     def __post_init__(self) -> None:
         _check_robot("teacher", self.teacher)
@@ -126,6 +149,10 @@ class StageReport(Body):
     self_samples: int = 0  # I(M): pseudo-samples the student rebuilt from itself
     teacher_queries: int = 0  # black-box evaluations the teacher spent
     message_bytes: int = 0  # whole messages of the student-teacher exchange (both ways)
+    outcome: str = "ok"  # ok, or what cut the encounter short (window closed, teacher gone)
+    n_used: int = 0  # pseudo-samples per class actually asked for (budget-aware)
+    p_enc_used: str = ""
+    link: dict[str, float | int | bool | None] = msgspec.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("accuracy", "macro_accuracy"):

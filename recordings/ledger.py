@@ -28,6 +28,7 @@ class Ledger:
         self.sent = _zero()
         self.received = _zero()
         self.rejected = _zero()  # received payloads refused before or during decoding
+        self.lost = _zero()  # messages the simulated link lost (sent, never received)
         self.by_stage: dict[int, dict[str, int]] = defaultdict(
             lambda: {"sent_messages": 0, "sent_bytes": 0, "received_messages": 0,
                      "received_bytes": 0}
@@ -70,6 +71,11 @@ class Ledger:
         st["received_messages"] += 1
         st["received_bytes"] += n
 
+    def on_lost(self, payload: bytes) -> None:
+        """A message the link model lost in transit (counted once, by whoever learns it)."""
+        self.lost["messages"] += 1
+        self.lost["bytes"] += len(payload)
+
     def summary(self) -> dict[str, object]:
         return {
             "robot": self.robot,
@@ -77,6 +83,7 @@ class Ledger:
             "sent": dict(self.sent),
             "received": dict(self.received),
             "rejected": dict(self.rejected),
+            "lost": dict(self.lost),
             "by_stage": {str(k): dict(v) for k, v in sorted(self.by_stage.items())},
             "by_kind": {k: dict(v) for k, v in sorted(self.by_kind.items())},
             "links": {k: dict(v) for k, v in sorted(self.links.items())},
