@@ -14,23 +14,59 @@ from fleet.scenario import Scenario
 CSV_COLUMNS = ("strategy", "n", "scenario", "stage", "accuracy", "macro_accuracy",
                "pseudo_samples", "bytes", "message_bytes", "query_bytes", "self_samples",
                "teacher_queries")
+BUDGET_COLUMNS = ("budget", "n_used", "p_enc_used", "outcome")
 PAPER = ("us", "rr", "entropy", "replay", "prior", "mixup")
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
-    ordered = sorted(rows, key=lambda r: (r["strategy"], r["n"], r["scenario"], r["stage"]))
+    budgets = any(r.get("budget") for r in rows)
+    cols = CSV_COLUMNS + (BUDGET_COLUMNS if budgets else ())
+    ordered = sorted(rows, key=lambda r: (r["strategy"], r["n"], r.get("budget", 0),
+                                          r["scenario"], r["stage"]))
     with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+        w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
         for r in ordered:
             w.writerow({k: (repr(float(r[k])) if k.endswith("accuracy") else r[k])
-                        for k in CSV_COLUMNS})
+                        for k in cols})
 
 
 def read_csv(path: Path) -> list[dict]:
+    text = ("strategy", "p_enc_used", "outcome")
     with open(path) as fh:
-        return [{k: (v if k == "strategy" else float(v) if k.endswith("accuracy") else int(v))
+        return [{k: (v if k in text else float(v) if k.endswith("accuracy") else int(v))
                  for k, v in r.items()} for r in csv.DictReader(fh)]
+
+
+def plot_budget(rows: list[dict], levels: dict[str, float], path: Path) -> None:
+    """Accuracy after the last teacher against the per-encounter byte budget."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    last = max(r["stage"] for r in rows)
+    groups: dict[tuple[str, int], list[float]] = defaultdict(list)
+    for r in rows:
+        if r["stage"] == last:
+            groups[(r["strategy"], r["budget"])].append(float(r["accuracy"]))
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    for s in sorted({k[0] for k in groups}, key=lambda s: (s not in PAPER, s)):
+        bs = sorted(b for t, b in groups if t == s)
+        ax.errorbar(bs, [mean(groups[(s, b)]) for b in bs],
+                    yerr=[_sd(groups[(s, b)]) for b in bs], marker="o", capsize=3, label=s,
+                    linestyle="-" if s in PAPER else "--")
+    ax.axhline(levels["chance_uniform"], color="grey", linestyle=":", label="chance (1/|C|)")
+    ax.set_xscale("log")
+    ax.set_xlabel("budget per encounter (bytes the link's window can carry)")
+    ax.set_ylabel("top-1 accuracy after the 3rd teacher")
+    n_sc = max(len(v) for v in groups.values())
+    ax.set_title(f"Budget-aware CCL (mean ± sd over {n_sc} scenarios)")
+    ax.legend(fontsize=8, ncol=2)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def _sd(xs: list[float]) -> float:
@@ -223,4 +259,34 @@ def write_summary(rows: list[dict], levels: dict[str, float], path: Path, *,
     for text, rule, ok, detail in claims(rows):
         verdict = "not run" if ok is None else ("supported" if ok else "not supported")
         lines.append(f"| {text} | {rule} | **{verdict}** | {detail} |")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_budget_summary(rows: list[dict], levels: dict[str, float], path: Path, *,
+                         command: str) -> None:
+    """Accuracy, N actually asked for, and bytes delivered, per strategy and budget."""
+    last = max(r["stage"] for r in rows)
+    acc: dict[tuple[str, int], list[float]] = defaultdict(list)
+    used: dict[tuple[str, int], list[int]] = defaultdict(list)
+    for r in rows:
+        key = (r["strategy"], r["budget"])
+        if r["stage"] == last:
+            acc[key].append(float(r["accuracy"]))
+        if r["stage"] > 0:
+            used[key].append(int(r["n_used"]))
+    budgets = sorted({b for _, b in acc})
+    strategies = sorted({s for s, _ in acc}, key=lambda s: (s not in PAPER, s))
+    n_sc = max(len(v) for v in acc.values())
+    lines = ["# Budget-aware CCL: accuracy against the bytes an encounter can carry", "",
+             f"Made by `{command}`. Simulated world (docs/world.md). Each encounter is a link "
+             "whose window carries the budget; the student asks for the largest N (at most "
+             "the sweep's N) and the encoding whose answer fits (agents/student.py "
+             f"fit_budget). Mean ± sd over {n_sc} scenarios, top-1 after the third teacher; "
+             f"chance {levels['chance_uniform']:.3f}.", "",
+             "| strategy | " + " | ".join(f"{b} B" for b in budgets) + " |",
+             "|---|" + "---|" * len(budgets)]
+    for s in strategies:
+        lines.append(f"| {s} | " + " | ".join(
+            f"{_fmt((mean(acc[(s, b)]), _sd(acc[(s, b)])))} (N≈{mean(used[(s, b)]):.1f})"
+            if (s, b) in acc else "-" for b in budgets) + " |")
     path.write_text("\n".join(lines) + "\n")

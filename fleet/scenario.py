@@ -56,6 +56,10 @@ class SweepConfig(BaseModel):
     scenarios: list[int] = Field(default_factory=lambda: list(range(6)), min_length=1)
     parallel: int = Field(1, ge=1, le=8, description="scenario fleets run at the same time")
     upper_bound: bool = Field(True, description="also train the all-classes supervised model")
+    budgets_bytes: list[int] = Field(default_factory=list, description=(
+        "per-encounter budgets: each is a link whose window (budget_window_s) at its bandwidth "
+        "carries this many bytes; the student fits N and the encoding to it"))
+    budget_window_s: float = Field(10.0, gt=0, le=3600)
 
     @field_validator("strategies")
     @classmethod
@@ -143,14 +147,15 @@ class Condition:
     strategy: str
     n: int
     scenario: int
+    budget: int = 0  # bytes the encounter's window can carry; 0 = the scenario's link
 
 
 def conditions(sc: Scenario) -> list[Condition]:
     """Every condition of the scenario, scenario-major (robots are built once per j)."""
     if sc.sweep is None:
         return [Condition(sc.ccl.strategy, sc.ccl.n, sc.ccl.scenario)]
-    return [Condition(s, n, j) for j in sc.sweep.scenarios for s in sc.sweep.strategies
-            for n in sc.sweep.n]
+    return [Condition(s, n, j, b) for j in sc.sweep.scenarios for s in sc.sweep.strategies
+            for n in sc.sweep.n for b in (sc.sweep.budgets_bytes or [0])]
 
 
 def parse_only(spec: str) -> dict[str, set[str]]:
@@ -158,9 +163,9 @@ def parse_only(spec: str) -> dict[str, set[str]]:
     out: dict[str, set[str]] = {}
     for part in filter(None, (p.strip() for p in spec.split(","))):
         key, sep, value = part.partition("=")
-        if not sep or key not in ("strategy", "n", "scenario") or not value:
+        if not sep or key not in ("strategy", "n", "scenario", "budget") or not value:
             raise ScenarioError(f"--only: {part!r} is not KEY=VALUE with KEY in "
-                                "strategy, n, scenario")
+                                "strategy, n, scenario, budget")
         out.setdefault(key, set()).add(value)
     return out
 

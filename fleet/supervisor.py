@@ -225,6 +225,12 @@ def _sweep_outputs(sc: Scenario, state: RunState, progress: Progress, command: s
     progress.console.print("computing chance level and the supervised upper bound ...")
     levels = ccl_report.reference_levels(sc)
     (state.out_dir / "levels.json").write_text(json.dumps(levels, indent=1))
+    if sc.sweep is not None and sc.sweep.budgets_bytes:
+        ccl_report.plot_budget(rows, levels, state.out_dir / "budget.png")
+        ccl_report.write_budget_summary(rows, levels, state.out_dir / "summary.md",
+                                        command=command)
+        progress.console.print(f"wrote results.csv, budget.png, summary.md in {state.out_dir}")
+        return
     ccl_report.plot_fig_c(rows, levels, state.out_dir / "fig_c.png")
     ccl_report.write_summary(rows, levels, state.out_dir / "summary.md", command=command)
     progress.console.print(f"wrote results.csv, fig_c.png, summary.md in {state.out_dir}")
@@ -311,7 +317,7 @@ def drive_conditions(bus: ZenohBus, sc: Scenario, fleet: FleetPlan, state: RunSt
             if stage == 0:
                 body: m.Body = m.Evaluate(stage=0, strategy=cond.strategy)
             else:
-                link, budget = stage_link(sc, stage, faults)
+                link, budget = stage_link(sc, stage, faults, cond)
                 body = m.Encounter(teacher=fleet.teachers[stage - 1], stage=stage,
                                    strategy=cond.strategy, n=cond.n, p_enc=sc.ccl.p_enc,
                                    x_dense=sc.ccl.x_dense, p_k=sc.ccl.p_k, link=link,
@@ -333,8 +339,13 @@ def drive_conditions(bus: ZenohBus, sc: Scenario, fleet: FleetPlan, state: RunSt
     wait_exit(fleet.procs, sc.timeouts.shutdown_s)
 
 
-def stage_link(sc: Scenario, stage: int, faults: list[Fault]) -> tuple[m.Link | None, bool]:
-    """The encounter's link: the scenario's default, its per-stage override, then faults."""
+def stage_link(sc: Scenario, stage: int, faults: list[Fault],
+               cond: Condition | None = None) -> tuple[m.Link | None, bool]:
+    """The encounter's link: the condition's budget, else the scenario's per-stage override
+    or default link; then faults."""
+    if cond is not None and cond.budget and sc.sweep is not None:
+        w = sc.sweep.budget_window_s
+        return m.Link(bandwidth_bps=cond.budget * 8 / w, window_s=w, seed=stage), True
     base = next((e for e in sc.encounters if e.stage == stage), None) or sc.link
     if base is None and not any(f.kind in ("partition", "drop") for f in faults):
         return None, False
@@ -415,7 +426,8 @@ def record_stage(state: RunState, progress: Progress, report: m.StageReport,
                  cond: Condition | None, student: str = "") -> dict[str, object]:
     row: dict[str, object] = {"student": student}
     if cond is not None:
-        row.update(strategy=cond.strategy, n=cond.n, scenario=cond.scenario)
+        row.update(strategy=cond.strategy, n=cond.n, scenario=cond.scenario,
+                   budget=cond.budget)
     row.update(stage=report.stage, teacher=report.teacher, accuracy=report.accuracy,
                macro_accuracy=report.macro_accuracy, pseudo_samples=report.pseudo_samples,
                bytes=report.payload_bytes, message_bytes=report.message_bytes,
