@@ -185,3 +185,51 @@ def test_bad_dsi_table_is_named(text, what):
     with pytest.raises(scenario_mod.ScenarioError) as e:
         scenario_mod.parse('name = "x"\nmode = "dsi"\n' + text)
     assert what in str(e.value)
+
+
+def test_fuzzed_aggregator_answers_typed_errors_and_changes_nothing_when_refusing(tmp_path):
+    """Mutated statistics through the real Bus dispatch (tests/fuzzing.py's InboxBus)."""
+    import hashlib
+    import random
+    import time
+
+    import msgpack
+
+    from protocol import keys
+    from protocol.messages import ERROR_CODES
+    from recordings.ledger import Ledger
+    from tests.fuzzing import InboxBus, _mutate_tree
+
+    robot = _robot(tmp_path)
+    bus = InboxBus(RUN, "aggregator", Ledger("aggregator", RUN, None))
+    robot.bus = bus
+    bus.serve(keys.STATS, robot.stats, {dsi.STATS_DENSE, dsi.STATS_RAW})
+    bus.serve(keys.MODEL, robot.model, {dsi.MODEL_QUERY})
+
+    def state() -> str:
+        h = hashlib.sha256(robot.agg.total.R.tobytes())
+        h.update(repr((robot.agg.count, sorted(robot.seen))).encode())
+        return h.hexdigest()
+
+    bases = []
+    for n, kind in ((5, dsi.STATS_RAW), (300, dsi.STATS_DENSE)):
+        body = {k: v for k, v in _stats(n, n).to_message().items() if k not in ("v", "mode")}
+        bases.append([1, kind, RUN, "fuzzer", "aggregator", 0, 1, time.time_ns(),
+                      {"seq": n, **body}])
+    rng = random.Random(0)
+    replies: dict[str, int] = {}
+    before = state()
+    for _ in range(600):
+        env = list(rng.choice(bases))
+        env[8] = _mutate_tree(env[8], rng) if rng.random() < 0.8 else env[8]
+        out = bus.deliver(keys.STATS, msgpack.packb(env))
+        renv, rbody = decode(out, max_bytes=len(out))
+        code = getattr(rbody, "code", None)
+        replies[code or renv.kind] = replies.get(code or renv.kind, 0) + 1
+        now = state()
+        if renv.kind == "error":
+            assert code in ERROR_CODES and now == before, code
+        elif not rbody.accepted:
+            assert now == before  # a duplicate changes nothing
+        before = now
+    assert replies.get("invalid_body", 0) > 100 and replies.get("stats.ack", 0) > 0, replies
