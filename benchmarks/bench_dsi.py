@@ -99,6 +99,7 @@ def bench_aggregator(dim: int, classes: int, k: int, n_per: int, check_psd: bool
     t0 = time.perf_counter()
     for i, m in enumerate(msgs):
         agg.add(f"r{i}", 0, m)
+    _ = agg.total  # includes summing any pending raw increments into R
     t_new = time.perf_counter() - t0
     t0 = time.perf_counter()
     for i, m in enumerate(msgs):
@@ -116,14 +117,19 @@ def main() -> int:
     p.add_argument("--classes", type=int, default=100)
     p.add_argument("--samples", type=int, default=5000)
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--parts", nargs="+", default=["solve", "bytes", "aggregator"])
     a = p.parse_args()
     with threadpool_limits(1):
-        bench_solve(a.dim, a.classes, a.samples, 1.0, a.repeat)
-        bench_bytes(a.dim, a.classes)
+        if "solve" in a.parts:
+            bench_solve(a.dim, a.classes, a.samples, 1.0, a.repeat)
+        if "bytes" in a.parts:
+            bench_bytes(a.dim, a.classes)
+        if "aggregator" not in a.parts:
+            return 0
         print("\n## Aggregator throughput (in-process: decode + validate + sum)")
         bench_aggregator(a.dim, a.classes, 3, 5000, check_psd=True)
         bench_aggregator(a.dim, a.classes, 3, 5000, check_psd=False)
-        bench_aggregator(a.dim, a.classes, 100, 10, check_psd=True)
+        bench_aggregator(a.dim, a.classes, 1000, 10, check_psd=True)
         bench_aggregator(512, a.classes, 50, 2000, check_psd=True)
         bench_aggregator(512, a.classes, 50, 2000, check_psd=False)
     return 0

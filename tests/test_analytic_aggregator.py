@@ -76,3 +76,19 @@ def test_cumulative_mode_newest_snapshot_wins() -> None:
     pooled = Statistics(DIM, CLASSES, keep_raw=False).update(X, Y)
     assert agg.count == 180
     np.testing.assert_allclose(agg.solve(LAM), pooled.solve(LAM), rtol=1e-10, atol=1e-12)
+
+
+def test_pending_raw_increments_flush_in_batches(monkeypatch) -> None:
+    monkeypatch.setattr(Aggregator, "PENDING_ROWS", 25)
+    X, Y = _chunks(1, 200, seed=4)
+    agg = Aggregator(DIM, CLASSES)
+    for seq in range(20):  # 10-row raw messages: flushed every 3rd message and at the end
+        msg = Statistics(DIM, CLASSES).update(
+            X[10 * seq : 10 * seq + 10], Y[10 * seq : 10 * seq + 10]
+        )
+        assert msg.is_raw
+        agg.add("r0", seq, msg.to_message())
+        assert agg.count == 10 * (seq + 1)
+    pooled = Statistics(DIM, CLASSES, keep_raw=False).update(X, Y)
+    np.testing.assert_allclose(agg.total.R, pooled.R, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(agg.solve(LAM), pooled.solve(LAM), rtol=1e-10, atol=1e-12)

@@ -41,9 +41,26 @@ class Aggregator:
         self.dim, self.classes, self.mode, self.check_psd = int(dim), int(classes), mode, check_psd
         self._seen: dict[tuple[str, int], str | None] = {}
         self._total = Statistics(dim, classes, keep_raw=False)
+        # Raw increments wait here and enter R in one syrk per PENDING_ROWS rows: each syrk
+        # sweeps all of R (D^2 / 2 entries), so adding 10-sample messages one by one would be
+        # bound by memory traffic, not arithmetic.
+        self._pending: list[Statistics] = []
+        self._pending_rows = 0
         self._latest: dict[str, tuple[int, Statistics]] = {}
         self.accepted = 0
         self.duplicates = 0
+
+    PENDING_ROWS = 2048
+
+    def _flush(self) -> None:
+        if self._pending:
+            merged = Statistics(self.dim, self.classes)  # raw: concatenates the samples
+            for p in self._pending:
+                merged._rx += p._rx  # type: ignore[operator]
+                merged._ry += p._ry  # type: ignore[operator]
+                merged._n += p.count
+            self._total += merged  # one syrk straight into R
+            self._pending, self._pending_rows = [], 0
 
     def add(self, robot: str, seq: int, stats: Statistics | dict[str, Any]) -> bool:
         """Add one message (a Statistics or a wire dict); False if it was a duplicate/stale."""
@@ -72,7 +89,12 @@ class Aggregator:
             )
         # All checks passed: only now change state.
         self._seen[key] = digest
-        if self.mode == DELTA:
+        if self.mode == DELTA and s.is_raw:
+            self._pending.append(s)
+            self._pending_rows += s.count
+            if self._pending_rows >= self.PENDING_ROWS:
+                self._flush()
+        elif self.mode == DELTA:
             self._total += s
         else:
             self._latest[robot] = (int(seq), s)
@@ -83,6 +105,7 @@ class Aggregator:
     def total(self) -> Statistics:
         """The fleet's summed statistics (a copy in delta mode)."""
         if self.mode == DELTA:
+            self._flush()
             return self._total.copy()
         out = Statistics(self.dim, self.classes, keep_raw=False)
         for robot in sorted(self._latest):  # fixed order: deterministic float sums
@@ -92,7 +115,7 @@ class Aggregator:
     @property
     def count(self) -> int:
         if self.mode == DELTA:
-            return self._total.count
+            return self._total.count + self._pending_rows
         return sum(s.count for _, s in self._latest.values())
 
     def robots(self) -> list[str]:
