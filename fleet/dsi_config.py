@@ -32,6 +32,8 @@ class DsiConfig(BaseModel):
         0, ge=0, le=24, description="training session the teacher's ridge model is fit on")
     temperature: float = Field(0.05, gt=0, le=100, description="teacher softmax temperature")
     allow_raw: bool = Field(True, description="send raw X, Y while smaller than dense sums")
+    eval_every: int = Field(
+        0, ge=0, le=25, description="also adopt W and evaluate after every k-th session")
     check_psd: bool = Field(True, description="aggregator: PSD test of every dense message")
     w_rtol: float = Field(1e-9, gt=0, le=1e-3, description="fleet W vs centralised W bound")
     table: bool = Field(False, description="also compute the learners' table (in-process)")

@@ -82,6 +82,7 @@ class DsiOutcome:
     sessions: list[dict[str, Any]] = field(default_factory=list)
     evals: dict[str, dict[str, Any]] = field(default_factory=dict)
     models: dict[str, np.ndarray] = field(default_factory=dict)  # robot -> W it served
+    rounds: list[tuple[str, dict[str, Any]]] = field(default_factory=list)  # every evaluation
 
 
 def plan(sc: Scenario, run_id: str, hub: str, out_dir: Path) -> DsiPlan:
@@ -153,6 +154,7 @@ def record(out: DsiOutcome, robot: str, reply: m.Body, progress: Progress) -> No
                              f"{reply.admitted} samples, {sent}")
     elif isinstance(reply, dsi.DsiEvalReport):
         out.evals[robot] = {f: getattr(reply, f) for f in reply.__struct_fields__}
+        out.rounds.append((robot, out.evals[robot]))
         progress.console.log(f"{robot}: W of {reply.count} samples, accuracy "
                              f"{reply.accuracy:.3f} on {reply.test_samples} own test frames")
     elif isinstance(reply, dsi.ModelReply):
@@ -170,6 +172,11 @@ def drive(bus: ZenohBus, sc: Scenario, p: DsiPlan, state: RunState, progress: Pr
         if not isinstance(reply, dsi.DsiSessionReport):
             raise RunFailed(f"{node} answered {type(reply).__name__} to a session")
         record(out, node, reply, progress)
+        k = sc.dsi.eval_every
+        if k and (i + 1) % k == 0 and i + 1 < len(p.dates):  # the accuracy curve
+            for n in p.nodes:
+                record(out, n, _query(bus, n, keys.CONTROL, dsi.DsiEvaluate(), t.stage_s),
+                       progress)
     bus.stage = len(p.dates) + 1
     for node in p.nodes:
         record(out, node, _query(bus, node, keys.CONTROL, dsi.DsiEvaluate(), t.stage_s),
@@ -344,12 +351,23 @@ def summary(sc: Scenario, out: DsiOutcome, check: dict[str, Any], mcap: Path,
         for c, v in e["class_total"].items():
             total[int(c)] = total.get(int(c), 0) + v
     n_test = sum(e["test_samples"] for e in out.evals.values())
+    curve = []  # one point per evaluation round: every node's W has the same sample count
+    for _robot, e in out.rounds:
+        if not curve or curve[-1]["count"] != e["count"]:
+            curve.append({"count": e["count"], "messages": e["messages"], "nodes": 0,
+                          "test_samples": 0, "correct": 0})
+        pt = curve[-1]
+        pt["nodes"] += 1
+        pt["test_samples"] += e["test_samples"]
+        pt["correct"] += e["correct"]
+    for pt in curve:
+        pt["accuracy"] = pt["correct"] / pt["test_samples"] if pt["test_samples"] else 0.0
     fleet_acc = sum(e["correct"] for e in out.evals.values()) / n_test if n_test else 0.0
     return {"topology": sc.dsi.topology, "nodes": sc.dsi.nodes, "dim": D, "classes": C,
             "lam": sc.dsi.lam, "fleet_seconds": round(fleet_seconds, 2),
             **check, "fleet_accuracy": fleet_acc, "fleet_macro_accuracy": _macro(correct, total),
             "dense_bytes": wire.dense_nbytes(D, C), "naive_bytes": wire.naive_nbytes(D, C),
-            "sessions": out.sessions, "evals": out.evals,
+            "curve": curve, "sessions": out.sessions, "evals": out.evals,
             "messages": stats_messages(mcap) if mcap.exists() else []}
 
 
@@ -383,6 +401,9 @@ def _print_summary(progress: Progress, s: dict[str, Any]) -> None:
               f"{s['pooled_count']} samples): max relative difference "
               f"{s['w_max_rel_diff']:.3g} (bound {s['w_rtol']:g}), same W on every robot: "
               f"{s['same_w_everywhere']} -> {verdict}")
+    if len(s["curve"]) > 1:
+        con.print("fleet accuracy on the test frames of every session so far: " + ", ".join(
+            f"{p['messages']} msgs {p['accuracy']:.3f}" for p in s["curve"]))
     con.print(f"accuracy of the fleet's W on all test frames: {s['fleet_accuracy']:.4f} "
               f"(centralised W: {s['centralised_accuracy']:.4f}); macro "
               f"{s['fleet_macro_accuracy']:.4f}")
