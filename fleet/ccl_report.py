@@ -259,7 +259,50 @@ def write_summary(rows: list[dict], levels: dict[str, float], path: Path, *,
     for text, rule, ok, detail in claims(rows):
         verdict = "not run" if ok is None else ("supported" if ok else "not supported")
         lines.append(f"| {text} | {rule} | **{verdict}** | {detail} |")
+    lines += ours_vs_entropy(st, byt, ns)
     path.write_text("\n".join(lines) + "\n")
+
+
+def ours_vs_entropy(st: dict, byt: dict, ns: list[int]) -> list[str]:
+    """Our strategies against Entropy at equal N (k-hot answers: equal bytes too)."""
+    ours = sorted({s for s, _ in st if s not in PAPER})
+    if not ours or not any(("entropy", n) in st for n in ns):
+        return []
+    out = ["", "## Ours against Entropy at equal N and equal bytes", "",
+           "| strategy | " + " | ".join(f"N={n}" for n in ns) + " |",
+           "|---|" + "---|" * len(ns)]
+    for s in ours:
+        cells = []
+        for n in ns:
+            if (s, n) in st and ("entropy", n) in st:
+                d = st[(s, n)][0] - st[("entropy", n)][0]
+                same = byt.get((s, n)) == byt.get(("entropy", n))
+                cells.append(f"{d:+.3f}" + ("" if same else " (bytes differ)"))
+            else:
+                cells.append("-")
+        out.append(f"| {s} − entropy | " + " | ".join(cells) + " |")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Rebuild summary.md and fig_c.png from a sweep folder's results.csv and levels.json."""
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(prog="python -m fleet.ccl_report")
+    ap.add_argument("folder")
+    ap.add_argument("--command", default="fleet up scenarios/paper_ccl.toml")
+    args = ap.parse_args(argv)
+    folder = Path(args.folder)
+    rows = read_csv(folder / "results.csv")
+    levels = json.loads((folder / "levels.json").read_text())
+    plot_fig_c(rows, levels, folder / "fig_c.png")
+    write_summary(rows, levels, folder / "summary.md", command=args.command)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
 
 
 def write_budget_summary(rows: list[dict], levels: dict[str, float], path: Path, *,
