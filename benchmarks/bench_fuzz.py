@@ -1,6 +1,6 @@
 """Fuzz every endpoint of a real teacher and a real student with 10,000+ messages each.
 
-    python benchmarks/bench_fuzz.py [--count 10000] [--seed 0]
+    python -m benchmarks.bench_fuzz [--count 10000] [--seed 0]   (from the repo root)
 
 Mutations: random bytes, truncation, byte flips, huge length headers, oversized payloads,
 wrong protocol version, wrong run id, unknown kinds, and mutated fields (wrong types,

@@ -6,6 +6,8 @@ import math
 
 import msgspec
 
+from protocol import keys
+
 # --- kinds -----------------------------------------------------------------------------------
 ERROR = "error"
 ACK = "ack"
@@ -72,8 +74,7 @@ class ClassesReply(Body):
 
 
 def _check_robot(name: str, value: str) -> None:
-    if not value or len(value) > MAX_ID_LEN:
-        raise ValueError(f"{name} must be a robot id of 1..{MAX_ID_LEN} characters")
+    keys.check_id(value, name)  # a robot id must be usable in a key expression
 
 
 class Link(Body):
