@@ -15,14 +15,17 @@ CSV_COLUMNS = ("strategy", "n", "scenario", "stage", "accuracy", "macro_accuracy
                "pseudo_samples", "bytes", "message_bytes", "query_bytes", "self_samples",
                "teacher_queries")
 BUDGET_COLUMNS = ("budget", "n_used", "p_enc_used", "outcome")
+ENCODING_COLUMNS = ("p_enc",)
 PAPER = ("us", "rr", "entropy", "replay", "prior", "mixup")
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
     budgets = any(r.get("budget") for r in rows)
-    cols = CSV_COLUMNS + (BUDGET_COLUMNS if budgets else ())
+    encodings = any(r.get("p_enc") for r in rows)
+    cols = (CSV_COLUMNS + (BUDGET_COLUMNS if budgets else ())
+            + (ENCODING_COLUMNS if encodings else ()))
     ordered = sorted(rows, key=lambda r: (r["strategy"], r["n"], r.get("budget", 0),
-                                          r["scenario"], r["stage"]))
+                                          r.get("p_enc", ""), r["scenario"], r["stage"]))
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
@@ -32,7 +35,7 @@ def write_csv(rows: list[dict], path: Path) -> None:
 
 
 def read_csv(path: Path) -> list[dict]:
-    text = ("strategy", "p_enc_used", "outcome")
+    text = ("strategy", "p_enc_used", "outcome", "p_enc")
     with open(path) as fh:
         return [{k: (v if k in text else float(v) if k.endswith("accuracy") else int(v))
                  for k, v in r.items()} for r in csv.DictReader(fh)]
@@ -282,6 +285,31 @@ def ours_vs_entropy(st: dict, byt: dict, ns: list[int]) -> list[str]:
                 cells.append("-")
         out.append(f"| {s} − entropy | " + " | ".join(cells) + " |")
     return out
+
+
+def write_encoding_summary(rows: list[dict], levels: dict[str, float], path: Path, *,
+                           command: str) -> None:
+    """Accuracy against pseudo-sample bytes for each wire encoding of P(y|x)."""
+    last = max(r["stage"] for r in rows)
+    acc: dict[tuple[str, int, str], list[float]] = defaultdict(list)
+    byt: dict[tuple[str, int, str], list[int]] = defaultdict(list)
+    for r in rows:
+        key = (r["strategy"], r["n"], r["p_enc"])
+        if r["stage"] == last:
+            acc[key].append(float(r["accuracy"]))
+        if r["stage"] > 0:
+            byt[key].append(int(r["bytes"]) / max(1, int(r["pseudo_samples"])))
+    n_sc = max(len(v) for v in acc.values())
+    lines = ["# Wire encodings of P(y|x): accuracy against bytes", "",
+             f"Made by `{command}`. Simulated world (docs/world.md). Mean ± sd over {n_sc} "
+             "scenarios, top-1 after the third teacher; bytes per pseudo-sample are exact "
+             f"(x and P); chance {levels['chance_uniform']:.3f}.", "",
+             "| strategy | N | P encoding | bytes / pseudo-sample | top-1 |",
+             "|---|---|---|---|---|"]
+    for key in sorted(acc, key=lambda k: (k[0], k[1], -mean(byt[k]))):
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {mean(byt[key]):.0f} | "
+                     f"{_fmt((mean(acc[key]), _sd(acc[key])))} |")
+    path.write_text("\n".join(lines) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -60,6 +60,8 @@ class SweepConfig(BaseModel):
         "per-encounter budgets: each is a link whose window (budget_window_s) at its bandwidth "
         "carries this many bytes; the student fits N and the encoding to it"))
     budget_window_s: float = Field(10.0, gt=0, le=3600)
+    p_encs: list[Literal["f32", "f16", "topk"]] = Field(
+        default_factory=list, description="P(y|x) wire encodings to compare")
 
     @field_validator("strategies")
     @classmethod
@@ -148,14 +150,16 @@ class Condition:
     n: int
     scenario: int
     budget: int = 0  # bytes the encounter's window can carry; 0 = the scenario's link
+    p_enc: str = ""  # wire encoding of P(y|x); "" = the scenario's [ccl] p_enc
 
 
 def conditions(sc: Scenario) -> list[Condition]:
     """Every condition of the scenario, scenario-major (robots are built once per j)."""
     if sc.sweep is None:
         return [Condition(sc.ccl.strategy, sc.ccl.n, sc.ccl.scenario)]
-    return [Condition(s, n, j, b) for j in sc.sweep.scenarios for s in sc.sweep.strategies
-            for n in sc.sweep.n for b in (sc.sweep.budgets_bytes or [0])]
+    return [Condition(s, n, j, b, e) for j in sc.sweep.scenarios for s in sc.sweep.strategies
+            for n in sc.sweep.n for b in (sc.sweep.budgets_bytes or [0])
+            for e in (sc.sweep.p_encs or [""])]
 
 
 def parse_only(spec: str) -> dict[str, set[str]]:
@@ -163,9 +167,9 @@ def parse_only(spec: str) -> dict[str, set[str]]:
     out: dict[str, set[str]] = {}
     for part in filter(None, (p.strip() for p in spec.split(","))):
         key, sep, value = part.partition("=")
-        if not sep or key not in ("strategy", "n", "scenario", "budget") or not value:
+        if not sep or key not in ("strategy", "n", "scenario", "budget", "p_enc") or not value:
             raise ScenarioError(f"--only: {part!r} is not KEY=VALUE with KEY in "
-                                "strategy, n, scenario, budget")
+                                "strategy, n, scenario, budget, p_enc")
         out.setdefault(key, set()).add(value)
     return out
 

@@ -225,6 +225,11 @@ def _sweep_outputs(sc: Scenario, state: RunState, progress: Progress, command: s
     progress.console.print("computing chance level and the supervised upper bound ...")
     levels = ccl_report.reference_levels(sc)
     (state.out_dir / "levels.json").write_text(json.dumps(levels, indent=1))
+    if sc.sweep is not None and sc.sweep.p_encs:
+        ccl_report.write_encoding_summary(rows, levels, state.out_dir / "summary.md",
+                                          command=command)
+        progress.console.print(f"wrote results.csv, summary.md in {state.out_dir}")
+        return
     if sc.sweep is not None and sc.sweep.budgets_bytes:
         ccl_report.plot_budget(rows, levels, state.out_dir / "budget.png")
         ccl_report.write_budget_summary(rows, levels, state.out_dir / "summary.md",
@@ -319,7 +324,8 @@ def drive_conditions(bus: ZenohBus, sc: Scenario, fleet: FleetPlan, state: RunSt
             else:
                 link, budget = stage_link(sc, stage, faults, cond)
                 body = m.Encounter(teacher=fleet.teachers[stage - 1], stage=stage,
-                                   strategy=cond.strategy, n=cond.n, p_enc=sc.ccl.p_enc,
+                                   strategy=cond.strategy, n=cond.n,
+                                   p_enc=cond.p_enc or sc.ccl.p_enc,
                                    x_dense=sc.ccl.x_dense, p_k=sc.ccl.p_k, link=link,
                                    budget_aware=budget,
                                    duplicate=any(f.kind == "duplicate" for f in faults))
@@ -427,7 +433,7 @@ def record_stage(state: RunState, progress: Progress, report: m.StageReport,
     row: dict[str, object] = {"student": student}
     if cond is not None:
         row.update(strategy=cond.strategy, n=cond.n, scenario=cond.scenario,
-                   budget=cond.budget)
+                   budget=cond.budget, p_enc=cond.p_enc)
     row.update(stage=report.stage, teacher=report.teacher, accuracy=report.accuracy,
                macro_accuracy=report.macro_accuracy, pseudo_samples=report.pseudo_samples,
                bytes=report.payload_bytes, message_bytes=report.message_bytes,
