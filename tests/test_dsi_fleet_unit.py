@@ -233,3 +233,21 @@ def test_fuzzed_aggregator_answers_typed_errors_and_changes_nothing_when_refusin
             assert now == before  # a duplicate changes nothing
         before = now
     assert replies.get("invalid_body", 0) > 100 and replies.get("stats.ack", 0) > 0, replies
+
+
+def test_centralised_reference_predicts_like_the_engines_acil(world):
+    """The W the fleet is checked against is the experiment engine's ACIL on the same cut."""
+    from agents.learning.analytic.acil import ACIL
+
+    sc = _scenario(nodes=1, sessions=3, pattern=1, train_per_session=60, test_per_session=20)
+    tasks, classes = world_tasks(world, "netvlad", patterns=(1,), sessions=3,
+                                 train_per_session=60, test_per_session=20, seed=sc.seed)
+    acil = ACIL(16, classes, gamma=sc.dsi.lam, form="closed")
+    for t in tasks:
+        acil.fit_task(t.X_train, t.y_train)
+    pooled, tests = centralised(sc, [0, 1, 2])
+    W = pooled.solve(sc.dsi.lam)
+    for (X, y), t in zip(tests, tasks, strict=True):
+        assert np.array_equal(np.argmax(X.astype(np.float64) @ W, axis=1),
+                              np.asarray(acil.predict(t.X_test)).reshape(-1))
+        assert np.array_equal(y, t.y_test[:, 0])
