@@ -172,6 +172,9 @@ def drive(bus: ZenohBus, sc: Scenario, p: DsiPlan, state: RunState, progress: Pr
         if not isinstance(reply, dsi.DsiSessionReport):
             raise RunFailed(f"{node} answered {type(reply).__name__} to a session")
         record(out, node, reply, progress)
+        for f in sc.faults:
+            if f.kind == "restart" and f.stage == i + 1 and p.aggregator:
+                _restart_aggregator(sc, p, state, progress, stage=i + 1)
         k = sc.dsi.eval_every
         if k and (i + 1) % k == 0 and i + 1 < len(p.dates):  # the accuracy curve
             for n in p.nodes:
@@ -188,6 +191,34 @@ def drive(bus: ZenohBus, sc: Scenario, p: DsiPlan, state: RunState, progress: Pr
     for r in p.robots:
         _query(bus, r.robot, keys.CONTROL, m.Shutdown(reason="run complete"), 10.0)
     wait_exit(p.procs, t.shutdown_s)
+
+
+def _restart_aggregator(sc: Scenario, p: DsiPlan, state: RunState, progress: Progress, *,
+                        stage: int) -> None:
+    """Fault: SIGKILL the aggregator after session `stage` was acknowledged, start a new
+    one from the same config; it must reload its durable total and end with the same W."""
+    i = next(k for k, pr in enumerate(p.procs) if pr.id == p.aggregator)
+    old = p.procs[i]
+    old.stopped = True  # the fault, not a crash
+    os.kill(old.pid, signal.SIGKILL)
+    old.popen.wait(timeout=10)
+    robots = Path(old.log_path).parent
+    for suffix in (".mcap", ".log"):  # keep the dead incarnation's files beside the new ones
+        f = robots / f"{old.id}{suffix}"
+        if f.exists():
+            f.rename(robots / f"{old.id}.killed-{stage}{suffix}")
+    ready = state.ready  # type: ignore[attr-defined]
+    deadline = time.monotonic() + 10
+    while old.id in ready.snapshot() and time.monotonic() < deadline:
+        time.sleep(0.02)  # its liveliness token must be gone before the new one counts
+    new = launcher.spawn(old.cfg, robots, state.robot_env)  # type: ignore[attr-defined]
+    p.procs[i] = new
+    state.robots.append(new)
+    _wait_ready(ready, [new], sc.timeouts.ready_s, progress)
+    with state.lock:
+        state.faults.append({"kind": "restart", "robot": old.id, "stage": stage,
+                             "killed_pid": old.pid, "killed_exit_code": old.exit_code(),
+                             "new_pid": new.pid})
 
 
 def up_dsi(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
@@ -219,6 +250,7 @@ def up_dsi(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
         p = plan(sc, state.run_id, gate.endpoint, out_dir)
         progress.start(state.run_id, [r.robot for r in p.robots], stages=len(p.dates))
         ready = _watch_ready(hub)
+        state.ready, state.robot_env = ready, gate.robot_env()  # type: ignore[attr-defined]
         p.procs = [launcher.spawn(c, out_dir / "robots", gate.robot_env()) for c in p.robots]
         state.robots.extend(p.procs)
         _wait_ready(ready, p.procs, sc.timeouts.ready_s, progress)

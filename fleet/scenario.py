@@ -9,7 +9,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from agents.config import LearningConfig, Timeouts
 from bus_sim.world import WorldConfig
@@ -110,13 +117,19 @@ class Fault(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    kind: Literal["kill", "stop", "partition", "drop", "duplicate"]
+    kind: Literal["kill", "stop", "partition", "drop", "duplicate", "restart"]
     stage: int = Field(ge=1, le=1000)
     robot: str | None = Field(None, description="kill/stop: default the stage's teacher")
     after_s: float = Field(0.0, ge=0, le=600, description="kill/stop this long into the stage")
     mid_transfer: bool = Field(False, description="kill: the teacher dies (SIGKILL) on "
                                "receiving the stage's query program, before it answers")
     loss: float = Field(0.5, ge=0, lt=1, description="drop: loss probability of the link")
+
+    @model_validator(mode="after")
+    def _restart_is_dsi(self) -> Fault:
+        if self.kind == "restart" and self.robot not in (None, "aggregator"):
+            raise ValueError("restart applies to the DSI aggregator only")
+        return self
 
 
 class Scenario(BaseModel):
@@ -131,6 +144,14 @@ class Scenario(BaseModel):
     link: LinkConfig | None = None
     encounters: list[StageLink] = Field(default_factory=list)
     faults: list[Fault] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _faults_fit_mode(self) -> Scenario:
+        for f in self.faults:
+            if (f.kind == "restart") != (self.mode == "dsi"):
+                raise ValueError(f"fault {f.kind!r} is not available in mode {self.mode!r} "
+                                 "(DSI runs take restart; CCL runs the others)")
+        return self
     learning: LearningConfig = Field(default_factory=LearningConfig)
     world: WorldConfig = Field(default_factory=WorldConfig)
     timeouts: Timeouts = Field(default_factory=Timeouts)

@@ -1,0 +1,53 @@
+"""Fault: the DSI aggregator is SIGKILLed mid-run and restarted; it reloads its durable total
+and the fleet ends with the same (centralised) W."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.fleet_helpers import pid_alive, run_fleet
+
+SCENARIO = """
+name = "dsi-restart"
+seed = 0
+mode = "dsi"
+[dsi]
+nodes = 3
+sessions = 9
+train_per_session = 100
+test_per_session = 40
+eval_every = 0
+table = false
+[world]
+descriptor_dim = 64
+[[faults]]
+kind = "restart"
+stage = 4
+"""
+
+
+@pytest.mark.timeout(300)
+def test_aggregator_restart_ends_with_the_same_w(tmp_path):
+    toml = tmp_path / "restart.toml"
+    toml.write_text(SCENARIO)
+    out = tmp_path / "run"
+    proc = run_fleet("up", str(toml), "--out", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "ok" and res["failures"] == []
+    (fault,) = res["faults"]
+    assert (fault["kind"], fault["stage"], fault["killed_exit_code"]) == ("restart", 4, -9)
+    assert res["dsi"]["w_equal"] and res["dsi"]["w_max_rel_diff"] < 1e-9
+    log = (out / "robots" / "aggregator.log").read_text()
+    assert "restored" in log  # the new aggregator started from the durable total
+    assert (out / "robots" / "aggregator.killed-4.log").exists()
+    assert not any(pid_alive(r["pid"]) for r in res["robots"])
+
+
+def test_restart_is_refused_in_a_ccl_scenario(tmp_path):
+    from fleet.scenario import ScenarioError, parse
+
+    with pytest.raises(ScenarioError, match="restart"):
+        parse('name = "x"\n[[faults]]\nkind = "restart"\nstage = 1\n')
