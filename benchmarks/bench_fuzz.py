@@ -27,12 +27,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     failed = False
-    for role in ("teacher", "student"):
+    for role in ("teacher", "student", "aggregator"):
         with tempfile.TemporaryDirectory() as tmp:
             robot, bus = build_robot(role, tmp)
-            valid = msgpack.packb(seeds(bus.robot)[keys.CLASSES][0]) if role == "teacher" \
-                else msgpack.packb(seeds(bus.robot)[keys.CONTROL][0])
-            ep = keys.CLASSES if role == "teacher" else keys.CONTROL
+            ep = {"teacher": keys.CLASSES, "student": keys.CONTROL,
+                  "aggregator": keys.MODEL}[role]
+            valid = msgpack.packb(seeds(bus.robot)[ep][0])
             t0 = time.perf_counter()
             for _ in range(200):
                 bus.deliver(ep, valid)

@@ -220,7 +220,7 @@ def _best_effort_origin(payload: bytes) -> tuple[str, int]:
     try:
         v = msgspec.msgpack.decode(payload)
         if isinstance(v, list) and len(v) >= 7:
-            src = v[3] if isinstance(v[3], str) and len(v[3]) <= 64 else "unknown"
+            src = v[3] if isinstance(v[3], str) and keys.ID_RE.match(v[3]) else "unknown"
             # type() rather than isinstance: a msgpack bool is a Python int too.
             stage = v[6] if type(v[6]) is int and 0 <= v[6] <= 1000 else 0
             return src, stage

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import msgspec
 
-from protocol import PROTOCOL_VERSION
+from protocol import PROTOCOL_VERSION, keys
 from protocol.messages import KIND_OF, REGISTRY, Body
 
 # Receivers refuse anything larger before decoding it (a 100-class, N=100 answer is ~1 MB).
@@ -66,6 +66,11 @@ def decode(
         env = _env_decoder.decode(payload)
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
         raise ProtocolError("malformed", f"not a protocol envelope: {e}") from None
+    for what, rid in (("sender", env.src), ("receiver", env.dst)):
+        try:
+            keys.check_id(rid, what)  # ids end up in keys, ledgers and dedup tables
+        except ValueError as e:
+            raise ProtocolError("malformed", str(e)[:200]) from None
     if env.v != PROTOCOL_VERSION:
         raise ProtocolError("bad_version", f"version {env.v}, expected {PROTOCOL_VERSION}")
     if run is not None and env.run != run:

@@ -17,12 +17,12 @@ MODEL = "model"  # DSI: the current W of the aggregator (star) or of a node (p2p
 
 ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL)
 
-_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
+ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 
 
 def check_id(value: str, what: str = "id") -> str:
     """Return `value` if it is a valid run or robot id (no key-expression wildcards or slashes)."""
-    if not isinstance(value, str) or not _ID.match(value):
+    if not isinstance(value, str) or not ID_RE.match(value):
         raise ValueError(
             f"invalid {what} {value!r}: use 1-64 characters of letters, digits, '_' or '-', "
             "starting with a letter or digit"

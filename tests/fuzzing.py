@@ -53,18 +53,28 @@ class InboxBus(Bus):
         return out[0]
 
 
+DSI_DIM = 16
+
+
 def build_robot(role: str, tmp: str, *, max_bytes: int = 1 << 20):
-    """A real teacher or student (narrow MLP) on an InboxBus, set up and serving."""
+    """A real teacher, student (narrow MLP) or DSI aggregator on an InboxBus, serving."""
+    from agents.aggregator import Aggregator
     from agents.student import Student
     from agents.teacher import Teacher
+    from fleet.dsi_config import DsiConfig
 
-    robot_id = "teacher1" if role == "teacher" else "student0"
+    robot_id = {"teacher": "teacher1", "student": "student0", "aggregator": "aggregator"}[role]
+    extra = {}
+    if role == "aggregator":
+        extra = dict(world={"descriptor_dim": DSI_DIM},
+                     params={"dsi": DsiConfig(nodes=1).model_dump(mode="json"),
+                             "peers": ["dsi0"], "aggregator": "aggregator"})
     cfg = RobotConfig(run=RUN, robot=robot_id, role=role, index=1 if role == "teacher" else 0,
                       hub="tcp/127.0.0.1:1", out_dir=tmp, seed=0,
                       session="2012-02-12" if role == "teacher" else "2012-01-08",
-                      learning=LearningConfig(hidden=16))
+                      learning=LearningConfig(hidden=16), **extra)
     bus = InboxBus(RUN, robot_id, Ledger(robot_id, RUN, None), max_bytes=max_bytes)
-    robot = (Teacher if role == "teacher" else Student)(cfg, bus)
+    robot = {"teacher": Teacher, "student": Student, "aggregator": Aggregator}[role](cfg, bus)
     robot.setup()
     bus.serve(keys.CONTROL, robot._control, robot.control_kinds())
     robot.endpoints()
@@ -74,7 +84,13 @@ def build_robot(role: str, tmp: str, *, max_bytes: int = 1 << 20):
 def state_hash(robot) -> str:  # noqa: ANN001
     """What a malformed message must never change: the model and what the robot knows."""
     h = hashlib.sha256()
-    if hasattr(robot, "state"):  # teacher
+    if hasattr(robot, "agg"):  # DSI aggregator: its total and what it has seen
+        t = robot.agg.total
+        h.update(str(t.count).encode())
+        h.update(np.ascontiguousarray(t.R).tobytes())
+        h.update(np.ascontiguousarray(t.Q).tobytes())
+        h.update(repr(sorted(robot.seen.items())).encode())
+    elif hasattr(robot, "state"):  # teacher
         s = robot.state
         h.update(state_digest(s.model).encode())
         h.update(s.classes.tobytes())
@@ -90,8 +106,32 @@ def _env(kind: str, body: object, *, dst: str, v: int = PROTOCOL_VERSION, run: s
     return [v, kind, run, "fuzzer", dst, 0, 1, time.time_ns(), body]
 
 
+def _stats_seeds(dst: str) -> list[list]:
+    """Valid statistics messages (raw and dense) of a small DSI node."""
+    import msgspec
+
+    from agents.learning.analytic import DSINode
+    from bus_sim.world import World, WorldConfig
+    from protocol import dsi
+
+    classes = World(WorldConfig(descriptor_dim=DSI_DIM), seed=0).s2_num_classes(1)
+    rng = np.random.default_rng(0)
+    out = []
+    for n, allow_raw in ((3, True), (40, False)):
+        node = DSINode("dsi0", DSI_DIM, classes, allow_raw=allow_raw)
+        node.observe_labels(rng.standard_normal((n, DSI_DIM)), rng.integers(0, classes, n))
+        seq, msg = node.flush()
+        body = dsi.from_stats(seq + len(out), msg)
+        kind = dsi.STATS_RAW if isinstance(body, dsi.StatsRaw) else dsi.STATS_DENSE
+        out.append(_env(kind, msgspec.to_builtins(body, builtin_types=(bytes,)), dst=dst))
+    return out
+
+
 def seeds(dst: str) -> dict[str, list[list]]:
     """Valid messages per endpoint, the corpus the mutations start from."""
+    if dst == "aggregator":
+        return {keys.STATS: _stats_seeds(dst), keys.MODEL: [_env("model.query", {}, dst=dst)],
+                keys.CONTROL: [_env("control.shutdown", {"reason": "x"}, dst=dst)]}
     P = np.full((2, 64), 1 / 64, np.float32)
     q = pseudo.encode_queries(np.full((2, 64), 1 / 64, np.float32), num_classes=64, x_enc="f16")
     khot = pseudo.encode_pseudo(np.array([[1, 2], [3, 4]]), P, num_classes=64, x_enc="khot",
@@ -219,8 +259,9 @@ def fuzz(robot, bus: InboxBus, count: int, *, seed: int = 0) -> FuzzReport:  # n
         if env.kind == "error" and code not in ERROR_CODES:
             rep.bad_replies += 1
         rep.by_reply[f"error:{code}" if env.kind == "error" else env.kind] += 1
-        if env.kind == "error" or name != "mutated_fields":
-            # A refused message must leave the robot exactly as it was.
+        if env.kind == "error":
+            # A refused message must leave the robot exactly as it was (a mutation that
+            # happens to produce a valid request may change it, as any valid request may).
             now = state_hash(robot)
             if now != before:
                 rep.state_changes += 1

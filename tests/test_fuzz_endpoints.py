@@ -9,7 +9,7 @@ from tests.fuzzing import build_robot, fuzz
 COUNT = 1500  # benchmarks/bench_fuzz.py sends 10,000+ per robot
 
 
-@pytest.mark.parametrize("role", ["teacher", "student"])
+@pytest.mark.parametrize("role", ["teacher", "student", "aggregator"])
 def test_fuzzed_endpoints_answer_typed_errors_and_keep_state(role, tmp_path):
     robot, bus = build_robot(role, str(tmp_path))
     rep = fuzz(robot, bus, COUNT, seed=1)
