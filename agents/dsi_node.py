@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from agents.learning.analytic import Aggregator, DSINode, Statistics, softmax
+from agents.learning.analytic.splits import split_session  # no torch in robots
 from agents.robot import Robot
 from bus_sim.bus import BusUnavailable
 from bus_sim.world import World, WorldConfig
@@ -37,19 +38,6 @@ class SessionData:
     y_train: np.ndarray
     X_test: np.ndarray
     y_test: np.ndarray
-
-
-def split_session(n: int, *, test_frac: float, block: int, rng: np.random.Generator):
-    """`experiment.split_session`, repeated here because importing the experiment module
-    imports torch (~3.6 s per robot process); tests/test_dsi_fleet_unit.py checks that
-    `session_data` cuts exactly what `experiment.world_tasks` cuts."""
-    starts = np.arange(0, n, block)
-    order = rng.permutation(len(starts))
-    n_test = max(1, int(round(test_frac * len(starts))))
-    is_test = np.zeros(n, bool)
-    for b in order[:n_test]:
-        is_test[starts[b] : starts[b] + block] = True
-    return np.flatnonzero(~is_test), np.flatnonzero(is_test)
 
 
 def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig,

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from agents.learning.analytic.splits import split_session
+
 from .acil import ACIL
 from .acil_reg import ACILReg
 from .learner import Learner, check_classes
@@ -131,18 +133,6 @@ def run_protocol(
 
 
 # ---------------------------------------------------------------------- world adapter
-
-
-def split_session(n: int, *, test_frac: float, block: int, rng: np.random.Generator):
-    """Train/test frame indices from contiguous blocks of ``block`` frames (no neighbour
-    frames shared between train and test, unlike a per-frame random split)."""
-    starts = np.arange(0, n, block)
-    order = rng.permutation(len(starts))
-    n_test = max(1, int(round(test_frac * len(starts))))
-    is_test = np.zeros(n, bool)
-    for b in order[:n_test]:
-        is_test[starts[b] : starts[b] + block] = True
-    return np.flatnonzero(~is_test), np.flatnonzero(is_test)
 
 
 def world_tasks(
