@@ -65,7 +65,7 @@ class MLP(nn.Module):
 
 
 @contextlib.contextmanager
-def _one_thread() -> Iterator[None]:
+def one_thread() -> Iterator[None]:
     """Train on one thread (shared 2-core machine) and restore the caller's setting after."""
     prev = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -95,7 +95,7 @@ def _fit(
     soft: bool,
 ) -> MLP:
     """Mini-batch Adam on cross-entropy; `target` is int labels (hard) or P [n, C] (soft)."""
-    with _one_thread():
+    with one_thread():
         g = torch.Generator().manual_seed(int(seed))
         model = MLP(X.shape[1], num_classes, cfg.hidden, g)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -168,7 +168,7 @@ def predict_proba(model: MLP, X: np.ndarray, batch_size: int = 4096) -> np.ndarr
     if X.shape[1] != model.in_dim:
         raise ValueError(f"X has {X.shape[1]} features, model expects {model.in_dim}")
     out = np.empty((X.shape[0], model.num_classes), dtype=np.float32)
-    with _one_thread(), torch.no_grad():
+    with one_thread(), torch.no_grad():
         for s in range(0, X.shape[0], batch_size):
             xb = torch.from_numpy(X[s : s + batch_size])
             out[s : s + batch_size] = torch.softmax(model(xb), dim=1).numpy()

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import nn
 
-from agents.learning.mlp import MLP
+from agents.learning.mlp import MLP, one_thread
 
 
 @dataclass(frozen=True)
@@ -27,16 +25,6 @@ class SGDConfig:
     # components ~ 1/64; unscaled, 8 epochs of SGD at lr 0.05 fit only 11 % of one session's
     # training set (measured), so the baseline would be untrained rather than forgetful.
     input_scale: float | None = None
-
-
-@contextlib.contextmanager
-def one_thread() -> Iterator[None]:
-    prev = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(prev)
 
 
 class _MomentumSGD:
