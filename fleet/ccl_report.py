@@ -43,33 +43,9 @@ def read_csv(path: Path) -> list[dict]:
 
 def plot_budget(rows: list[dict], levels: dict[str, float], path: Path) -> None:
     """Accuracy after the last teacher against the per-encounter byte budget."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    last = max(r["stage"] for r in rows)
-    groups: dict[tuple[str, int], list[float]] = defaultdict(list)
-    for r in rows:
-        if r["stage"] == last:
-            groups[(r["strategy"], r["budget"])].append(float(r["accuracy"]))
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
-    for s in sorted({k[0] for k in groups}, key=lambda s: (s not in PAPER, s)):
-        bs = sorted(b for t, b in groups if t == s)
-        ax.errorbar(bs, [mean(groups[(s, b)]) for b in bs],
-                    yerr=[_sd(groups[(s, b)]) for b in bs], marker="o", capsize=3, label=s,
-                    linestyle="-" if s in PAPER else "--")
-    ax.axhline(levels["chance_uniform"], color="grey", linestyle=":", label="chance (1/|C|)")
-    ax.set_xscale("log")
-    ax.set_xlabel("budget per encounter (bytes the link's window can carry)")
-    ax.set_ylabel("top-1 accuracy after the 3rd teacher")
-    n_sc = max(len(v) for v in groups.values())
-    ax.set_title(f"Budget-aware CCL (mean ± sd over {n_sc} scenarios)")
-    ax.legend(fontsize=8, ncol=2)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _plot_final(rows, "budget", levels, path,
+                xlabel="budget per encounter (bytes the link's window can carry)",
+                title="Budget-aware CCL")
 
 
 def _sd(xs: list[float]) -> float:
@@ -126,29 +102,39 @@ def reference_levels(sc: Scenario) -> dict[str, float]:
 
 
 def plot_fig_c(rows: list[dict], levels: dict[str, float], path: Path) -> None:
+    """The paper's Fig. C: accuracy after the last teacher against N, per strategy."""
+    _plot_final(rows, "n", levels, path, xlabel="N (pseudo-samples per place class)",
+                title="CCL on the simulated NCLT campus", upper=True)
+
+
+def _plot_final(rows: list[dict], xkey: str, levels: dict[str, float], path: Path, *,
+                xlabel: str, title: str, upper: bool = False) -> None:
+    """Mean ± sd over scenarios of top-1 after the last stage, one line per strategy."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    stats = final_stats(rows)
-    strategies = sorted({s for s, _ in stats}, key=lambda s: (s not in PAPER, s))
+    last = max(r["stage"] for r in rows)
+    groups: dict[tuple[str, int], list[float]] = defaultdict(list)
+    for r in rows:
+        if r["stage"] == last:
+            groups[(r["strategy"], r[xkey])].append(float(r["accuracy"]))
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
-    for s in strategies:
-        ns = sorted(n for t, n in stats if t == s)
-        m = [stats[(s, n)][0] for n in ns]
-        sd = [stats[(s, n)][1] for n in ns]
-        ax.errorbar(ns, m, yerr=sd, marker="o", capsize=3,
-                    linestyle="-" if s in PAPER else "--", label=s)
+    for s in sorted({k[0] for k in groups}, key=lambda s: (s not in PAPER, s)):
+        xs = sorted(x for t, x in groups if t == s)
+        ax.errorbar(xs, [mean(groups[(s, x)]) for x in xs],
+                    yerr=[_sd(groups[(s, x)]) for x in xs], marker="o", capsize=3, label=s,
+                    linestyle="-" if s in PAPER else "--")
     ax.axhline(levels["chance_uniform"], color="grey", linestyle=":", label="chance (1/|C|)")
-    if "upper_accuracy" in levels:
+    if upper and "upper_accuracy" in levels:
         ax.axhline(levels["upper_accuracy"], color="black", linestyle="-.",
                    label="supervised, all classes")
     ax.set_xscale("log")
-    ax.set_xlabel("N (pseudo-samples per place class)")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("top-1 accuracy after the 3rd teacher")
-    n_sc = max(c for *_, c in stats.values())
-    ax.set_title(f"CCL on the simulated NCLT campus (mean ± sd over {n_sc} scenarios)")
+    n_sc = max(len(v) for v in groups.values())
+    ax.set_title(f"{title} (mean ± sd over {n_sc} scenarios)")
     ax.legend(fontsize=8, ncol=2)
     ax.grid(alpha=0.3)
     fig.tight_layout()
