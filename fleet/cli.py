@@ -37,6 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("mcap", help="a run's fleet.mcap")
     rp.add_argument("--out", help="folder for the replay run (default: a temporary folder)")
     rp.add_argument("--quiet", action="store_true", help="no progress display")
+    rp.add_argument("--exact", action="store_true",
+                    help="demand byte-identical messages (default: equivalent passes)")
     check = sub.add_parser("check", help="validate a scenario file and exit")
     check.add_argument("scenario", nargs="?", help="scenario TOML file")
     return p
@@ -62,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "replay":
         from fleet.replay_cmd import replay_command
 
-        return replay_command(args.mcap, args.out, args.quiet)
+        return replay_command(args.mcap, args.out, args.quiet, exact=args.exact)
     if args.command == "report":
         from fleet.report_cmd import report_command
 

@@ -23,7 +23,7 @@ from recordings import replay
 from recordings.mcap_io import iter_fleet
 
 
-def replay_command(path: str, out: str | None, quiet: bool) -> int:
+def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False) -> int:
     try:
         rec = replay.load(path)
         sc = scenario_mod.parse(rec.scenario_text, f"{path} (recorded scenario)")
@@ -60,17 +60,23 @@ def replay_command(path: str, out: str | None, quiet: bool) -> int:
         code = up(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet,
                   driver=resend)
     fresh = list(iter_fleet(out_dir / "fleet.mcap"))
-    div = replay.compare(rec.messages, fresh)
-    if div is not None:
+    verdict = replay.compare(rec.messages, fresh, exact=exact)
+    print(f"fleet replay: {verdict.summary()}", file=sys.stderr)
+    if verdict.verdict == replay.DIVERGED:
         print(f"fleet replay: DIVERGED ({len(rec.messages)} recorded, {len(fresh)} replayed "
-              f"messages)\n{div}", file=sys.stderr)
+              f"messages); replay run in {out_dir}", file=sys.stderr)
         return 1
     if code != 0:
         print(f"fleet replay: the replayed fleet failed (exit {code}); see {out_dir}",
               file=sys.stderr)
         return 1
-    print(f"fleet replay: identical: {len(fresh)} messages match the recording byte for byte "
-          f"(send times aside); replay run in {out_dir}", file=sys.stderr)
+    if verdict.verdict == replay.IDENTICAL:
+        print(f"fleet replay: IDENTICAL: {len(fresh)} messages match the recording byte for "
+              f"byte (send times aside); replay run in {out_dir}", file=sys.stderr)
+    else:
+        print(f"fleet replay: EQUIVALENT: {len(fresh)} messages match in structure and every "
+              "discrete field; floats within tolerance (largest deviations above; `--exact` "
+              f"demands identical); replay run in {out_dir}", file=sys.stderr)
     return 0
 
 

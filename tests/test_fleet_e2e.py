@@ -168,10 +168,11 @@ def test_report_from_mcap_alone_equals_live_ledger(finished_run):
 
 def test_replay_of_a_fresh_run_is_identical(finished_run, tmp_path):
     out, _ = finished_run
+    # Same machine, same seed: byte for byte (send times aside), which --exact demands.
     proc = run_fleet("replay", str(out / "fleet.mcap"), "--out", str(tmp_path / "replay"),
-                     "--quiet")
+                     "--quiet", "--exact")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "identical" in proc.stderr
+    assert "IDENTICAL" in proc.stderr
 
 
 def _rrd_ok(path):
