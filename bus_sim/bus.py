@@ -159,6 +159,9 @@ class Bus(ABC):
 
     def _get_one(self, key: str, payload: bytes, timeout: float) -> bytes:
         replies = self._get(key, payload, timeout)
+        # Which message answered which request: a replay feeds each robot exactly these.
+        self.ledger.on_exchange(envelope_origin(payload),
+                                envelope_origin(replies[0]) if replies else None)
         if not replies:
             raise BusUnavailable(f"no reply from {key} within {timeout:g} s")
         return replies[0]
@@ -213,6 +216,18 @@ class Bus(ABC):
             except Exception as e:  # noqa: BLE001 - a failing handler answers, never dies
                 reply = Error(code="internal", detail=f"{type(e).__name__}: {e}"[:2000])
         q.respond(self._send(q.key, reply, src, stage))
+
+
+_header = msgspec.msgpack.Decoder(Envelope)
+
+
+def envelope_origin(payload: bytes) -> tuple[str, int] | None:
+    """(sender, seq) of a message, read from its envelope header (None if unreadable)."""
+    try:
+        env = _header.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    return env.src, env.seq
 
 
 def _best_effort_origin(payload: bytes) -> tuple[str, int]:

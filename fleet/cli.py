@@ -39,6 +39,9 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--quiet", action="store_true", help="no progress display")
     rp.add_argument("--exact", action="store_true",
                     help="demand byte-identical messages (default: equivalent passes)")
+    rp.add_argument("--live", action="store_true",
+                    help="replay the whole fleet as processes over Zenoh, re-sending the "
+                    "supervisor's requests (default: each robot alone on its recorded inputs)")
     check = sub.add_parser("check", help="validate a scenario file and exit")
     check.add_argument("scenario", nargs="?", help="scenario TOML file")
     return p
@@ -64,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "replay":
         from fleet.replay_cmd import replay_command
 
-        return replay_command(args.mcap, args.out, args.quiet, exact=args.exact)
+        return replay_command(args.mcap, args.out, args.quiet, exact=args.exact,
+                              live=args.live)
     if args.command == "report":
         from fleet.report_cmd import report_command
 
@@ -77,26 +81,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "check":
         print(f"{args.scenario or 'embedded default'}: valid scenario {sc.name!r}")
         return 0
-    if sc.mode == "dsi":
-        from fleet.dsi_run import up_dsi
-
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{stamp}"
-        code = up_dsi(sc, text, out, run_id=args.run_id, quiet=args.quiet)
-        print(f"run folder: {out}", file=sys.stderr)
-        return code
-    from fleet.supervisor import up
+    from fleet.up import up
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{stamp}"
-    if args.run_id:
-        from protocol.keys import check_id
-
-        try:
-            check_id(args.run_id, "run id")
-        except ValueError as e:
-            print(f"fleet: {e}", file=sys.stderr)
-            return EXIT_INVALID
     only = None
     if args.only:
         try:

@@ -46,6 +46,11 @@ class Progress:
             self.view.stage(int(row["stage"]), float(row["accuracy"]),
                             float(row["macro_accuracy"]), time.time_ns())
 
+    def advance(self) -> None:
+        """One more unit of work on the stages bar (a DSI session, say)."""
+        if self._stages is not None:
+            self._bar.advance(self._stages)
+
     def finish(self, results: dict, mcap: Path | None = None) -> None:
         self._bar.stop()
         if self.view is not None:

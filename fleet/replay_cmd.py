@@ -1,4 +1,10 @@
-"""`fleet replay RUN.mcap`: rebuild the fleet from a recording and check it answers identically."""
+"""`fleet replay RUN.mcap`: rebuild the fleet from a recording and judge what it sends.
+
+By default every robot is replayed on its own against its recorded inputs (fleet.replay_robots):
+each is judged on its own outputs, so float noise in one robot cannot cascade into another.
+`--live` instead starts the whole fleet as processes over Zenoh and re-sends the supervisor's
+recorded requests: it also exercises the transport, but lets differences travel between robots.
+"""
 
 from __future__ import annotations
 
@@ -6,24 +12,19 @@ import sys
 import tempfile
 from pathlib import Path
 
+from bus_sim.zenoh_bus import ZenohBus
 from fleet import scenario as scenario_mod
-from fleet.progress import Progress
 from fleet.results import package_version
-from fleet.supervisor import (
-    FleetPlan,
-    RunFailed,
-    RunState,
-    ask_raw,
-    record_stage,
-    up,
-    wait_exit,
-)
-from protocol import messages as m
+from fleet.run import FleetRun
+from fleet.run_types import Group
+from fleet.up import up
+from protocol import keys
 from recordings import replay
-from recordings.mcap_io import iter_fleet
+from recordings.mcap_io import Recorded, iter_fleet
 
 
-def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False) -> int:
+def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
+                   live: bool = False) -> int:
     try:
         rec = replay.load(path)
         sc = scenario_mod.parse(rec.scenario_text, f"{path} (recorded scenario)")
@@ -33,51 +34,73 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False)
     if rec.metadata.get("version") != package_version():
         print(f"fleet replay: note: recorded with version {rec.metadata.get('version')}, "
               f"replaying with {package_version()}", file=sys.stderr)
-    def resend(bus, sc_, fleet: FleetPlan, state: RunState, progress: Progress) -> None:
+    out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
+    if not live:
+        from fleet.replay_robots import unsupported
+
+        why = unsupported(sc)
+        if why is None:
+            return _robots(rec, sc, out_dir, exact)
+        print(f"fleet replay: not robot by robot: {why}", file=sys.stderr)
+    return _live(rec, sc, out_dir, quiet, exact, path)
+
+
+def _robots(rec: replay.Recording, sc: scenario_mod.Scenario, out_dir: Path,
+            exact: bool) -> int:
+    from fleet.replay_robots import replay_robots
+
+    try:
+        res = replay_robots(rec, sc, out_dir)
+    except ValueError as e:
+        print(f"fleet replay: cannot replay robot by robot: {e}", file=sys.stderr)
+        return 2
+    mine = set(res.robots)
+    recorded = [r for r in rec.messages if _src(r) in mine]
+    verdict = replay.compare(recorded, res.fresh(), exact=exact)
+    print(f"fleet replay: {len(res.robots)} robots replayed one by one against their recorded "
+          f"inputs ({res.inputs} recorded messages fed, {len(rec.messages) - len(recorded)} "
+          f"supervisor messages among them) in {res.seconds:.1f} s"
+          + ("; requests paired with replies by order (recording without exchange records)"
+             if res.paired_by_order else ""), file=sys.stderr)
+    for robot, what in res.failures.items():
+        print(f"fleet replay: {robot} failed: {what}", file=sys.stderr)
+    return _verdict(verdict, len(recorded), out_dir, failed=bool(res.failures))
+
+
+def _live(rec: replay.Recording, sc: scenario_mod.Scenario, out_dir: Path, quiet: bool,
+          exact: bool, path: str) -> int:
+    def resend(run: FleetRun, bus: ZenohBus, group: Group) -> None:
         # Each supervisor identity's recorded requests, verbatim, in its own send order.
         for r in rec.requests_from(bus.robot):
-            reply = ask_raw(bus, r.topic, r.data, sc_.timeouts.stage_s)
-            if isinstance(reply, m.StageReport):
-                record_stage(state, progress, reply, None)
-        wait_exit(fleet.procs, sc_.timeouts.shutdown_s)
+            reply = run.request_raw(bus, r.topic, r.data, sc.timeouts.stage_s)
+            run.mode.record(run, keys.parse(r.topic)[1], reply)
+        run.wait_exit(group.procs)
 
-    out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
-    if sc.mode == "dsi":
-        from fleet.dsi_run import record as dsi_record
-        from fleet.dsi_run import up_dsi
-        from protocol import keys
+    code = up(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet, driver=resend,
+              command=f"fleet replay {path}")
+    verdict = replay.compare(rec.messages, list(iter_fleet(out_dir / "fleet.mcap")),
+                             exact=exact)
+    return _verdict(verdict, len(rec.messages), out_dir, failed=code != 0)
 
-        def resend_dsi(bus, sc_, plan, state, progress, outcome) -> None:
-            # The supervisor's recorded requests, verbatim, in its send order.
-            for r in rec.requests_from(bus.robot):
-                reply = ask_raw(bus, r.topic, r.data, sc_.timeouts.stage_s)
-                dsi_record(outcome, keys.parse(r.topic)[1], reply, progress)
-            wait_exit(plan.procs, sc_.timeouts.shutdown_s)
 
-        code = up_dsi(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet,
-                      driver=resend_dsi)
-    else:
-        code = up(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet,
-                  driver=resend)
-    fresh = list(iter_fleet(out_dir / "fleet.mcap"))
-    verdict = replay.compare(rec.messages, fresh, exact=exact)
+def _src(r: Recorded) -> str:
+    return replay.envelope_src(r)
+
+
+def _verdict(verdict: replay.Verdict, recorded: int, out_dir: Path, *, failed: bool) -> int:
     print(f"fleet replay: {verdict.summary()}", file=sys.stderr)
     if verdict.verdict == replay.DIVERGED:
-        print(f"fleet replay: DIVERGED ({len(rec.messages)} recorded, {len(fresh)} replayed "
-              f"messages); replay run in {out_dir}", file=sys.stderr)
+        print(f"fleet replay: DIVERGED ({recorded} recorded messages judged); replay run in "
+              f"{out_dir}", file=sys.stderr)
         return 1
-    if code != 0:
-        print(f"fleet replay: the replayed fleet failed (exit {code}); see {out_dir}",
-              file=sys.stderr)
+    if failed:
+        print(f"fleet replay: the replayed fleet failed; see {out_dir}", file=sys.stderr)
         return 1
     if verdict.verdict == replay.IDENTICAL:
-        print(f"fleet replay: IDENTICAL: {len(fresh)} messages match the recording byte for "
+        print(f"fleet replay: IDENTICAL: {recorded} messages match the recording byte for "
               f"byte (send times aside); replay run in {out_dir}", file=sys.stderr)
     else:
-        print(f"fleet replay: EQUIVALENT: {len(fresh)} messages match in structure and every "
+        print(f"fleet replay: EQUIVALENT: {recorded} messages match in structure and every "
               "discrete field; floats within tolerance (largest deviations above; `--exact` "
               f"demands identical); replay run in {out_dir}", file=sys.stderr)
     return 0
-
-
-__all__ = ["replay_command", "RunFailed"]

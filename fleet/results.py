@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
 
@@ -12,8 +13,8 @@ from protocol import PROTOCOL_VERSION
 from recordings.mcap_io import merge
 
 if TYPE_CHECKING:
+    from fleet.run_types import RunState
     from fleet.scenario import Scenario
-    from fleet.supervisor import RunState
 
 
 def package_version() -> str:
@@ -23,7 +24,10 @@ def package_version() -> str:
         return "0+unknown"
 
 
-def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]:
+def write_results(sc: Scenario, text: str, state: RunState,
+                  sections: Callable[[], dict[str, object]] | None = None) -> dict[str, object]:
+    """Merge the robots' logs into fleet.mcap, then write results.json; `sections` adds the
+    mode's own parts (computed after the merge, so they may read fleet.mcap)."""
     robots_dir = state.out_dir / "robots"
     ledgers = {}
     for path in sorted(robots_dir.glob("*.ledger.json")):
@@ -59,6 +63,7 @@ def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]
                  "bytes": merged["bytes"], "incomplete_parts": merged["incomplete_parts"]},
         "failures": state.failures,
         "faults": state.faults,
+        **(sections() if sections is not None else {}),
         "encounters": [{"student": r.get("student"), "teacher": r["teacher"],
                         "stage": r["stage"], "strategy": r.get("strategy"), "n": r.get("n"),
                         "n_used": r.get("n_used"), "p_enc_used": r.get("p_enc_used"),

@@ -8,7 +8,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from recordings.mcap_io import McapLog
+from recordings.mcap_io import EXCHANGES, McapLog, exchanges_record
 
 
 def _zero() -> dict[str, int]:
@@ -35,6 +35,8 @@ class Ledger:
         )
         self.by_kind: dict[str, dict[str, int]] = defaultdict(_zero)
         self.links: dict[str, dict[str, int]] = defaultdict(_zero)  # "src->dst", sends only
+        # (request seq, (replier, reply seq) or None): what answered each request sent.
+        self.exchanges: list[tuple[int, tuple[str, int] | None]] = []
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self._log: McapLog | None = None
         if self.out_dir is not None:
@@ -76,6 +78,12 @@ class Ledger:
         self.lost["messages"] += 1
         self.lost["bytes"] += len(payload)
 
+    def on_exchange(self, request: tuple[str, int] | None,
+                    reply: tuple[str, int] | None) -> None:
+        """A request of ours went out and this message (None: nothing) came back for it."""
+        if request is not None and request[0] == self.robot:
+            self.exchanges.append((request[1], reply))
+
     def summary(self) -> dict[str, object]:
         return {
             "robot": self.robot,
@@ -92,6 +100,7 @@ class Ledger:
     def close(self) -> None:
         """Finish the MCAP file and write `<robot>.ledger.json` (atomically)."""
         if self._log is not None:
+            self._log.metadata(EXCHANGES, exchanges_record(self.exchanges))
             self._log.close()
         if self.out_dir is not None:
             path = self.out_dir / f"{self.robot}.ledger.json"

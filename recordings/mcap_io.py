@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +16,27 @@ PROFILE = "ccl-fleet"
 # Small chunks: a robot killed mid-run loses at most one chunk of its log.
 ROBOT_CHUNK_BYTES = 32 * 1024
 FLEET_CHUNK_BYTES = 1024 * 1024
+
+
+EXCHANGES = "exchanges"  # metadata record of a process: what answered each of its requests
+
+
+def exchanges_record(exchanges: list[tuple[int, tuple[str, int] | None]]) -> dict[str, str]:
+    """The `exchanges` metadata record: [request seq, replier, reply seq] per request sent, in
+    order (replier and reply seq null when no reply came; a duplicated request appears twice)."""
+    rows = [[q, *(r if r is not None else (None, None))] for q, r in exchanges]
+    return {"requests": json.dumps(rows)}
+
+
+def parse_exchanges(record: dict[str, str]) -> dict[int, list[tuple[str, int] | None]]:
+    """Inverse of `exchanges_record`: request seq -> what answered it, per time it was sent."""
+    out: dict[int, list[tuple[str, int] | None]] = {}
+    try:
+        for q, src, seq in json.loads(record["requests"]):
+            out.setdefault(int(q), []).append(None if src is None else (str(src), int(seq)))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"not an exchanges record: {e}") from None
+    return out
 
 
 @dataclass(frozen=True)
@@ -130,6 +152,8 @@ def merge(parts: list[Path], out: Path, metadata: dict[str, dict[str, str]]) -> 
             incomplete.append(p.stem)
         robot = meta.get("robot", {}).get("id", p.stem)
         everything.extend((m.log_time, robot, m.sequence, m) for m in msgs)
+        if EXCHANGES in meta:
+            metadata = {**metadata, f"{EXCHANGES}/{robot}": meta[EXCHANGES]}
     everything.sort(key=lambda r: r[:3])
     log = McapLog(out, chunk_size=FLEET_CHUNK_BYTES)
     try:

@@ -89,14 +89,14 @@ def _compare_with_world(rec, dense_by_teacher) -> list[str]:  # noqa: ANN001
     from agents.experience import LazySessions
     from agents.learning.ccl.experiment import model_data
     from bus_sim.world import World
+    from fleet.ccl.plan import planned_robots
     from fleet.scenario import parse
-    from fleet.supervisor import plan_fleets
 
     sc = parse(rec.scenario_text)
     world = World(sc.world, seed=sc.seed)
     cfg = sc.learning.experiment_config()
-    fleets = plan_fleets(sc, _all_conditions(sc), rec.run_id, "tcp/127.0.0.1:1", Path("."))
-    robots = {r.robot: r for f in fleets for r in f.robots}
+    robots = {r.robot: r for group in planned_robots(sc, _all_conditions(sc), world).values()
+              for r in group}
     bad = []
     for (teacher, strategy), blocks in dense_by_teacher.items():
         rows = np.concatenate(blocks)

@@ -18,8 +18,11 @@ IGNORED = frozenset({"t"})  # send time: the one field that legitimately differs
 
 @dataclass(frozen=True)
 class Recording:
+    """A fleet.mcap: its `fleet` metadata record, its messages, and every metadata record."""
+
     metadata: dict[str, str]
     messages: list[Recorded]
+    metadata_records: dict[str, dict[str, str]] = field(default_factory=dict)
 
     @property
     def scenario_text(self) -> str:
@@ -41,7 +44,7 @@ def load(path: str | Path) -> Recording:
     _, meta, _ = read_messages(path)
     if "fleet" not in meta or "scenario" not in meta["fleet"] or "run_id" not in meta["fleet"]:
         raise ValueError(f"{path}: no 'fleet' metadata record with scenario and run_id")
-    return Recording(meta["fleet"], list(iter_fleet(path)))
+    return Recording(meta["fleet"], list(iter_fleet(path)), meta)
 
 
 IDENTICAL, EQUIVALENT, DIVERGED = "identical", "equivalent", "diverged"
@@ -92,6 +95,11 @@ class Verdict:
             lines.append(f"  {d.kind} {d.field}: largest deviation {d.largest:.3g} "
                          f"(tolerance {d.tolerance:.3g}) at {d.where}")
         return "\n".join(lines)
+
+
+def envelope_src(r: Recorded) -> str:
+    """The sender of a recorded message."""
+    return str(_plain(r)[3])
 
 
 def _plain(r: Recorded) -> list[Any]:
@@ -213,6 +221,19 @@ class _Judge:
         return None
 
 
+def _identified(msgs: list[Recorded]) -> list[tuple[tuple[str, int, int], Recorded, list[Any]]]:
+    """Messages keyed by (sender, seq, k): k counts re-sends of the same message (a duplicate
+    fault sends the same bytes twice)."""
+    seen: dict[tuple[str, int], int] = {}
+    out = []
+    for r in msgs:
+        e = _plain(r)
+        k = seen.get((e[3], e[5]), 0)
+        seen[(e[3], e[5])] = k + 1
+        out.append(((e[3], e[5], k), r, e))
+    return out
+
+
 def compare(recorded: list[Recorded], replayed: list[Recorded], *,
             exact: bool = False) -> Verdict:
     """Judge a replay against its recording, pairing messages by (sender, sequence number).
@@ -222,9 +243,8 @@ def compare(recorded: list[Recorded], replayed: list[Recorded], *,
     byte-for-byte equality (send times aside).
     """
     fresh = {}
-    for r in replayed:
-        e = _plain(r)
-        fresh[(e[3], e[5])] = (r, e)
+    for ident, r, e in _identified(replayed):
+        fresh[ident] = (r, e)
     seen = set()
     deviations: dict[tuple[str, str], Deviation] = {}
     digests: dict[str, str] = {}
@@ -235,9 +255,7 @@ def compare(recorded: list[Recorded], replayed: list[Recorded], *,
         return Verdict(DIVERGED, len(recorded), div, sorted(deviations.values(),
                                                             key=lambda d: (d.kind, d.field)))
 
-    for r in recorded:
-        e = _plain(r)
-        ident = (e[3], e[5])
+    for ident, r, e in _identified(recorded):
         seen.add(ident)
         twin = fresh.get(ident)
         if twin is None:

@@ -148,8 +148,8 @@ def mcap_to_rrd(mcap_path: str | Path, rrd_path: str | Path, *,
 
 def _campus_from_scenario(view: FleetView, scenario_text: str) -> None:
     from bus_sim.world import World
+    from fleet.ccl.plan import plan_sessions
     from fleet.scenario import parse
-    from fleet.supervisor import plan_sessions
 
     sc = parse(scenario_text)
     world = World(sc.world, seed=sc.seed)

@@ -16,8 +16,9 @@ from agents.learning.analytic import Aggregator, DSINode, Statistics
 from agents.learning.analytic.experiment import world_tasks
 from bus_sim.world import World, WorldConfig
 from fleet import scenario as scenario_mod
+from fleet.dsi.check import centralised, rel_diff
+from fleet.dsi.plan import size_check
 from fleet.dsi_config import DsiConfig
-from fleet.dsi_run import centralised, rel_diff, size_check
 from protocol import dsi
 from protocol import stats as wire
 from protocol.envelope import Envelope, ProtocolError, decode, encode

@@ -166,13 +166,18 @@ def test_report_from_mcap_alone_equals_live_ledger(finished_run):
     assert rep["total_pseudo_samples"] == sum(s["pseudo_samples"] for s in res["stages"])
 
 
-def test_replay_of_a_fresh_run_is_identical(finished_run, tmp_path):
+@pytest.mark.parametrize("how", ["robots", "live"])
+def test_replay_of_a_fresh_run_is_identical(finished_run, tmp_path, how):
+    # Same machine, same seed: byte for byte (send times aside), which --exact demands, both
+    # robot by robot on recorded inputs and as a live fleet re-sent the supervisor's requests.
     out, _ = finished_run
-    # Same machine, same seed: byte for byte (send times aside), which --exact demands.
+    extra = ["--live"] if how == "live" else []
     proc = run_fleet("replay", str(out / "fleet.mcap"), "--out", str(tmp_path / "replay"),
-                     "--quiet", "--exact")
+                     "--quiet", "--exact", *extra)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "IDENTICAL" in proc.stderr
+    if how == "robots":
+        assert "4 robots replayed one by one" in proc.stderr
 
 
 def _rrd_ok(path):

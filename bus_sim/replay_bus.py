@@ -1,0 +1,62 @@
+"""A Bus that plays one robot's recorded world: recorded requests in, recorded replies back.
+
+The robot's own code runs unchanged; what it sends is logged by its ledger exactly as on Zenoh,
+so the replay's log can be compared with the recording message by message
+(recordings.replay.compare). Used by `fleet replay` (docs/recordings.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from bus_sim.bus import Bus, IncomingQuery, envelope_origin
+from protocol import keys
+from recordings.ledger import Ledger
+from recordings.replay_script import Script
+
+
+class ReplayEnded(Exception):
+    """Every recorded input has been handled (the recording of this robot ends here)."""
+
+
+class ReplayBus(Bus):
+    """Feeds `script.inputs` to the robot one at a time; answers its requests from the script."""
+
+    def __init__(self, run: str, robot: str, ledger: Ledger, script: Script, **kw: object) -> None:
+        super().__init__(run, robot, ledger, **kw)  # type: ignore[arg-type]
+        self.script = script
+        self._next = 0
+
+    def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
+        origin = envelope_origin(payload)
+        replies = self.script.answers.get(origin[1]) if origin is not None else None
+        if not replies:
+            return []  # a request the recording never saw (or sent fewer times): no answer
+        reply = replies.pop(0)  # the answer to this sending of it
+        return [reply.data] if reply is not None else []
+
+    def _declare_queryable(self, key: str, endpoint: str) -> None:
+        pass  # queries come from the script
+
+    def spin_once(self, timeout: float | None = 0.1) -> bool:
+        if self._next >= len(self.script.inputs):
+            raise ReplayEnded(f"{self.robot}: all {len(self.script.inputs)} recorded inputs "
+                              "handled")
+        r = self.script.inputs[self._next]
+        self._next += 1
+        _, robot, endpoint = keys.parse(r.topic)
+        if robot != self.robot or endpoint not in self._services:
+            raise RuntimeError(f"{self.robot} does not serve {endpoint!r}, where the recording "
+                               f"has input {r.topic}")
+        self._handle(IncomingQuery(r.topic, endpoint, r.data, respond=lambda _b: None,
+                                   discard=lambda: None))
+        return True
+
+    def declare_alive(self) -> None:
+        pass
+
+    def watch_alive(self, on_change: Callable[[str, bool], None]) -> None:
+        pass
+
+    def close(self) -> None:
+        self.ledger.close()

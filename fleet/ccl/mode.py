@@ -1,0 +1,78 @@
+"""The CCL mode of a fleet run: groups per scenario j, conditions driven, sweep outputs."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+from bus_sim.zenoh_bus import ZenohBus
+from fleet.ccl.drive import drive_conditions, record_stage
+from fleet.ccl.plan import plan_groups
+from fleet.run import FleetRun
+from fleet.run_types import Group
+from fleet.scenario import Condition
+from protocol import messages as m
+
+
+@dataclass
+class CclMode:
+    """Every condition of the scenario (or `--only` these), scenario-major."""
+
+    conds: list[Condition]
+
+    def groups(self, run: FleetRun) -> list[Group]:
+        return plan_groups(run, self.conds)
+
+    def wave(self, run: FleetRun) -> int:
+        return run.sc.sweep.parallel if run.sc.sweep is not None else 1
+
+    def total_stages(self, groups: list[Group]) -> int:
+        return sum(len(g.plan) * len(g.robots) for g in groups)  # stage 0 + one per teacher
+
+    def drive(self, run: FleetRun, bus: ZenohBus, group: Group) -> None:
+        drive_conditions(run, bus, group)
+
+    def record(self, run: FleetRun, robot: str, reply: m.Body) -> None:
+        if isinstance(reply, m.StageReport):
+            record_stage(run.state, run.progress, reply, None)
+
+    def check(self, run: FleetRun) -> None:
+        pass
+
+    def outputs(self, run: FleetRun) -> None:
+        if run.sc.sweep is not None:
+            sweep_outputs(run)
+
+    def table_rows(self, run: FleetRun, results: dict[str, Any]) -> list[dict[str, Any]]:
+        return list(results["stages"])
+
+    def sections(self, run: FleetRun) -> dict[str, Any]:
+        return {}
+
+    def report(self, run: FleetRun) -> None:
+        pass
+
+
+def sweep_outputs(run: FleetRun) -> None:
+    """results.csv always; the Fig. C plot, reference levels and claims summary."""
+    from fleet import ccl_report
+
+    sc, out, con = run.sc, run.out_dir, run.progress.console
+    rows = [r for r in run.state.stages if "strategy" in r]
+    ccl_report.write_csv(rows, out / "results.csv")
+    con.print("computing chance level and the supervised upper bound ...")
+    levels = ccl_report.reference_levels(sc)
+    (out / "levels.json").write_text(json.dumps(levels, indent=1))
+    assert sc.sweep is not None
+    if sc.sweep.p_encs:
+        ccl_report.write_encoding_summary(rows, levels, out / "summary.md", command=run.command)
+        con.print(f"wrote results.csv, summary.md in {out}")
+    elif sc.sweep.budgets_bytes:
+        ccl_report.plot_budget(rows, levels, out / "budget.png")
+        ccl_report.write_budget_summary(rows, levels, out / "summary.md", command=run.command)
+        con.print(f"wrote results.csv, budget.png, summary.md in {out}")
+    else:
+        ccl_report.plot_fig_c(rows, levels, out / "fig_c.png")
+        ccl_report.write_summary(rows, levels, out / "summary.md", command=run.command)
+        con.print(f"wrote results.csv, fig_c.png, summary.md in {out}")

@@ -1,0 +1,1 @@
+"""DSI runs (Appendix A): nodes and an aggregator sum exact statistics; plan, drive, check."""
