@@ -19,11 +19,14 @@ ENCODING_COLUMNS = ("p_enc",)
 PAPER = ("us", "rr", "entropy", "replay", "prior", "mixup")
 
 
-def write_csv(rows: list[dict], path: Path) -> None:
+def write_csv(rows: list[dict], path: Path, fingerprint: str = "") -> None:
+    """One row per condition and stage; `fingerprint` (the machine's numeric fingerprint id,
+    recordings.fingerprint) says where the numbers came from."""
     budgets = any(r.get("budget") for r in rows)
     encodings = any(r.get("p_enc") for r in rows)
     cols = (CSV_COLUMNS + (BUDGET_COLUMNS if budgets else ())
-            + (ENCODING_COLUMNS if encodings else ()))
+            + (ENCODING_COLUMNS if encodings else ()) + (("fingerprint",) if fingerprint else ()))
+    rows = [{**r, "fingerprint": fingerprint} for r in rows]
     ordered = sorted(rows, key=lambda r: (r["strategy"], r["n"], r.get("budget", 0),
                                           r.get("p_enc", ""), r["scenario"], r["stage"]))
     with open(path, "w", newline="") as fh:
@@ -35,7 +38,7 @@ def write_csv(rows: list[dict], path: Path) -> None:
 
 
 def read_csv(path: Path) -> list[dict]:
-    text = ("strategy", "p_enc_used", "outcome", "p_enc")
+    text = ("strategy", "p_enc_used", "outcome", "p_enc", "fingerprint")
     with open(path) as fh:
         return [{k: (v if k in text else float(v) if k.endswith("accuracy") else int(v))
                  for k, v in r.items()} for r in csv.DictReader(fh)]

@@ -8,6 +8,7 @@ recorded requests: it also exercises the transport, but lets differences travel 
 
 from __future__ import annotations
 
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -20,6 +21,7 @@ from fleet.run_types import Group
 from fleet.up import up
 from protocol import keys
 from recordings import replay
+from recordings.fingerprint import differences, fingerprint_id, numeric_fingerprint
 from recordings.mcap_io import Recorded, iter_fleet
 
 
@@ -34,6 +36,7 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
     if rec.metadata.get("version") != package_version():
         print(f"fleet replay: note: recorded with version {rec.metadata.get('version')}, "
               f"replaying with {package_version()}", file=sys.stderr)
+    _say_fingerprints(rec)
     out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
     if not live:
         from fleet.replay_robots import unsupported
@@ -43,6 +46,25 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
             return _robots(rec, sc, out_dir, exact)
         print(f"fleet replay: not robot by robot: {why}", file=sys.stderr)
     return _live(rec, sc, out_dir, quiet, exact, path)
+
+
+def _say_fingerprints(rec: replay.Recording) -> None:
+    """Where the recording's numbers came from, against this machine (what to expect)."""
+    here = numeric_fingerprint()
+    try:
+        there = json.loads(rec.metadata["fingerprint"])
+    except (KeyError, ValueError):
+        print("fleet replay: the recording has no numeric fingerprint (recorded before they "
+              "were kept): expect equivalent, not identical", file=sys.stderr)
+        return
+    diff = differences(there, here) if isinstance(there, dict) else ["unreadable"]
+    if not diff:
+        print(f"fleet replay: same numeric fingerprint {fingerprint_id(here)} as the "
+              "recording: expect identical", file=sys.stderr)
+        return
+    print(f"fleet replay: numeric fingerprint {fingerprint_id(here)} differs from the "
+          f"recording's {fingerprint_id(there)} ({'; '.join(diff)[:400]}): expect equivalent",
+          file=sys.stderr)
 
 
 def _robots(rec: replay.Recording, sc: scenario_mod.Scenario, out_dir: Path,

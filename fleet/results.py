@@ -10,6 +10,7 @@ from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
 
 from protocol import PROTOCOL_VERSION
+from recordings.fingerprint import fingerprint_id, numeric_fingerprint
 from recordings.mcap_io import merge
 
 if TYPE_CHECKING:
@@ -37,9 +38,10 @@ def write_results(sc: Scenario, text: str, state: RunState,
         except (OSError, ValueError, KeyError) as e:
             state.failures.append({"robot": path.stem, "error": f"unreadable ledger: {e}"})
     parts = sorted(robots_dir.glob("*.mcap"))
+    fp = numeric_fingerprint()
     meta = {"fleet": {"scenario": text, "seed": str(sc.seed), "version": package_version(),
                       "protocol_version": str(PROTOCOL_VERSION), "run_id": state.run_id,
-                      "name": sc.name}}
+                      "name": sc.name, "fingerprint": json.dumps(fp, sort_keys=True)}}
     merged = merge(parts, state.out_dir / "fleet.mcap", meta)
     ledger = _ledger_totals(ledgers)
     exits = {p.id: p.exit_code() for p in state.robots}
@@ -52,6 +54,8 @@ def write_results(sc: Scenario, text: str, state: RunState,
         "seed": sc.seed,
         "version": package_version(),
         "protocol_version": PROTOCOL_VERSION,
+        "fingerprint": fp,
+        "fingerprint_id": fingerprint_id(fp),
         "status": state.status,
         "wall_seconds": round(time.monotonic() - state.started, 3),
         "robots": [{"id": p.id, "role": p.cfg.role, "pid": p.pid, "session": p.cfg.session,

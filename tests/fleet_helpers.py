@@ -10,15 +10,29 @@ from pathlib import Path
 from fleet import scenario as sc
 
 
+class StaleReplacement(AssertionError):
+    """A test derives a scenario by text replacement, and the text no longer holds the old part."""
+
+
+def replace_exactly(text: str, old: str, new: str, count: int = 1) -> str:
+    """`text.replace(old, new)`, failing loudly unless `old` occurs exactly `count` times."""
+    found = text.count(old)
+    if found != count:
+        raise StaleReplacement(f"expected {count} occurrence(s) of {old!r} to replace, found "
+                               f"{found}: the scenario this test derives from has changed")
+    return text.replace(old, new)
+
+
 def small_scenario(tmp: Path, *, name: str = "small", teachers: int = 3, hidden: int = 256,
                    n: int = 2, strategy: str = "rr") -> Path:
     """The quickstart with a narrow MLP and few pseudo-samples, so a run takes seconds."""
-    text = (sc.default_text()
-            .replace('name = "quickstart"', f'name = "{name}"')
-            .replace("teachers = 3", f"teachers = {teachers}")
-            .replace("hidden = 4096", f"hidden = {hidden}")
-            .replace("n = 10 ", f"n = {n} ")
-            .replace('strategy = "rr"', f'strategy = "{strategy}"'))
+    text = sc.default_text()
+    for old, new in (('name = "quickstart"', f'name = "{name}"'),
+                     ("teachers = 3", f"teachers = {teachers}"),
+                     ("hidden = 4096", f"hidden = {hidden}"),
+                     ("n = 10 ", f"n = {n} "),
+                     ('strategy = "rr"', f'strategy = "{strategy}"')):
+        text = replace_exactly(text, old, new)
     path = tmp / f"{name}.toml"
     path.write_text(text)
     return path

@@ -28,7 +28,7 @@ from fleet.dsi_config import DsiConfig
 from protocol import stats as wire
 from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]  # robot processes, loopback hub
 
 TINY = """name = "{name}"
 seed = 0

@@ -9,6 +9,8 @@ import pytest
 
 from tests.fleet_helpers import pid_alive, run_fleet
 
+pytestmark = pytest.mark.fleet  # real robot processes over a loopback hub
+
 SCENARIO = """
 name = "dsi-restart"
 seed = 0

@@ -10,6 +10,8 @@ import pytest
 
 from tests.fleet_helpers import pid_alive, run_fleet
 
+pytestmark = pytest.mark.fleet  # real robot processes over a loopback hub
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -14,7 +14,7 @@ from protocol import keys
 from protocol.envelope import decode
 from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet, small_scenario
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]  # robot processes, loopback hub
 
 
 @pytest.fixture(scope="module")

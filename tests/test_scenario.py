@@ -8,6 +8,7 @@ import pytest
 
 from fleet import cli
 from fleet import scenario as sc
+from tests.fleet_helpers import StaleReplacement, replace_exactly
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -19,7 +20,7 @@ def test_embedded_default_is_the_shipped_quickstart():
 
 
 def test_typo_in_key_names_key_and_line():
-    text = sc.default_text().replace("strategy = ", "stratgy = ")
+    text = replace_exactly(sc.default_text(), "strategy = ", "stratgy = ")
     with pytest.raises(sc.ScenarioError) as ei:
         sc.parse(text)
     msg = str(ei.value)
@@ -47,7 +48,7 @@ def test_invalid_scenarios(text, needle):
 
 def test_cli_exit_2_on_typo_and_nothing_started(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
-    bad.write_text(sc.default_text().replace("teachers = 3", "teachrs = 3"))
+    bad.write_text(replace_exactly(sc.default_text(), "teachers = 3", "teachrs = 3"))
     out = tmp_path / "run"
     assert cli.main(["up", str(bad), "--out", str(out)]) == 2
     assert "ccl.teachrs" in capsys.readouterr().err
@@ -57,3 +58,8 @@ def test_cli_exit_2_on_typo_and_nothing_started(tmp_path, capsys):
 def test_cli_missing_file(tmp_path, capsys):
     assert cli.main(["up", str(tmp_path / "nope.toml")]) == 2
     assert "cannot read scenario" in capsys.readouterr().err
+
+
+def test_a_stale_text_replacement_fails_loudly():
+    with pytest.raises(StaleReplacement, match="found 0"):
+        replace_exactly(sc.default_text(), "teachers = 99", "teachers = 1")

@@ -11,7 +11,7 @@ import pytest
 from protocol import pseudo
 from tests.fleet_helpers import run_fleet
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.fleet, pytest.mark.timeout(400)]  # robot processes, loopback hub
 
 SWEEP = """
 name = "sweep"

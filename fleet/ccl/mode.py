@@ -13,6 +13,7 @@ from fleet.run import FleetRun
 from fleet.run_types import Group
 from fleet.scenario import Condition
 from protocol import messages as m
+from recordings.fingerprint import fingerprint_id, numeric_fingerprint
 
 
 @dataclass
@@ -60,7 +61,8 @@ def sweep_outputs(run: FleetRun) -> None:
 
     sc, out, con = run.sc, run.out_dir, run.progress.console
     rows = [r for r in run.state.stages if "strategy" in r]
-    ccl_report.write_csv(rows, out / "results.csv")
+    ccl_report.write_csv(rows, out / "results.csv",
+                         fingerprint=fingerprint_id(numeric_fingerprint()))
     con.print("computing chance level and the supervised upper bound ...")
     levels = ccl_report.reference_levels(sc)
     (out / "levels.json").write_text(json.dumps(levels, indent=1))
