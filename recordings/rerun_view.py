@@ -1,24 +1,27 @@
-"""Rerun views of a fleet: robots and messages as a graph, bytes per link, accuracy, the campus."""
+"""A Rerun view of a fleet (live or converted): robots, links, bytes, accuracy, campus, events.
+
+Every temporal log sets both timelines explicitly — `bus_time` (when the message was sent)
+and `stage` (the experiment stage it belongs to) — and Rerun's automatic `log_time` is off,
+so nothing is stamped with a stage carried over from an earlier call.
+"""
 
 from __future__ import annotations
 
+import functools
+import sys
+import threading
+import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any
 
-import msgpack
 import numpy as np
 
-if TYPE_CHECKING:
-    import rerun as rr
+from recordings import rerun_layout as L
+from recordings.fleet_meta import Campus, Plan
 
-    from bus_sim.world import World
-
-APP_ID = "ccl-fleet"
-ROLE_COLOURS = {"supervisor": (160, 160, 160), "student": (66, 135, 245),
-                "teacher": (245, 158, 66), "dsi": (80, 200, 120), "aggregator": (200, 80, 160)}
-SESSION_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40),
-                   (148, 103, 189), (140, 86, 75), (227, 119, 194), (127, 127, 127)]
+Warn = Callable[[str], None]
 
 
 def _rr():
@@ -29,128 +32,303 @@ def _rr():
     return rerun
 
 
-def role_of(robot: str) -> str:
-    return next((r for r in ROLE_COLOURS if robot.startswith(r)), "teacher")
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr)
+
+
+def _guarded(fn):
+    """Live views fail softly: the first error disables the view with one warning line."""
+
+    @functools.wraps(fn)
+    def wrapper(self: FleetView, *args: Any, **kwargs: Any) -> Any:
+        if self.rec is None:
+            return None
+        with self._lock:
+            try:
+                return fn(self, *args, **kwargs)
+            except Exception as e:  # noqa: BLE001 - the run must not die with its view
+                if not self.soft:
+                    raise
+                self.disable(f"the Rerun view stopped ({type(e).__name__}: {e})")
+                return None
+
+    return wrapper
+
+
+def _kb(n: float) -> str:
+    return f"{n / 1e6:.2f} MB" if n >= 1e6 else (f"{n / 1e3:.1f} kB" if n >= 1e3 else f"{n:.0f} B")
 
 
 class FleetView:
-    """Writes fleet events to one Rerun recording (a file sink or a spawned viewer)."""
+    """One Rerun recording of a fleet, written to a file (`save`) or an open gRPC sink.
 
-    def __init__(self, run_id: str, *, save: str | Path | None = None,
-                 spawn: bool = False) -> None:
+    `soft=True` (the live view): an error disables the view and `warn` gets one line instead
+    of the run failing. `fleet.rerun_live.open_view` makes a live one.
+    """
+
+    def __init__(self, run_id: str, *, save: str | Path | None = None, url: str | None = None,
+                 soft: bool = False, warn: Warn = _stderr, dsi: bool = False,
+                 campus: bool = True) -> None:
         rr = _rr()
-        self.rr = rr
-        self.rec: rr.RecordingStream = rr.RecordingStream(APP_ID, recording_id=run_id)
+        self.rr, self.soft, self.warn = rr, soft, warn
+        self._lock = threading.RLock()
+        self.rec: Any = rr.RecordingStream(L.APP_ID, recording_id=run_id)
+        self.rec.set_log_time_enabled(False)  # bus_time and stage are the only clocks
+        self.plan: Plan | None = None
+        self._dsi, self._campus_panel = dsi, campus
         if save is not None:
-            self.rec.save(str(save))
-        elif spawn:
-            self.rec.spawn()
+            self.rec.save(str(save), default_blueprint=L.blueprint(campus=campus, dsi=dsi))
+        elif url is not None:
+            self.rec.connect_grpc(url, default_blueprint=L.blueprint(campus=campus, dsi=dsi))
         self._robots: list[str] = []
-        self._edges: set[tuple[str, str]] = set()
-        self._bytes: dict[str, int] = defaultdict(int)
+        self._pos: dict[str, tuple[float, float]] = {}
+        self._bytes: dict[tuple[str, str], int] = defaultdict(int)
+        self._stage_bytes: dict[int, int] = defaultdict(int)
+        self._series: set[str] = set()
+        self._last_t = 0
 
-    def _at(self, t_ns: int | None = None, stage: int | None = None) -> None:
-        if t_ns is not None:
-            self.rec.set_time("bus_time", timestamp=np.datetime64(int(t_ns), "ns"))
-        if stage is not None:
-            self.rec.set_time("stage", sequence=int(stage))
-
-    def robot(self, robot: str, t_ns: int | None = None) -> None:
-        """A robot joined: a node of the fleet graph."""
-        if robot in self._robots:
+    # ----------------------------------------------------------------- plumbing
+    def disable(self, why: str) -> None:
+        """Stop logging; say so once, with the alternative."""
+        if self.rec is None:
             return
-        self._robots.append(robot)
-        self._at(t_ns)
-        self.rec.log("fleet/graph", self.rr.GraphNodes(
-            node_ids=self._robots, labels=self._robots,
-            colors=[ROLE_COLOURS[role_of(r)] for r in self._robots]))
-        self.event(f"{robot} joined", t_ns)
+        rec, self.rec = self.rec, None
+        self.warn(f"warning: {why}; the run goes on without it (use --rerun-save FILE to "
+                  "write the view to a file instead)")
+        try:
+            rec.disconnect()
+        except Exception:  # noqa: BLE001, S110 - already failing; nothing more to say
+            pass
 
-    def message(self, t_ns: int, src: str, dst: str, kind: str, nbytes: int,
-                stage: int) -> None:
-        """One message: an edge of the graph, and the link's cumulative bytes."""
-        for r in (src, dst):
-            self.robot(r, t_ns)
+    def _at(self, t_ns: int | None, stage: int | None) -> None:
+        t = int(t_ns) if t_ns is not None else time.time_ns()
+        self._last_t = max(self._last_t, t)
+        self.rec.set_time(L.BUS_TIME, timestamp=np.datetime64(t, "ns"))
+        self.rec.set_time(L.STAGE, sequence=int(stage or 0))
+
+    def _log(self, path: str, what: Any, t_ns: int | None, stage: int | None) -> None:
         self._at(t_ns, stage)
-        if (src, dst) not in self._edges:
-            self._edges.add((src, dst))
-            self.rec.log("fleet/graph", self.rr.GraphEdges(sorted(self._edges),
-                                                            graph_type="directed"))
-        link = f"{src}->{dst}"
-        self._bytes[link] += nbytes
-        self.rec.log(f"traffic/bytes/{src}/{dst}", self.rr.Scalars(float(self._bytes[link])))
-        self.rec.log(f"traffic/message_bytes/{src}/{dst}", self.rr.Scalars(float(nbytes)))
-        self.rec.log("traffic/log", self.rr.TextLog(f"{src} -> {dst}: {kind} ({nbytes} B)",
-                                                    level="DEBUG"))
+        self.rec.log(path, what)
 
-    def stage(self, stage: int, accuracy: float, macro: float, t_ns: int | None = None) -> None:
-        self._at(t_ns, stage)
-        self.rec.log("accuracy/top1", self.rr.Scalars(float(accuracy)))
-        self.rec.log("accuracy/macro", self.rr.Scalars(float(macro)))
-        self.event(f"stage {stage}: accuracy {accuracy:.3f}, macro {macro:.3f}", t_ns)
+    def _style(self, path: str, name: str, colour: tuple[int, int, int], *,
+               points: bool = False, lines: bool = True, step: bool = False) -> None:
+        """Series name and colour, once per series (static)."""
+        if path in self._series:
+            return
+        self._series.add(path)
+        rr = self.rr
+        if points:
+            self.rec.log(path, rr.SeriesPoints(names=name, colors=[colour], marker_sizes=4),
+                         static=True)
+        if lines:
+            self.rec.log(path, rr.SeriesLines(names=name, colors=[colour], widths=2,
+                                              interpolation_mode="StepAfter" if step else None),
+                         static=True)
 
-    def event(self, text: str, t_ns: int | None = None, level: str = "INFO") -> None:
-        self._at(t_ns)
-        self.rec.log("events", self.rr.TextLog(text, level=level))
+    # ----------------------------------------------------------------- the plan and campus
+    @_guarded
+    def start(self, plan: Plan | None, campus: Campus | None = None,
+              t_ns: int | None = None) -> None:
+        """What the run will be: robots at their places, the stage schedule, the campus."""
+        self.plan = plan
+        if plan is not None:
+            self._place([r.id for r in plan.robots], t_ns)
+            lines = [f"stage {s.stage}: {s.what}" for s in plan.stages]
+            self._log(L.EVENTS, self.rr.TextLog(
+                f"plan ({plan.mode}, {len(plan.robots)} robots): " + "; ".join(lines)[:2000]
+                + (" (inferred from the messages)" if plan.inferred else ""), level="INFO"),
+                t_ns, 0)
+        if campus is not None:
+            self._draw_campus(campus)
 
-    def campus(self, world: World, sessions: dict[str, str]) -> None:
-        """Static map: class cells of the grid and each robot's trajectory (north up)."""
-        g = world.grid
-        dx, dy = (g.x1 - g.x0) / g.size, (g.y1 - g.y0) / g.size
-        centres = g.cell_centres()
-        used = g.cell_to_class >= 0
-        # Map frame: east to the right, north up (Rerun's 2-D y axis points down).
-        self.rec.log("campus/cells", self.rr.Boxes2D(
-            centers=np.c_[centres[used, 1], -centres[used, 0]],
-            sizes=np.tile([dy, dx], (int(used.sum()), 1)),
-            labels=[str(c) for c in g.cell_to_class[used]], colors=(200, 200, 200, 60)),
+    def _place(self, robots: list[str], t_ns: int | None, stage: int = 0) -> None:
+        new = [r for r in robots if r not in self._robots]
+        if not new:
+            return
+        self._robots += new
+        if not any(L.role_in(self.plan, r) == "supervisor" for r in self._robots):
+            self._robots.insert(0, "supervisor")
+        self._pos = L.positions(self._robots, self.plan)
+        rr = self.rr
+        self.rec.log(L.ROBOTS, rr.Points2D(
+            [self._pos[r] for r in self._robots], radii=0.16, labels=self._robots,
+            colors=[L.robot_colour(self.plan, r) for r in self._robots], show_labels=True),
             static=True)
-        for i, (robot, date) in enumerate(sorted(sessions.items())):
-            s = world.session(date)
-            self.rec.log(f"campus/trajectories/{robot}", self.rr.LineStrips2D(
-                [np.c_[s.y, -s.x]], labels=[f"{robot} {date}"],
-                colors=[SESSION_COLOURS[i % len(SESSION_COLOURS)]]), static=True)
 
-    def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+    def _draw_campus(self, campus: Campus) -> None:
+        rr = self.rr
 
+        def xy(p: tuple[float, float]) -> tuple[float, float]:
+            return (p[1], -p[0])  # east to the right, north up (Rerun's 2-D y points down)
 
-def add_recording(view: FleetView, mcap_path: str | Path, *, with_campus: bool = True,
-                  stages: bool = True) -> dict[str, int]:
-    """Log a fleet.mcap's traffic (and its campus) into a view; return what was logged."""
-    from recordings.replay import load
+        boxes = [[xy(c) for c in cell.corners + cell.corners[:1]]
+                 for cell in campus.cells if cell.corners]
+        if boxes:
+            self.rec.log(f"{L.CAMPUS}/cells", rr.LineStrips2D(
+                boxes, colors=(150, 150, 150, 120), radii=rr.Radius.ui_points(0.5)), static=True)
+        if campus.cells:
+            self.rec.log(f"{L.CAMPUS}/classes", rr.Points2D(
+                [xy(c.centre) for c in campus.cells], labels=[str(c.id) for c in campus.cells],
+                colors=(190, 190, 190), radii=rr.Radius.ui_points(1.5), show_labels=True),
+                static=True)
+        robots = list(dict.fromkeys(t.robot for t in campus.tracks))
+        colour = {r: L.TRACK_COLOURS[i % len(L.TRACK_COLOURS)] for i, r in enumerate(robots)}
+        for r in robots:
+            strips = [[xy(p) for p in seg] for t in campus.tracks if t.robot == r
+                      for seg in t.segments]
+            if not strips:
+                continue
+            self.rec.log(f"{L.CAMPUS}/tracks/{L.path_part(r)}", rr.LineStrips2D(
+                strips, colors=colour[r], radii=rr.Radius.ui_points(1.2)), static=True)
+            self.rec.log(f"{L.CAMPUS}/starts/{L.path_part(r)}", rr.Points2D(
+                [strips[0][0]], colors=colour[r], radii=rr.Radius.ui_points(6)), static=True)
+        pts = [xy(p) for t in campus.tracks for s in t.segments for p in s]
+        pts += [xy(c.centre) for c in campus.cells]
+        if robots and pts:
+            a = np.array(pts)
+            (x0, y0), (x1, y1) = a.min(0), a.max(0)
+            dy = (y1 - y0) / max(len(robots), 12)
+            dates = {r: ", ".join(t.session for t in campus.tracks if t.robot == r)
+                     for r in robots}
+            self.rec.log(f"{L.CAMPUS}/legend", rr.Points2D(
+                [(x1 + 0.06 * (x1 - x0), y0 + dy * (i + 0.5)) for i in range(len(robots))],
+                colors=[colour[r] for r in robots], radii=rr.Radius.ui_points(6),
+                labels=[f"{r}  {dates[r][:40]}" for r in robots], show_labels=True),
+                static=True)
 
-    rec = load(mcap_path)
-    if with_campus:
-        _campus_from_scenario(view, rec.scenario_text)
-    n_stages = 0
-    for m in rec.messages:
-        _, kind, _, src, dst, _, stage, _, body = msgpack.unpackb(m.data, strict_map_key=False)
-        view.message(m.log_time, src, dst, kind, len(m.data), stage)
-        if stages and kind == "control.stage_report":
-            view.stage(body["stage"], body["accuracy"], body["macro_accuracy"], m.log_time)
-            n_stages += 1
-    return {"messages": len(rec.messages), "robots": len(view._robots), "stages": n_stages}
+    # ----------------------------------------------------------------- what happens
+    @_guarded
+    def robot_joined(self, robot: str, t_ns: int | None = None, stage: int = 0,
+                     how: str = "liveliness token") -> None:
+        self._place([robot], t_ns, stage)
+        r = self.plan.robot(robot) if self.plan is not None else None
+        what = f" ({r.role}, {', '.join(r.sessions) or 'no session'})" if r else ""
+        self._log(L.EVENTS, self.rr.TextLog(f"{robot} joined{what}: {how}", level="INFO"),
+                  t_ns, stage)
 
+    @_guarded
+    def event(self, text: str, *, t_ns: int | None = None, stage: int = 0,
+              level: str = "INFO") -> None:
+        self._log(L.EVENTS, self.rr.TextLog(text, level=level), t_ns, stage)
 
-def mcap_to_rrd(mcap_path: str | Path, rrd_path: str | Path, *,
-                with_campus: bool = True) -> dict[str, int]:
-    """Convert a fleet.mcap into a Rerun file; return what was written."""
-    from recordings.replay import load
+    @_guarded
+    def stage_report(self, stage: int, student: str, accuracy: float, macro: float, *,
+                     t_ns: int | None = None, condition: str = "", detail: str = "") -> None:
+        """A student's (or DSI node's) accuracy after a stage: two series and an event."""
+        base = f"{L.ACCURACY}/{L.path_part(student)}"
+        if condition:
+            base += f"/{L.path_part(condition)}"
+        label = f"{student} {condition}".strip()
+        k = sum(1 for s in self._series if s.startswith(L.ACCURACY)) // 2
+        colour = L.shade(L.robot_colour(self.plan, student), k)
+        self._style(f"{base}/top1", f"{label} top-1", colour, points=True, step=True)
+        self._style(f"{base}/macro", f"{label} macro", L.shade(colour, 3), points=True,
+                    step=True)
+        self._log(f"{base}/top1", self.rr.Scalars(float(accuracy)), t_ns, stage)
+        self._log(f"{base}/macro", self.rr.Scalars(float(macro)), t_ns, stage)
+        self._log(L.EVENTS, self.rr.TextLog(
+            f"stage {stage}: {label} top-1 {accuracy:.3f}, macro {macro:.3f}"
+            + (f" ({detail})" if detail else ""), level="INFO"), t_ns, stage)
 
-    view = FleetView(load(mcap_path).run_id, save=rrd_path)
-    try:
-        return add_recording(view, mcap_path, with_campus=with_campus)
-    finally:
-        view.close()
+    @_guarded
+    def samples(self, total: int, *, t_ns: int | None = None, stage: int = 0) -> None:
+        """DSI: samples in the aggregator's total after a statistics message."""
+        self._style(L.DSI_SAMPLES, "aggregator total (samples)", L.ROLE_COLOURS["aggregator"],
+                    step=True)
+        self._log(L.DSI_SAMPLES, self.rr.Scalars(float(total)), t_ns, stage)
 
+    @_guarded
+    def message(self, t_ns: int, src: str, dst: str, kind: str, nbytes: int, stage: int,
+                seq: int = -1) -> None:
+        """One message: its link's arrow and cumulative bytes, its size, its text line."""
+        rr = self.rr
+        self._place([src, dst], t_ns, stage)
+        link = (src, dst)
+        self._bytes[link] += nbytes
+        total = self._bytes[link]
+        control = "supervisor" in (L.role_in(self.plan, src), L.role_in(self.plan, dst))
+        part = f"{L.path_part(src)}/{L.path_part(dst)}"
+        colour = L.shade(L.robot_colour(self.plan, src),
+                         sorted({d for s, d in self._bytes if s == src}).index(dst))
+        cum = f"{L.CONTROL if control else L.KT}/{part}"
+        self._style(cum, f"{src} -> {dst}", colour, step=True)
+        self._log(cum, rr.Scalars(float(total)), t_ns, stage)
+        size = f"{L.SIZES}/{part}"
+        self._style(size, f"{src} -> {dst}", colour, points=True, lines=False)
+        self._log(size, rr.Scalars(float(nbytes)), t_ns, stage)
+        self._log(L.MESSAGES, rr.TextLog(
+            f"stage {stage}: {src} -> {dst} {kind} {nbytes} B" + (f" #{seq}" if seq >= 0 else ""),
+            level="DEBUG" if control else "INFO"), t_ns, stage)
+        (ax, ay), (bx, by) = self._pos[src], self._pos[dst]
+        dx, dy = bx - ax, by - ay
+        d = max(float(np.hypot(dx, dy)), 1e-9)
+        ux, uy = dx / d, dy / d
+        off = (-uy * 0.07, ux * 0.07)  # A -> B and B -> A side by side
+        start = (ax + ux * 0.2 + off[0], ay + uy * 0.2 + off[1])
+        self._log(f"{L.LINKS}/{part}", rr.Arrows2D(
+            origins=[start], vectors=[(dx - 2 * 0.2 * ux, dy - 2 * 0.2 * uy)],
+            radii=0.004 + 0.006 * float(np.log10(1 + total)),
+            colors=[(*colour, 110 if control else 255)],
+            labels=[_kb(total)], show_labels=True), t_ns, stage)
+        self._stage_bytes[stage] += nbytes
+        top = max(self._stage_bytes)
+        self._log(L.BY_STAGE, rr.BarChart(
+            np.array([self._stage_bytes.get(s, 0) for s in range(top + 1)], dtype=np.float64),
+            color=(120, 160, 220)), t_ns, stage)
 
-def _campus_from_scenario(view: FleetView, scenario_text: str) -> None:
-    from bus_sim.world import World
-    from fleet.scenario import parse
-    from fleet.supervisor import plan_sessions
+    @_guarded
+    def totals(self, markdown: str, t_ns: int | None = None, stage: int = 0) -> None:
+        self._log(L.TOTALS, self.rr.TextDocument(markdown, media_type="text/markdown"),
+                  t_ns, stage)
 
-    sc = parse(scenario_text)
-    world = World(sc.world, seed=sc.seed)
-    view.campus(world, plan_sessions(sc, world))
+    @_guarded
+    def outcome(self, status: str, detail: str = "", *, t_ns: int | None = None,
+                stage: int = 0) -> None:
+        level = "INFO" if status == "ok" else "ERROR"
+        self._log(L.EVENTS, self.rr.TextLog(f"run {status}" + (f": {detail}" if detail else ""),
+                                            level=level), t_ns or self._last_t + 1, stage)
+
+    # ----------------------------------------------------------------- robots that move
+    @_guarded
+    def log_pose(self, robot: str, t_s: float, x: float, y: float,
+                 heading: float | None = None) -> None:
+        """A robot's position (NCLT local frame, x north, y east, m) at virtual time t_s."""
+        rr = self.rr
+        self.rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
+        p = (y, -x)
+        self.rec.log(f"{L.CAMPUS}/robots/{L.path_part(robot)}", rr.Points2D(
+            [p], colors=L.robot_colour(self.plan, robot), radii=rr.Radius.ui_points(7),
+            labels=[robot], show_labels=True))
+        if heading is not None:  # NED yaw: 0 = north, pi/2 = east
+            v = (8.0 * float(np.sin(heading)), -8.0 * float(np.cos(heading)))
+            self.rec.log(f"{L.CAMPUS}/robots/{L.path_part(robot)}/heading",
+                         rr.Arrows2D(origins=[p], vectors=[v]))
+        self.rec.reset_time()
+
+    @_guarded
+    def log_encounter(self, t_s: float, a: str, b: str, xy_a: tuple[float, float],
+                      xy_b: tuple[float, float], text: str = "") -> None:
+        """Two robots in range of each other at virtual time t_s: a line and an event."""
+        rr = self.rr
+        self.rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
+        self.rec.log(f"{L.CAMPUS}/encounters/{L.path_part(a)}/{L.path_part(b)}",
+                     rr.LineStrips2D([[(xy_a[1], -xy_a[0]), (xy_b[1], -xy_b[0])]],
+                                     colors=(255, 60, 60), radii=rr.Radius.ui_points(2)))
+        self.rec.log(L.EVENTS, rr.TextLog(text or f"{a} meets {b}", level="INFO"))
+        self.rec.reset_time()
+
+    # ----------------------------------------------------------------- the end
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Flush and disconnect; a live view that cannot flush warns instead of raising."""
+        if self.rec is None:
+            return
+        with self._lock:
+            rec, self.rec = self.rec, None
+            try:
+                rec.flush(timeout_sec=timeout_s)
+                rec.disconnect()
+            except Exception as e:  # noqa: BLE001
+                if not self.soft:
+                    raise
+                self.rec = rec
+                self.disable(f"the Rerun viewer did not take the data ({e})")

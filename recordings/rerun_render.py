@@ -1,0 +1,143 @@
+"""Render a .rrd in the real Rerun viewer, headless, and screenshot it and each of its views.
+
+    python -m recordings.rerun_render RUN.rrd OUT.png [--views DIR]
+
+needs a Vulkan driver; on Debian Mesa's software one (`apt-get install mesa-vulkan-drivers`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from recordings.rerun_viewer import LAVAPIPE_ICD, ViewerError, start_viewer, viewer_executable
+
+
+@dataclass
+class RenderedView:
+    name: str
+    view_class: str
+    origin: str
+    png: Path | None
+    distinct_colours: int  # in its screenshot: a view with nothing drawn is a flat panel
+    entities: int  # entities with data under its origin
+    reports: list[str] = field(default_factory=list)  # warnings/errors the view reported
+
+
+def missing_renderer() -> str | None:
+    """Why a headless render cannot run here, or None."""
+    if viewer_executable() is None:
+        return "no Rerun viewer executable (pip install rerun-sdk)"
+    if not Path(LAVAPIPE_ICD).exists():
+        return ("no Vulkan software driver (Mesa lavapipe): "
+                "apt-get install mesa-vulkan-drivers")
+    return None
+
+
+def _colours(png: bytes) -> int:
+    from matplotlib import image
+
+    a = image.imread(io.BytesIO(png), format="png")
+    q = (a[..., :3] * 31).round().astype(int).reshape(-1, 3)
+    return len({tuple(c) for c in q[:: max(1, len(q) // 20000)]})
+
+
+def render(rrd: str | Path, out_png: str | Path, *, views_dir: Path | None = None,
+           window_size: str = "1600x1000", settle_s: float = 3.0) -> list[RenderedView]:
+    """Open `rrd` in a headless viewer, save the whole window to `out_png` and (with
+    `views_dir`) each view to its own PNG; describe every view of the active blueprint."""
+    from rerun.experimental import ViewerClient
+
+    out_png = Path(out_png)
+    viewer = start_viewer(headless=True, window_size=window_size,
+                          log=out_png.with_suffix(".viewer.log"))
+    try:
+        client = _connect(ViewerClient, viewer.url)
+        client.open(str(Path(rrd).resolve()))
+        deadline = time.monotonic() + 60
+        while client.get_state().loading and time.monotonic() < deadline:
+            time.sleep(0.3)
+        time.sleep(settle_s)  # let the layout settle (graphs, text, fonts) before the shots
+        state = client.get_state()
+        client.save_screenshot(str(out_png))
+        schema = client.get_recording_schema()
+        paths = [e.entity_path for e in schema.entities] if hasattr(schema, "entities") else []
+        views = []
+        for v in state.views:
+            png = _shot(client, v.view_id)
+            target = None
+            if views_dir is not None and png is not None:
+                views_dir.mkdir(parents=True, exist_ok=True)
+                target = views_dir / f"{len(views):02d}-{v.view_class}.png"
+                target.write_bytes(png)
+            origin = "/" + v.origin.strip("/")
+            n = sum(1 for p in paths if ("/" + str(p).strip("/")).startswith(origin))
+            views.append(RenderedView(v.name, v.view_class, v.origin, target,
+                                       _colours(png) if png else 0, n,
+                                      [f"{r.severity}: {r.summary}" for r in v.reports]))
+        return views
+    finally:
+        viewer.stop()
+
+
+def _shot(client, view_id: str) -> bytes | None:
+    """A view's screenshot; a view in a background tab is brought to the front first."""
+    try:
+        return client.take_screenshot(view_id)
+    except ConnectionError:
+        pass
+    bp = client.get_blueprint()
+    ref = f"view/{view_id}"
+    for item in bp.blueprint.values():
+        c = item.get("ContainerBlueprint", {}) if isinstance(item, dict) else {}
+        contents = c.get("contents", [])
+        if c.get("container_kind") == "Tabs" and ref in (contents if isinstance(contents, list)
+                                                          else [contents]):
+            item["ContainerBlueprint"]["active_tab"] = ref
+            client.set_blueprint(bp.blueprint, store_id=bp.store_id)
+            time.sleep(1.5)
+            try:
+                return client.take_screenshot(view_id)
+            except ConnectionError:
+                return None
+    return None
+
+
+def _connect(client_cls, url: str, wait_s: float = 30.0):
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            client = client_cls.connect(url)
+            client.get_state()
+            return client
+        except Exception as e:  # noqa: BLE001 - not up yet
+            if time.monotonic() > deadline:
+                raise ViewerError(f"cannot reach the headless viewer at {url}: {e}") from None
+            time.sleep(0.3)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m recordings.rerun_render", description=__doc__)
+    p.add_argument("rrd")
+    p.add_argument("png")
+    p.add_argument("--views", help="folder for one screenshot per view")
+    p.add_argument("--size", default="1600x1000", help="window size, e.g. 1600x1000")
+    a = p.parse_args(argv)
+    why = missing_renderer()
+    if why:
+        print(f"rerun_render: {why}", file=sys.stderr)
+        return 2
+    for v in render(a.rrd, a.png, views_dir=Path(a.views) if a.views else None,
+                    window_size=a.size):
+        print(f"{v.view_class:12s} {v.name!r}: {v.entities} entities, {v.distinct_colours} "
+              f"colours{' ' + '; '.join(v.reports) if v.reports else ''}")
+    print(f"wrote {a.png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
