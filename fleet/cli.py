@@ -27,6 +27,12 @@ def _parser() -> argparse.ArgumentParser:
     view = sub.add_parser("view", help="convert a recording to a Rerun .rrd file")
     view.add_argument("mcap", help="a run's fleet.mcap")
     view.add_argument("-o", "--output", required=True, help="the .rrd file to write")
+    view.add_argument("--force", action="store_true", help="overwrite an existing output")
+    exp = sub.add_parser("export", help="re-encode a recording (JSON + JSON Schema: Foxglove)")
+    exp.add_argument("mcap", help="a run's fleet.mcap")
+    exp.add_argument("--json", action="store_true", help="JSON messages, a JSON Schema per kind")
+    exp.add_argument("-o", "--output", required=True, help="the .mcap file to write")
+    exp.add_argument("--force", action="store_true", help="overwrite an existing output")
     world = sub.add_parser("world", help="build the world, write world.json and a map PNG")
     world.add_argument("scenario", nargs="?", help="scenario TOML file")
     world.add_argument("--out", required=True, help="output folder")
@@ -48,17 +54,12 @@ def main(argv: list[str] | None = None) -> int:
         from fleet.world_cmd import world_command
 
         return world_command(args.scenario, args.out)
-    if args.command == "view":
-        from recordings.rerun_view import mcap_to_rrd
+    if args.command in ("view", "export"):
+        from fleet.view_cmd import export_command, view_command
 
-        try:
-            info = mcap_to_rrd(args.mcap, args.output)
-        except (OSError, ValueError, RuntimeError) as e:
-            print(f"fleet view: {e}", file=sys.stderr)
-            return 1
-        print(f"{args.output}: {info['messages']} messages, {info['robots']} robots, "
-              f"{info['stages']} stage reports", file=sys.stderr)
-        return 0
+        if args.command == "view":
+            return view_command(args.mcap, args.output, args.force)
+        return export_command(args.mcap, args.output, args.json, args.force)
     if args.command == "replay":
         from fleet.replay_cmd import replay_command
 

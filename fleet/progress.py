@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -19,6 +21,28 @@ class Progress:
                                  console=self.console, transient=False)
         self._robots = self._stages = None
         self.view = None  # a recordings.rerun_view.FleetView when --rerun is on
+        self._view_setup: threading.Thread | None = None
+        self._sweep = False
+
+    def warn(self, text: str) -> None:
+        """One warning line (also when --quiet: a warning is not progress)."""
+        if self.console.quiet:
+            print(text, file=sys.stderr)
+        else:
+            self.console.print(text, style="yellow", markup=False, highlight=False)
+
+    def plan(self, sc, cfgs) -> None:
+        """The live view gets the plan and the campus (built on a thread: robots start
+        meanwhile). `sc` a fleet.scenario.Scenario, `cfgs` the robots' RobotConfigs."""
+        self._sweep = sc.sweep is not None
+        if self.view is None:
+            return
+        from fleet.view_meta import build
+
+        view, cfgs = self.view, list(cfgs)
+        self._view_setup = threading.Thread(target=lambda: view.start(*build(sc, cfgs)),
+                                            daemon=True)
+        self._view_setup.start()
 
     def start(self, run_id: str, robots: list[str], stages: int) -> None:
         self.console.print(f"[bold]fleet up[/] run [cyan]{run_id}[/]: {', '.join(robots)}")
@@ -29,33 +53,29 @@ class Progress:
     def joined(self, robot: str) -> None:
         self._bar.console.log(f"{robot} joined")
         if self.view is not None:
-            self.view.robot(robot, time.time_ns())
+            self.view.robot_joined(robot, time.time_ns(), how="liveliness token")
         self._bar.advance(self._robots)
 
     def stage_started(self, stage: int, teacher: str | None) -> None:
         what = "supervised training" if teacher is None else f"meets {teacher}"
         self._bar.console.log(f"stage {stage}: {what}")
         if self.view is not None:
-            self.view.event(f"stage {stage}: {what}", time.time_ns())
+            self.view.event(f"stage {stage}: {what}", stage=stage)
 
     def stage_done(self, row: dict[str, object]) -> None:
         self._bar.console.log(f"stage {row['stage']}: accuracy {row['accuracy']:.3f}, "
                               f"macro {row['macro_accuracy']:.3f}")
         self._bar.advance(self._stages)
         if self.view is not None:
-            self.view.stage(int(row["stage"]), float(row["accuracy"]),
-                            float(row["macro_accuracy"]), time.time_ns())
+            cond = f"{row.get('strategy')} n={row.get('n')}" if self._sweep else ""
+            self.view.stage_report(int(row["stage"]), str(row.get("student") or "student"),
+                                   float(row["accuracy"]), float(row["macro_accuracy"]),
+                                   condition=cond, detail=f"outcome {row.get('outcome', 'ok')}")
 
     def finish(self, results: dict, mcap: Path | None = None) -> None:
         self._bar.stop()
         if self.view is not None:
-            # Robot-to-robot traffic is only known once every robot's log is merged.
-            if mcap is not None and mcap.exists():
-                from recordings.rerun_view import add_recording
-
-                add_recording(self.view, mcap, stages=False)
-            self.view.event(f"run {results['run_id']}: {results['status']}")
-            self.view.close()
+            self._finish_view(results, mcap)
         table = Table(title=f"run {results['run_id']} - {results['status']}")
         rows = results["stages"]
         sweep = any("strategy" in r for r in rows) and len(rows) > 4
@@ -81,3 +101,19 @@ class Progress:
                            f"{results['mcap']['bytes']} bytes)")
         for f in results["failures"]:
             self.console.print(f"[red]failure[/]: {f}")
+
+    def _finish_view(self, results: dict, mcap: Path | None) -> None:
+        """Robot-to-robot traffic (known once every robot's log is merged), the outcome."""
+        view = self.view
+        if self._view_setup is not None:
+            self._view_setup.join(120)
+        if mcap is not None and mcap.exists():
+            from recordings.rerun_convert import add_recording
+
+            try:
+                add_recording(view, mcap, live=True)
+            except Exception as e:  # noqa: BLE001 - the view never fails the run
+                view.disable(f"could not add the recorded traffic to the view ({e})")
+        failures = results.get("failures") or []
+        view.outcome(results["status"], str(failures[0].get("error", "")) if failures else "")
+        view.close()

@@ -8,6 +8,7 @@ from collections import defaultdict
 from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
 
+from fleet.view_meta import records as view_records
 from protocol import PROTOCOL_VERSION
 from recordings.mcap_io import merge
 
@@ -36,6 +37,7 @@ def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]
     meta = {"fleet": {"scenario": text, "seed": str(sc.seed), "version": package_version(),
                       "protocol_version": str(PROTOCOL_VERSION), "run_id": state.run_id,
                       "name": sc.name}}
+    meta.update(view_records(sc, state))  # plan, campus, outcome: the recording explains itself
     merged = merge(parts, state.out_dir / "fleet.mcap", meta)
     ledger = _ledger_totals(ledgers)
     exits = {p.id: p.exit_code() for p in state.robots}

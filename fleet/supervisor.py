@@ -132,10 +132,9 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
     conds = only if only is not None else conditions(sc)
     progress = Progress(quiet=quiet)
     if rerun != "off":
-        from recordings.rerun_view import FleetView
+        from fleet.rerun_live import open_view
 
-        progress.view = FleetView(state.run_id, save=rerun_file if rerun == "save" else None,
-                                  spawn=rerun == "spawn")
+        progress.view = open_view(state.run_id, rerun, rerun_file, progress.warn)
     old = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     hub: ZenohBus | None = None
     buses: list[ZenohBus] = []
@@ -144,6 +143,7 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
         gate = open_hub(state.run_id, SUPERVISOR, out_dir / "robots")
         hub = gate.bus
         fleets = plan_fleets(sc, conds, state.run_id, gate.endpoint, out_dir)
+        progress.plan(sc, [r for f in fleets for r in f.robots])
         progress.start(state.run_id, [r.robot for f in fleets for r in f.robots],
                        stages=len(conds) * (sc.ccl.teachers + 1))
         ready = _watch_ready(hub)

@@ -29,7 +29,7 @@ GAP_FACTOR = 2.5  # a step longer than this many frame periods is a GPS gap (or 
 GAP_JUMP_M = 20.0  # ... and so is a jump longer than this between consecutive frames
 SIMPLIFY_M = 1.5  # Douglas-Peucker tolerance of the drawn trajectories
 
-_cache: dict[tuple, tuple[Plan, Campus]] = {}
+_cache: dict[tuple, tuple[Plan, Campus | None]] = {}
 _lock = threading.Lock()
 
 
@@ -148,16 +148,21 @@ def build_campus(sc: Scenario, plan: Plan, world: World | None = None) -> Campus
     return Campus(partition=f"grid {g.size}x{g.size}", cells=_grid_cells(world), tracks=tracks)
 
 
-def build(sc: Scenario, cfgs: Iterable[RobotConfig]) -> tuple[Plan, Campus]:
+def build(sc: Scenario, cfgs: Iterable[RobotConfig]) -> tuple[Plan, Campus | None]:
     """Plan and campus of a run; built once per process and run (the live view and the
-    results both ask), so that the world's sessions are rendered only once."""
+    results both ask), so that the world's sessions are rendered only once. A campus that
+    cannot be built (e.g. real data missing) is None: the run's results never depend on it."""
     cfgs = list(cfgs)
     key = (sc.model_dump_json(), tuple(dict.fromkeys((c.robot, c.session) for c in cfgs)))
     with _lock:  # a second caller waits for the first one's result
         if key not in _cache:
             plan = build_plan(sc, cfgs)
             _cache.clear()
-            _cache[key] = (plan, build_campus(sc, plan))
+            try:
+                campus: Campus | None = build_campus(sc, plan)
+            except Exception:  # noqa: BLE001 - a view's map must never fail a run
+                campus = None
+            _cache[key] = (plan, campus)
         return _cache[key]
 
 

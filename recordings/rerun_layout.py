@@ -81,7 +81,7 @@ def positions(robots: list[str], plan: Plan | None) -> dict[str, tuple[float, fl
         elif role == "supervisor":
             sweep_driver = r != "supervisor"
             mid = 3.2 * (len(groups) - 1) / 2
-            out[r] = (gx if sweep_driver else mid, -1.5 if sweep_driver else -2.0)
+            out[r] = (gx if sweep_driver else mid, -1.2 if sweep_driver else -1.5)
         else:
             spokes.setdefault(g, []).append(r)
     for g, peers in spokes.items():

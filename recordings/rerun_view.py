@@ -85,6 +85,7 @@ class FleetView:
         self._bytes: dict[tuple[str, str], int] = defaultdict(int)
         self._stage_bytes: dict[int, int] = defaultdict(int)
         self._series: set[str] = set()
+        self._shades: dict[tuple[str, str], int] = {}  # link -> shade of its sender's colour
         self._last_t = 0
 
     # ----------------------------------------------------------------- plumbing
@@ -183,17 +184,18 @@ class FleetView:
             self.rec.log(f"{L.CAMPUS}/starts/{L.path_part(r)}", rr.Points2D(
                 [strips[0][0]], colors=colour[r], radii=rr.Radius.ui_points(6)), static=True)
         pts = [xy(p) for t in campus.tracks for s in t.segments for p in s]
-        pts += [xy(c.centre) for c in campus.cells]
-        if robots and pts:
+        pts += [xy(p) for c in campus.cells for p in (c.corners or [c.centre])]
+        if robots and pts:  # a legend in rows under the map: a dot and "robot  session"
             a = np.array(pts)
             (x0, y0), (x1, y1) = a.min(0), a.max(0)
-            dy = (y1 - y0) / max(len(robots), 12)
+            cols = min(4, len(robots))
+            w, h = (x1 - x0) / cols, 0.07 * (y1 - y0)
             dates = {r: ", ".join(t.session for t in campus.tracks if t.robot == r)
                      for r in robots}
             self.rec.log(f"{L.CAMPUS}/legend", rr.Points2D(
-                [(x1 + 0.06 * (x1 - x0), y0 + dy * (i + 0.5)) for i in range(len(robots))],
+                [(x0 + w * (i % cols), y1 + h * (1.5 + i // cols)) for i in range(len(robots))],
                 colors=[colour[r] for r in robots], radii=rr.Radius.ui_points(6),
-                labels=[f"{r}  {dates[r][:40]}" for r in robots], show_labels=True),
+                labels=[f"{r}  {dates[r][:32]}" for r in robots], show_labels=True),
                 static=True)
 
     # ----------------------------------------------------------------- what happens
@@ -243,16 +245,23 @@ class FleetView:
         """One message: its link's arrow and cumulative bytes, its size, its text line."""
         rr = self.rr
         self._place([src, dst], t_ns, stage)
-        link = (src, dst)
-        self._bytes[link] += nbytes
-        total = self._bytes[link]
         control = "supervisor" in (L.role_in(self.plan, src), L.role_in(self.plan, dst))
+        self._bytes[(src, dst)] += nbytes
+        total = self._bytes[(src, dst)]
+        self._bytes[("control" if control else "kt", "")] += nbytes  # all links of the kind
         part = f"{L.path_part(src)}/{L.path_part(dst)}"
-        colour = L.shade(L.robot_colour(self.plan, src),
-                         sorted({d for s, d in self._bytes if s == src}).index(dst))
+        role = L.role_in(self.plan, src)
+        shade = self._shades.setdefault((src, dst), sum(
+            1 for a, _ in self._shades if L.role_in(self.plan, a) == role))
+        colour = L.shade(L.robot_colour(self.plan, src), shade)
         cum = f"{L.CONTROL if control else L.KT}/{part}"
         self._style(cum, f"{src} -> {dst}", colour, step=True)
         self._log(cum, rr.Scalars(float(total)), t_ns, stage)
+        every = f"{L.CONTROL if control else L.KT}/all"
+        self._style(every, "all links" if control else "all robot -> robot links",
+                    (230, 230, 230), step=True)
+        self._log(every, rr.Scalars(float(self._bytes[("control" if control else "kt", "")])),
+                  t_ns, stage)
         size = f"{L.SIZES}/{part}"
         self._style(size, f"{src} -> {dst}", colour, points=True, lines=False)
         self._log(size, rr.Scalars(float(nbytes)), t_ns, stage)
@@ -268,8 +277,8 @@ class FleetView:
         self._log(f"{L.LINKS}/{part}", rr.Arrows2D(
             origins=[start], vectors=[(dx - 2 * 0.2 * ux, dy - 2 * 0.2 * uy)],
             radii=0.004 + 0.006 * float(np.log10(1 + total)),
-            colors=[(*colour, 110 if control else 255)],
-            labels=[_kb(total)], show_labels=True), t_ns, stage)
+            colors=[(*colour, 90 if control else 255)],
+            labels=[_kb(total)], show_labels=not control), t_ns, stage)
         self._stage_bytes[stage] += nbytes
         top = max(self._stage_bytes)
         self._log(L.BY_STAGE, rr.BarChart(

@@ -1,0 +1,44 @@
+"""A golden recording rewritten with the plan, campus and outcome records a new run writes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fleet import scenario as scenario_mod
+from fleet import view_meta
+from recordings.fleet_meta import Outcome, to_records
+from recordings.mcap_io import McapLog, read_messages
+
+GOLDEN = Path(__file__).resolve().parent.parent / "recordings" / "golden"
+
+
+def robot_configs(sc, run_id: str):
+    """The robots `fleet up` would spawn for this scenario (nothing is started)."""
+    if sc.mode == "dsi":
+        from fleet.dsi_run import plan
+
+        return plan(sc, run_id, "tcp/127.0.0.1:7447", Path("unused")).robots
+    from fleet.supervisor import plan_fleets
+
+    fleets = plan_fleets(sc, scenario_mod.conditions(sc), run_id, "tcp/127.0.0.1:7447",
+                         Path("unused"))
+    return [r for f in fleets for r in f.robots]
+
+
+def with_records(name: str, out: Path) -> Path:
+    """golden/<name>.mcap plus `plan`, `campus` and `outcome` records, as `fleet up` writes."""
+    msgs, meta, complete = read_messages(GOLDEN / f"{name}.mcap")
+    assert complete
+    sc, _ = scenario_mod.load(str(GOLDEN / f"{name}.toml"))
+    plan, campus = view_meta.build(sc, robot_configs(sc, meta["fleet"]["run_id"]))
+    meta.update(to_records(plan, campus, Outcome(status="ok")))
+    log = McapLog(out)
+    try:
+        for k, v in meta.items():
+            log.metadata(k, v)
+        for m in msgs:
+            log.write(m.topic, m.data, log_time=m.log_time, publish_time=m.publish_time,
+                      seq=m.sequence)
+    finally:
+        log.close()
+    return out
