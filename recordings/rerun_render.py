@@ -23,7 +23,7 @@ class RenderedView:
     view_class: str
     origin: str
     png: Path | None
-    distinct_colours: int  # in its screenshot: a view with nothing drawn is a flat panel
+    ink: float  # share of its screenshot's pixels that differ from its background
     entities: int  # entities with data under its origin
     reports: list[str] = field(default_factory=list)  # warnings/errors the view reported
 
@@ -38,12 +38,14 @@ def missing_renderer() -> str | None:
     return None
 
 
-def _colours(png: bytes) -> int:
+def ink(png: bytes) -> float:
+    """Share of pixels that differ from the most common colour (the panel's background)."""
+    import numpy as np
     from matplotlib import image
 
-    a = image.imread(io.BytesIO(png), format="png")
-    q = (a[..., :3] * 31).round().astype(int).reshape(-1, 3)
-    return len({tuple(c) for c in q[:: max(1, len(q) // 20000)]})
+    q = (image.imread(io.BytesIO(png), format="png")[..., :3] * 255).astype(int).reshape(-1, 3)
+    colours, counts = np.unique(q, axis=0, return_counts=True)
+    return float((np.abs(q - colours[counts.argmax()]).sum(1) > 30).mean())
 
 
 def render(rrd: str | Path, out_png: str | Path, *, views_dir: Path | None = None,
@@ -77,7 +79,7 @@ def render(rrd: str | Path, out_png: str | Path, *, views_dir: Path | None = Non
             origin = "/" + v.origin.strip("/")
             n = sum(1 for p in paths if ("/" + str(p).strip("/")).startswith(origin))
             views.append(RenderedView(v.name, v.view_class, v.origin, target,
-                                       _colours(png) if png else 0, n,
+                                       ink(png) if png else 0.0, n,
                                       [f"{r.severity}: {r.summary}" for r in v.reports]))
         return views
     finally:
@@ -85,26 +87,22 @@ def render(rrd: str | Path, out_png: str | Path, *, views_dir: Path | None = Non
 
 
 def _shot(client, view_id: str) -> bytes | None:
-    """A view's screenshot; a view in a background tab is brought to the front first."""
-    try:
-        return client.take_screenshot(view_id)
-    except ConnectionError:
-        pass
+    """A view's screenshot; a view in a background tab is brought to the front first (a
+    screenshot of a hidden view fails, and its error toast would cover the next ones)."""
     bp = client.get_blueprint()
     ref = f"view/{view_id}"
     for item in bp.blueprint.values():
         c = item.get("ContainerBlueprint", {}) if isinstance(item, dict) else {}
-        contents = c.get("contents", [])
-        if c.get("container_kind") == "Tabs" and ref in (contents if isinstance(contents, list)
-                                                          else [contents]):
-            item["ContainerBlueprint"]["active_tab"] = ref
+        tabs = c.get("contents", [])
+        tabs = tabs if isinstance(tabs, list) else [tabs]
+        if c.get("container_kind") == "Tabs" and ref in tabs and c.get("active_tab") != ref:
+            c["active_tab"] = ref
             client.set_blueprint(bp.blueprint, store_id=bp.store_id)
             time.sleep(1.5)
-            try:
-                return client.take_screenshot(view_id)
-            except ConnectionError:
-                return None
-    return None
+    try:
+        return client.take_screenshot(view_id)
+    except ConnectionError:
+        return None
 
 
 def _connect(client_cls, url: str, wait_s: float = 30.0):
@@ -133,8 +131,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for v in render(a.rrd, a.png, views_dir=Path(a.views) if a.views else None,
                     window_size=a.size):
-        print(f"{v.view_class:12s} {v.name!r}: {v.entities} entities, {v.distinct_colours} "
-              f"colours{' ' + '; '.join(v.reports) if v.reports else ''}")
+        print(f"{v.view_class:12s} {v.name!r}: {v.entities} entities, ink {v.ink:.3f}"
+              f"{' ' + '; '.join(v.reports) if v.reports else ''}")
     print(f"wrote {a.png}")
     return 0
 

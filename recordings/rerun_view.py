@@ -188,7 +188,7 @@ class FleetView:
         if robots and pts:  # a legend in rows under the map: a dot and "robot  session"
             a = np.array(pts)
             (x0, y0), (x1, y1) = a.min(0), a.max(0)
-            cols = min(4, len(robots))
+            cols = min(2, len(robots))
             w, h = (x1 - x0) / cols, 0.07 * (y1 - y0)
             dates = {r: ", ".join(t.session for t in campus.tracks if t.robot == r)
                      for r in robots}
