@@ -29,7 +29,7 @@ class Progress:
         if self.console.quiet:
             print(text, file=sys.stderr)
         else:
-            self.console.print(text, style="yellow", markup=False, highlight=False)
+            self.console.print(text, style="yellow", markup=False, highlight=False, soft_wrap=True)
 
     def plan(self, sc, cfgs) -> None:
         """The live view gets the plan and the campus (built on a thread: robots start

@@ -190,3 +190,26 @@ def test_rerun_live_save_and_view_conversion_verify(finished_run, tmp_path):
     assert "4 stage reports" in proc.stderr and "5 robots" in proc.stderr
     ok, text = _rrd_ok(rrd)
     assert ok, text
+
+
+def test_recording_explains_itself_and_the_live_view_shows_true_events(finished_run):
+    from recordings import fleet_meta
+    from tests.test_rerun_view import rows, texts
+
+    out, res = finished_run
+    with open(out / "fleet.mcap", "rb") as fh:
+        meta = {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
+    plan, campus, outcome = fleet_meta.from_records(meta)
+    assert [r.id for r in plan.robots] == [r["id"] for r in res["robots"]]
+    assert [r.sessions[0] for r in plan.robots] == [r["session"] for r in res["robots"]]
+    assert campus is not None and len(campus.tracks) == 4 and outcome.status == "ok"
+    ents, timelines, blueprints = rows(out.parent / "live.rrd")
+    assert timelines == {"bus_time", "stage"} and blueprints == 1
+    ev = texts(ents["/events"])
+    assert ev[0][1].startswith("plan (ccl, 4 robots)")  # the plan and campus come first
+    joins = [t for _, t in ev if " joined " in t]
+    assert len(joins) == 4 and all(t.endswith("liveliness token") for t in joins)
+    for s in (1, 2, 3):
+        assert (s, f"stage {s}: meets teacher{s}") in ev
+    assert ev[-1] == (0, "run ok")
+    assert "/campus/tracks/student0" not in ents  # static: drawn before the run, not over it
