@@ -20,6 +20,7 @@ import numpy as np
 
 from recordings import rerun_layout as L
 from recordings.fleet_meta import Campus, Plan
+from recordings.rerun_campus import draw_campus, log_encounter, log_pose
 
 Warn = Callable[[str], None]
 
@@ -140,7 +141,7 @@ class FleetView:
                 + (" (inferred from the messages)" if plan.inferred else ""), level="INFO"),
                 t_ns, 0)
         if campus is not None:
-            self._draw_campus(campus)
+            draw_campus(self.rec, campus)
 
     def _place(self, robots: list[str], t_ns: int | None, stage: int = 0) -> None:
         new = [r for r in robots if r not in self._robots]
@@ -155,48 +156,6 @@ class FleetView:
             [self._pos[r] for r in self._robots], radii=0.16, labels=self._robots,
             colors=[L.robot_colour(self.plan, r) for r in self._robots], show_labels=True),
             static=True)
-
-    def _draw_campus(self, campus: Campus) -> None:
-        rr = self.rr
-
-        def xy(p: tuple[float, float]) -> tuple[float, float]:
-            return (p[1], -p[0])  # east to the right, north up (Rerun's 2-D y points down)
-
-        boxes = [[xy(c) for c in cell.corners + cell.corners[:1]]
-                 for cell in campus.cells if cell.corners]
-        if boxes:
-            self.rec.log(f"{L.CAMPUS}/cells", rr.LineStrips2D(
-                boxes, colors=(150, 150, 150, 120), radii=rr.Radius.ui_points(0.5)), static=True)
-        if campus.cells:
-            self.rec.log(f"{L.CAMPUS}/classes", rr.Points2D(
-                [xy(c.centre) for c in campus.cells], labels=[str(c.id) for c in campus.cells],
-                colors=(190, 190, 190), radii=rr.Radius.ui_points(1.5), show_labels=True),
-                static=True)
-        robots = list(dict.fromkeys(t.robot for t in campus.tracks))
-        colour = {r: L.TRACK_COLOURS[i % len(L.TRACK_COLOURS)] for i, r in enumerate(robots)}
-        for r in robots:
-            strips = [[xy(p) for p in seg] for t in campus.tracks if t.robot == r
-                      for seg in t.segments]
-            if not strips:
-                continue
-            self.rec.log(f"{L.CAMPUS}/tracks/{L.path_part(r)}", rr.LineStrips2D(
-                strips, colors=colour[r], radii=rr.Radius.ui_points(1.2)), static=True)
-            self.rec.log(f"{L.CAMPUS}/starts/{L.path_part(r)}", rr.Points2D(
-                [strips[0][0]], colors=colour[r], radii=rr.Radius.ui_points(6)), static=True)
-        pts = [xy(p) for t in campus.tracks for s in t.segments for p in s]
-        pts += [xy(p) for c in campus.cells for p in (c.corners or [c.centre])]
-        if robots and pts:  # a legend in rows under the map: a dot and "robot  session"
-            a = np.array(pts)
-            (x0, y0), (x1, y1) = a.min(0), a.max(0)
-            cols = min(2, len(robots))
-            w, h = (x1 - x0) / cols, 0.07 * (y1 - y0)
-            dates = {r: ", ".join(t.session for t in campus.tracks if t.robot == r)
-                     for r in robots}
-            self.rec.log(f"{L.CAMPUS}/legend", rr.Points2D(
-                [(x0 + w * (i % cols), y1 + h * (1.5 + i // cols)) for i in range(len(robots))],
-                colors=[colour[r] for r in robots], radii=rr.Radius.ui_points(6),
-                labels=[f"{r}  {dates[r][:32]}" for r in robots], show_labels=True),
-                static=True)
 
     # ----------------------------------------------------------------- what happens
     @_guarded
@@ -302,29 +261,13 @@ class FleetView:
     def log_pose(self, robot: str, t_s: float, x: float, y: float,
                  heading: float | None = None) -> None:
         """A robot's position (NCLT local frame, x north, y east, m) at virtual time t_s."""
-        rr = self.rr
-        self.rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
-        p = (y, -x)
-        self.rec.log(f"{L.CAMPUS}/robots/{L.path_part(robot)}", rr.Points2D(
-            [p], colors=L.robot_colour(self.plan, robot), radii=rr.Radius.ui_points(7),
-            labels=[robot], show_labels=True))
-        if heading is not None:  # NED yaw: 0 = north, pi/2 = east
-            v = (8.0 * float(np.sin(heading)), -8.0 * float(np.cos(heading)))
-            self.rec.log(f"{L.CAMPUS}/robots/{L.path_part(robot)}/heading",
-                         rr.Arrows2D(origins=[p], vectors=[v]))
-        self.rec.reset_time()
+        log_pose(self.rec, robot, t_s, x, y, heading, L.robot_colour(self.plan, robot))
 
     @_guarded
     def log_encounter(self, t_s: float, a: str, b: str, xy_a: tuple[float, float],
                       xy_b: tuple[float, float], text: str = "") -> None:
         """Two robots in range of each other at virtual time t_s: a line and an event."""
-        rr = self.rr
-        self.rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
-        self.rec.log(f"{L.CAMPUS}/encounters/{L.path_part(a)}/{L.path_part(b)}",
-                     rr.LineStrips2D([[(xy_a[1], -xy_a[0]), (xy_b[1], -xy_b[0])]],
-                                     colors=(255, 60, 60), radii=rr.Radius.ui_points(2)))
-        self.rec.log(L.EVENTS, rr.TextLog(text or f"{a} meets {b}", level="INFO"))
-        self.rec.reset_time()
+        log_encounter(self.rec, t_s, a, b, xy_a, xy_b, text)
 
     # ----------------------------------------------------------------- the end
     def close(self, timeout_s: float = 10.0) -> None:
