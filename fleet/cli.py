@@ -79,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     if sc.mode == "dsi":
         from fleet.dsi_run import up_dsi
 
+        if args.rerun or args.rerun_save:
+            print("fleet: warning: no live Rerun view for DSI runs yet; after the run, "
+                  "`fleet view RUN/fleet.mcap -o RUN.rrd` shows it", file=sys.stderr)
+
         stamp = time.strftime("%Y%m%d-%H%M%S")
         out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{stamp}"
         code = up_dsi(sc, text, out, run_id=args.run_id, quiet=args.quiet)

@@ -92,7 +92,7 @@ def positions(robots: list[str], plan: Plan | None) -> dict[str, tuple[float, fl
         for i, r in enumerate(sorted(peers, key=_natural)):
             if hub:  # an arc below the hub
                 a = math.radians(20 + 140 * (i + 0.5) / n)
-                out[r] = (gx - 1.3 * math.cos(a), 1.3 * math.sin(a))
+                out[r] = (gx - 1.8 * math.cos(a), 1.6 * math.sin(a))
             else:  # peer to peer: a ring
                 a = 2 * math.pi * i / n
                 out[r] = (gx + 1.3 * math.sin(a), 1.3 * math.cos(a) - 0.2)
