@@ -142,3 +142,24 @@ def test_the_viewer_is_found_next_to_the_interpreter(monkeypatch):
     monkeypatch.setenv("PATH", "/nonexistent")
     exe = viewer_executable()
     assert exe == str(Path(sys.executable).parent / "rerun")
+
+
+def test_sweep_reports_are_named_by_their_condition():
+    from recordings.fleet_file import Envelope
+    from recordings.rerun_convert import _conditions
+
+    def env(kind, src, dst, at, **body):
+        return Envelope(kind, src, dst, 0, at, 0, body)
+
+    envs = list(enumerate([
+        env("control.evaluate", "supervisor", "student0", 0, stage=0, strategy="rr"),
+        env("control.stage_report", "student0", "supervisor", 0, stage=0),
+        env("control.encounter", "supervisor", "student0", 1, strategy="rr", n=5),
+        env("control.stage_report", "student0", "supervisor", 1, stage=1),
+        env("control.evaluate", "supervisor", "student0", 0, stage=0, strategy="us"),
+        env("control.stage_report", "student0", "supervisor", 0, stage=0),
+        env("control.encounter", "supervisor", "student0", 1, strategy="us", n=10),
+        env("control.stage_report", "student0", "supervisor", 1, stage=1),
+    ]))
+    assert _conditions(envs) == {1: "rr n=5", 3: "rr n=5", 5: "us n=10", 7: "us n=10"}
+    assert _conditions(envs[:4]) == {}  # one condition: series named by the student alone
