@@ -125,8 +125,14 @@ def blueprint(*, campus: bool = True, dsi: bool = False) -> rrb.Blueprint:
                            axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
                            plot_legend=rrb.PlotLegend(corner="LeftTop")),
     ]
-    tabs = [rrb.TextLogView(name="events", origin=EVENTS),
-            rrb.TextLogView(name="messages", origin=MESSAGES),
+    import rerun.blueprint.encodings as rbe
+
+    columns = rrb.TextLogColumns(  # stage and time, level, text: the entity path is implied
+        timeline_columns=[rbe.TimelineColumn(STAGE), rbe.TimelineColumn(BUS_TIME)],
+        text_log_columns=[rbe.TextLogColumn("EntityPath", visible=False),
+                          rbe.TextLogColumn("LogLevel"), rbe.TextLogColumn("Body")])
+    tabs = [rrb.TextLogView(name="events", origin=EVENTS, columns=columns),
+            rrb.TextLogView(name="messages", origin=MESSAGES, columns=columns),
             rrb.TimeSeriesView(name="message sizes (bytes)", origin=SIZES, axis_x=step_axis),
             rrb.BarChartView(name="bytes per stage", origin=BY_STAGE)]
     if dsi:

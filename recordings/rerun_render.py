@@ -52,38 +52,54 @@ def render(rrd: str | Path, out_png: str | Path, *, views_dir: Path | None = Non
            window_size: str = "1600x1000", settle_s: float = 3.0) -> list[RenderedView]:
     """Open `rrd` in a headless viewer, save the whole window to `out_png` and (with
     `views_dir`) each view to its own PNG; describe every view of the active blueprint."""
+    return render_all([(rrd, out_png, views_dir)], window_size=window_size,
+                      settle_s=settle_s)[0]
+
+
+def render_all(jobs: list[tuple[str | Path, str | Path, Path | None]], *,
+               window_size: str = "1600x1000", settle_s: float = 3.0
+               ) -> list[list[RenderedView]]:
+    """`render` for several recordings, one after the other in one headless viewer."""
     from rerun.experimental import ViewerClient
 
-    out_png = Path(out_png)
     viewer = start_viewer(headless=True, window_size=window_size,
-                          log=out_png.with_suffix(".viewer.log"))
+                          log=Path(jobs[0][1]).with_suffix(".viewer.log"))
     try:
         client = _connect(ViewerClient, viewer.url)
-        client.open(str(Path(rrd).resolve()))
-        deadline = time.monotonic() + 60
-        while client.get_state().loading and time.monotonic() < deadline:
-            time.sleep(0.3)
-        time.sleep(settle_s)  # let the layout settle (graphs, text, fonts) before the shots
-        state = client.get_state()
-        client.save_screenshot(str(out_png))
-        schema = client.get_recording_schema()
-        paths = [e.entity_path for e in schema.entities] if hasattr(schema, "entities") else []
-        views = []
-        for v in state.views:
-            png = _shot(client, v.view_id)
-            target = None
-            if views_dir is not None and png is not None:
-                views_dir.mkdir(parents=True, exist_ok=True)
-                target = views_dir / f"{len(views):02d}-{v.view_class}.png"
-                target.write_bytes(png)
-            origin = "/" + v.origin.strip("/")
-            n = sum(1 for p in paths if ("/" + str(p).strip("/")).startswith(origin))
-            views.append(RenderedView(v.name, v.view_class, v.origin, target,
-                                       ink(png) if png else 0.0, n,
-                                      [f"{r.severity}: {r.summary}" for r in v.reports]))
-        return views
+        out = []
+        for rrd, png, views_dir in jobs:
+            out.append(_render_one(client, Path(rrd), Path(png), views_dir, settle_s))
+            client.close("all")
+        return out
     finally:
         viewer.stop()
+
+
+def _render_one(client, rrd: Path, out_png: Path, views_dir: Path | None,
+                settle_s: float) -> list[RenderedView]:
+    client.open(str(rrd.resolve()))
+    deadline = time.monotonic() + 60
+    while client.get_state().loading and time.monotonic() < deadline:
+        time.sleep(0.3)
+    time.sleep(settle_s)  # let the layout settle (graphs, text, fonts) before the shots
+    state = client.get_state()
+    client.save_screenshot(str(out_png))
+    schema = client.get_recording_schema()
+    paths = [str(e.entity_path) for e in schema.entities]
+    views = []
+    for v in state.views:
+        png = _shot(client, v.view_id)
+        target = None
+        if views_dir is not None and png is not None:
+            views_dir.mkdir(parents=True, exist_ok=True)
+            target = views_dir / f"{len(views):02d}-{v.view_class}.png"
+            target.write_bytes(png)
+        origin = "/" + v.origin.strip("/")
+        n = sum(1 for p in paths if ("/" + p.strip("/")).startswith(origin))
+        views.append(RenderedView(v.name, v.view_class, v.origin, target,
+                                  ink(png) if png else 0.0, n,
+                                  [f"{r.severity}: {r.summary}" for r in v.reports]))
+    return views
 
 
 def _shot(client, view_id: str) -> bytes | None:

@@ -8,7 +8,7 @@ pytest.importorskip("rerun")
 from matplotlib import image  # noqa: E402
 
 from recordings.rerun_convert import mcap_to_rrd  # noqa: E402
-from recordings.rerun_render import missing_renderer, render  # noqa: E402
+from recordings.rerun_render import missing_renderer, render_all  # noqa: E402
 from recordings.rerun_view import FleetView  # noqa: E402
 from tests.view_helpers import with_records  # noqa: E402
 
@@ -30,8 +30,9 @@ def test_converted_recording_renders_every_view_with_data(tmp_path):
     empty = FleetView("empty", save=tmp_path / "empty.rrd")  # the same views, no data
     empty.rec.log("baseline", empty.rr.TextDocument("nothing in any view"), static=True)
     empty.close()
-    baseline = {v.name: v.ink for v in render(tmp_path / "empty.rrd", tmp_path / "empty.png")}
-    views = render(rrd, tmp_path / "view.png", views_dir=tmp_path / "views")
+    empty_views, views = render_all([(tmp_path / "empty.rrd", tmp_path / "empty.png", None),
+                                     (rrd, tmp_path / "view.png", tmp_path / "views")])
+    baseline = {v.name: v.ink for v in empty_views}
     assert image.imread(tmp_path / "view.png").shape[:2] == (1000, 1600)
     assert {v.name for v in views} == VIEWS == set(baseline)
     for v in views:
