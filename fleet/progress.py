@@ -5,12 +5,18 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.progress import Progress as RichProgress
 from rich.table import Table
+
+if TYPE_CHECKING:
+    from agents.config import RobotConfig
+    from fleet.scenario import Scenario
 
 
 class Progress:
@@ -31,9 +37,9 @@ class Progress:
         else:
             self.console.print(text, style="yellow", markup=False, highlight=False, soft_wrap=True)
 
-    def plan(self, sc, cfgs) -> None:
+    def plan(self, sc: Scenario, cfgs: Iterable[RobotConfig]) -> None:
         """The live view gets the plan and the campus (built on a thread: robots start
-        meanwhile). `sc` a fleet.scenario.Scenario, `cfgs` the robots' RobotConfigs."""
+        meanwhile)."""
         self._sweep = sc.sweep is not None
         if self.view is None:
             return

@@ -88,6 +88,7 @@ class FleetView:
         self._series: set[str] = set()
         self._shades: dict[tuple[str, str], int] = {}  # link -> shade of its sender's colour
         self._last_t = 0
+        self._last_stage = 0
 
     # ----------------------------------------------------------------- plumbing
     def disable(self, why: str) -> None:
@@ -105,6 +106,7 @@ class FleetView:
     def _at(self, t_ns: int | None, stage: int | None) -> None:
         t = int(t_ns) if t_ns is not None else time.time_ns()
         self._last_t = max(self._last_t, t)
+        self._last_stage = max(self._last_stage, int(stage or 0))
         self.rec.set_time(L.BUS_TIME, timestamp=np.datetime64(t, "ns"))
         self.rec.set_time(L.STAGE, sequence=int(stage or 0))
 
@@ -251,10 +253,12 @@ class FleetView:
 
     @_guarded
     def outcome(self, status: str, detail: str = "", *, t_ns: int | None = None,
-                stage: int = 0) -> None:
+                stage: int | None = None) -> None:
+        """The run's end: after everything else, at the last stage seen unless told."""
         level = "INFO" if status == "ok" else "ERROR"
         self._log(L.EVENTS, self.rr.TextLog(f"run {status}" + (f": {detail}" if detail else ""),
-                                            level=level), t_ns or self._last_t + 1, stage)
+                                            level=level), t_ns or self._last_t + 1,
+                  self._last_stage if stage is None else stage)
 
     # ----------------------------------------------------------------- robots that move
     @_guarded

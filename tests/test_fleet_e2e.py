@@ -211,5 +211,5 @@ def test_recording_explains_itself_and_the_live_view_shows_true_events(finished_
     assert len(joins) == 4 and all(t.endswith("liveliness token") for t in joins)
     for s in (1, 2, 3):
         assert (s, f"stage {s}: meets teacher{s}") in ev
-    assert ev[-1] == (0, "run ok")
+    assert ev[-1] == (4, "run ok")  # after the shutdown stage
     assert "/campus/tracks/student0" not in ents  # static: drawn before the run, not over it
