@@ -50,7 +50,7 @@ def draw_campus(rec: Any, campus: Campus) -> None:
         a = np.array(pts)
         (x0, y0), (x1, y1) = a.min(0), a.max(0)
         cols = min(2, len(robots))
-        w, h = (x1 - x0) / cols, 0.07 * (y1 - y0)
+        w, h = (x1 - x0) / cols, 0.1 * (y1 - y0)
         dates = {r: ", ".join(t.session for t in campus.tracks if t.robot == r)
                  for r in robots}
         rec.log(f"{L.CAMPUS}/legend", rr.Points2D(

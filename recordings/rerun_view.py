@@ -8,6 +8,7 @@ so nothing is stamped with a stage carried over from an earlier call.
 from __future__ import annotations
 
 import functools
+import re
 import sys
 import threading
 import time
@@ -150,7 +151,8 @@ class FleetView:
         if not new:
             return
         self._robots += new
-        if not any(L.role_in(self.plan, r) == "supervisor" for r in self._robots):
+        sweep = any(re.match(r"^j\d+-", r) for r in self._robots)  # drivers: supervisor-jN
+        if not sweep and not any(L.role_in(self.plan, r) == "supervisor" for r in self._robots):
             self._robots.insert(0, "supervisor")
         self._pos = L.positions(self._robots, self.plan)
         rr = self.rr
