@@ -17,9 +17,8 @@ from pathlib import Path
 from agents.run import role_class
 from bus_sim.replay_bus import ReplayBus, ReplayEnded
 from bus_sim.world.threads import single_thread
-from fleet.run import FleetRun
 from fleet.scenario import Scenario
-from fleet.up import make_mode
+from fleet.up import planned_configs
 from recordings.ledger import Ledger
 from recordings.mcap_io import Recorded, iter_fleet, merge
 from recordings.replay import Recording
@@ -56,9 +55,7 @@ def replay_robots(rec: Recording, sc: Scenario, out_dir: Path,
                   only: list[str] | None = None) -> RobotsReplay:
     """Run each planned robot (or `only` these) against its recorded inputs."""
     scripts = Scripts(rec.messages, rec.metadata_records)
-    run = FleetRun(sc, rec.scenario_text, out_dir, make_mode(sc), run_id=rec.run_id,
-                   quiet=True)
-    configs = {c.robot: c for g in run.mode.groups(run) for c in g.robots}
+    configs = {c.robot: c for c in planned_configs(sc, rec.scenario_text, rec.run_id, out_dir)}
     recorded = set(scripts.robots())
     result = RobotsReplay(out_dir)
     robots_dir = out_dir / "robots"

@@ -136,6 +136,7 @@ class FleetRun:
         try:
             self.hub = open_hub(self.run_id, SUPERVISOR, self.robots_dir)
             self.groups = self.mode.groups(self)
+            self.progress.plan(self.sc, [r for g in self.groups for r in g.robots])
             self.progress.start(self.run_id, [r.robot for g in self.groups for r in g.robots],
                                 stages=self.mode.total_stages(self.groups))
             self.hub.bus.watch_alive(self.ready.on_change)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
+from agents.config import RobotConfig
 from fleet.progress import Progress
 from fleet.run import FleetRun
 from fleet.run_types import EXIT_INVALID, Driver, Mode
@@ -21,6 +22,13 @@ def make_mode(sc: Scenario, only: list[Condition] | None = None) -> Mode:
     from fleet.ccl.mode import CclMode
 
     return CclMode(only if only is not None else conditions(sc))
+
+
+def planned_configs(sc: Scenario, text: str, run_id: str, out_dir: Path) -> list[RobotConfig]:
+    """The robots `fleet up` would spawn for this scenario and run id, with their configs
+    (nothing is started; the hub endpoint is empty): replays and views rebuild a run with it."""
+    run = FleetRun(sc, text, out_dir, make_mode(sc), run_id=run_id, quiet=True)
+    return [c for g in run.mode.groups(run) for c in g.robots]
 
 
 def invalid(sc: Scenario, run_id: str | None) -> list[str]:
@@ -52,8 +60,7 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
     run = FleetRun(sc, text, out_dir, make_mode(sc, only), run_id=run_id, progress=progress,
                    driver=driver, command=command)
     if rerun != "off":
-        from recordings.rerun_view import FleetView
+        from fleet.rerun_live import open_view
 
-        progress.view = FleetView(run.run_id, save=rerun_file if rerun == "save" else None,
-                                  spawn=rerun == "spawn")
+        progress.view = open_view(run.run_id, rerun, rerun_file, progress.warn)
     return run.execute()
