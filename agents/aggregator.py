@@ -18,11 +18,11 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from agents.learning.analytic import Aggregator as StatsAggregator
+from agents.dsi_config import DsiConfig
+from agents.learning.analytic import Aggregator
 from agents.learning.analytic.aggregator import message_digest
 from agents.robot import Robot
 from bus_sim.world import World, WorldConfig
-from fleet.dsi_config import DsiConfig
 from protocol import dsi, keys
 from protocol import stats as wire
 from protocol.envelope import Envelope, ProtocolError
@@ -59,7 +59,7 @@ def read_state(path: Path) -> dict[str, Any]:
     return state
 
 
-class Aggregator(Robot):
+class AggregatorRobot(Robot):
     """params: `dsi` (the scenario's [dsi] table)."""
 
     def setup(self) -> None:
@@ -68,7 +68,7 @@ class Aggregator(Robot):
         world = World(WorldConfig.model_validate(c.world), seed=c.seed)
         self.dim = world.cfg.descriptor_dim
         self.classes = world.s2_num_classes(self.dsi.pattern)
-        self.agg = StatsAggregator(self.dim, self.classes, mode="delta",
+        self.agg = Aggregator(self.dim, self.classes, mode="delta",
                                    check_psd=self.dsi.check_psd)
         self.seen: dict[tuple[str, int], str] = {}  # accepted (robot, seq) -> content digest
         self.path = state_path(c.out_dir, c.robot)

@@ -34,8 +34,8 @@ class LearningConfig(BaseModel):
     base: Literal["rr", "entropy"] = Field("rr", description="Mixup: strategy of the N - R")
     mix: float = Field(0.5, ge=0.0, le=1.0, description="Boundary: share of student classes")
 
-    def experiment_config(self):  # -> agents.learning.ccl.experiment.ExperimentConfig
-        from agents.learning.ccl.experiment import ExperimentConfig
+    def experiment_config(self):  # -> agents.learning.ccl.config.ExperimentConfig
+        from agents.learning.ccl.config import ExperimentConfig
         from agents.learning.mlp import TrainConfig
 
         return ExperimentConfig(k_classes=self.classes_per_robot, rr_k=self.rr_k,

@@ -1,7 +1,7 @@
 """DSI node robot (Appendix A): observes its own sessions, sends sufficient statistics, adopts W.
 
 Each node builds only the sessions the supervisor hands it, from the seed (no data crosses the
-bus), accumulates R = sum x x^T and Q = sum x y^T with `DSINode` and sends them: to the
+bus), accumulates R = sum x x^T and Q = sum x y^T with `DsiNode` and sends them: to the
 aggregator as one increment per session (`topology = "star"`, delta messages), or keeps its
 whole history for peers to fetch (`"p2p"`, cumulative messages). On `control.dsi_evaluate`
 it adopts the fleet's W = (R + lam I)^-1 Q (fetched from the aggregator, or solved locally
@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from agents.learning.analytic import Aggregator, DSINode, Statistics, softmax
+from agents.dsi_config import DsiConfig
+from agents.learning.analytic import Aggregator, DsiNode, Statistics, softmax
 from agents.learning.analytic.splits import split_session  # no torch in robots
 from agents.robot import Robot
 from bus_sim.bus import BusUnavailable
 from bus_sim.world import World, WorldConfig
-from fleet.dsi_config import DsiConfig
 from protocol import dsi, keys
 from protocol import messages as m
 from protocol import stats as wire
@@ -53,7 +53,7 @@ def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig,
     return SessionData(X[tr].copy(), y[tr], X[te].copy(), y[te])
 
 
-class Teacher:
+class RidgeTeacher:
     """The black-box teacher of the `labels = "teacher"` mode: a ridge classifier fit on one
     training session; it answers P(y|x) = softmax(x W_t / T) and nothing else."""
 
@@ -69,7 +69,7 @@ class Teacher:
         return softmax(X.astype(np.float64) @ self._W, self.temperature)
 
 
-def observe(node: DSINode, data: SessionData, teacher: Teacher | None) -> int:
+def observe(node: DsiNode, data: SessionData, teacher: RidgeTeacher | None) -> int:
     """Accumulate one session's training frames; return how many were admitted."""
     if teacher is None:
         return node.observe_labels(data.X_train, data.y_train)
@@ -112,9 +112,9 @@ class DsiNodeRobot(Robot):
         self.dim = self.world.cfg.descriptor_dim
         self.classes = self.world.s2_num_classes(self.dsi.pattern)
         mode = "delta" if self.dsi.topology == "star" else "cumulative"
-        self.node = DSINode(c.robot, self.dim, self.classes, tau=self.dsi.tau, mode=mode,
+        self.node = DsiNode(c.robot, self.dim, self.classes, tau=self.dsi.tau, mode=mode,
                             allow_raw=self.dsi.allow_raw)
-        self.teacher = (Teacher(self.world, self.dsi, c.seed) if self.dsi.labels == "teacher"
+        self.teacher = (RidgeTeacher(self.world, self.dsi, c.seed) if self.dsi.labels == "teacher"
                         else None)
         self.tests: list[tuple[np.ndarray, np.ndarray]] = []
         self.latest: dsi.StatsBody | None = None  # p2p: the newest cumulative message

@@ -43,12 +43,16 @@ class Robot:
         print(f"[{time.strftime('%H:%M:%S')}] {self.cfg.robot}: {text}", file=sys.stderr,
               flush=True)
 
+    def register(self) -> None:
+        """Serve the control endpoint and the role's endpoints on the bus."""
+        self.bus.serve(keys.CONTROL, self._control, self.control_kinds())
+        self.endpoints()
+
     def run(self) -> None:
         t0 = time.perf_counter()
         self.setup()
         self.log(f"ready after {time.perf_counter() - t0:.1f} s")
-        self.bus.serve(keys.CONTROL, self._control, self.control_kinds())
-        self.endpoints()
+        self.register()
         self.bus.declare_alive()
         while not self._stop:
             self.bus.spin_once(timeout=0.2)

@@ -36,8 +36,8 @@ def _on_signal(signum: int, frame: FrameType | None) -> None:
     raise Terminated(signal.Signals(signum).name)
 
 
-ROLES = {"student": "agents.student:Student", "teacher": "agents.teacher:Teacher",
-         "dsi": "agents.dsi_node:DsiNodeRobot", "aggregator": "agents.aggregator:Aggregator"}
+ROLES = {"student": "agents.student:StudentRobot", "teacher": "agents.teacher:TeacherRobot",
+         "dsi": "agents.dsi_node:DsiNodeRobot", "aggregator": "agents.aggregator:AggregatorRobot"}
 
 
 def role_class(role: str) -> type:

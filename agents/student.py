@@ -2,48 +2,38 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import replace
-
 import numpy as np
 
+from agents.bus_teacher import BusTeacher
 from agents.experience import LazySessions
-from agents.learning.ccl.experiment import _inputs as model_inputs
-from agents.learning.ccl.experiment import build_student, derive_seed
-from agents.learning.ccl.pipeline import (
-    StudentState,
-    ccl_stage,
-    make_request,
-    prior_queries,
-    prior_receive,
-    student_receive,
+from agents.learning.ccl.config import derive_seed, model_inputs
+from agents.learning.ccl.encounter import (
+    BadAnswer,
+    EncounterResult,
+    EncounterSpec,
+    TeacherMismatch,
+    meet,
 )
+from agents.learning.ccl.experiment import build_student
+from agents.learning.ccl.pipeline import StudentState
 from agents.learning.ccl.registry import get_strategy
-from agents.learning.ccl.wire import WireEncoding, wire_bytes
+from agents.learning.ccl.wire import WireEncoding
 from agents.learning.mlp import evaluate
 from agents.robot import Robot
 from bus_sim.bus import BusUnavailable
-from bus_sim.link import LinkSession, LinkSpec, Lost, WindowClosed
+from bus_sim.link import LinkSession, Lost, WindowClosed
 from bus_sim.world import World, WorldConfig
-from protocol import keys, pseudo
 from protocol import messages as m
-from protocol.ccl import (
-    CpmQuery,
-    CpmReply,
-    ProgramQuery,
-    PseudoReply,
-    QueryBlock,
-    from_plain,
-    to_plain,
-)
+from protocol import pseudo
 from protocol.envelope import Envelope, ProtocolError
 
 
-class Student(Robot):
+class StudentRobot(Robot):
     """Stage 0: supervised on K classes of its session; stage s: M_s = L-bar(I(M) U I*(T_s)).
 
-    The same learning code as the in-process engine (agents.learning.ccl.experiment) runs
-    here, split at the wire, so a condition run through the fleet gives the engine's numbers.
+    The encounter is the in-process engine's (agents.learning.ccl.encounter.meet), run
+    against the teacher robot over the bus (BusTeacher), so a condition run through the
+    fleet gives the engine's numbers.
     """
 
     def setup(self) -> None:
@@ -104,7 +94,7 @@ class Student(Robot):
         link = None
         if e.link is not None:
             try:
-                link = LinkSession(link_spec(e.link),
+                link = LinkSession(e.link,
                                    seed=derive_seed(c.seed, c.scenario, e.stage, "queries")
                                    ^ e.link.seed)
             except ValueError as err:
@@ -123,68 +113,34 @@ class Student(Robot):
         if result is None:  # nothing usable arrived: the model stays as it was
             return self._report(e.stage, e.teacher, pseudo_samples=0, message_bytes=exchanged,
                                 outcome=outcome, **extra)
-        pseudo_n, sent, qbytes, self_n, queries = result
-        return self._report(e.stage, e.teacher, pseudo_samples=pseudo_n, payload_bytes=sent,
-                            message_bytes=exchanged, query_bytes=qbytes, self_samples=self_n,
-                            teacher_queries=queries, outcome=outcome, **extra)
+        return self._report(e.stage, e.teacher, pseudo_samples=result.pseudo_samples,
+                            payload_bytes=result.payload_bytes, message_bytes=exchanged,
+                            query_bytes=result.query_bytes, self_samples=result.self_samples,
+                            teacher_queries=result.teacher_queries, outcome=outcome, **extra)
 
     def _learn_from(self, e: m.Encounter, link: LinkSession | None,
-                    extra: dict) -> tuple[int, int, int, int, int]:
+                    extra: dict) -> EncounterResult:
         c, cfg = self.cfg, self.exp_cfg
-        q = c.timeouts.query_s
-        ask = {"timeout": q, "link": link, "duplicate": e.duplicate}
-        _, cls = self.bus.request(e.teacher, keys.CLASSES, m.ClassesQuery(), **ask)
-        assert isinstance(cls, m.ClassesReply)
-        if cls.num_classes != self.num_classes:
-            raise ProtocolError("rejected", f"{e.teacher} has {cls.num_classes} classes, "
-                                f"we have {self.num_classes}")
-        n, p_enc = e.n, e.p_enc
+        teacher = BusTeacher(self.bus, e.teacher, timeout=c.timeouts.query_s, link=link,
+                             duplicate=e.duplicate)
+        fit = None
         if e.budget_aware and link is not None:
-            n, p_enc = fit_budget(link, e.strategy, e.n, e.p_enc, len(cls.classes),
-                                  len(self.student.known), self.num_classes, e, cfg.rr_k)
-            extra.update(n_used=n, p_enc_used=p_enc)
-        enc = WireEncoding(x_dense=e.x_dense, p=p_enc, p_k=e.p_k)
-        student = self.student
-        req = make_request("rr" if e.strategy == "prior" else e.strategy, n, student,
-                           seed=derive_seed(c.seed, c.scenario, e.stage, "program"),
-                           k=cfg.rr_k, oversample=cfg.oversample, r=cfg.r, base=cfg.base,
-                           mix=cfg.mix)
+            def fit(n: int, p_enc: str, teacher_classes: int) -> tuple[int, str]:
+                n, p_enc = fit_budget(link, e.strategy, n, p_enc, teacher_classes,
+                                      len(self.student.known), self.num_classes, e, cfg.rr_k)
+                extra.update(n_used=n, p_enc_used=p_enc)  # reported even if the window closes
+                return n, p_enc
+        spec = EncounterSpec(e.strategy, e.n, WireEncoding(x_dense=e.x_dense, p=e.p_enc,
+                                                           p_k=e.p_k),
+                             seed=c.seed, scenario=c.scenario, stage=e.stage)
         try:
-            if e.strategy == "prior":  # oracle: our own samples are the queries
-                X, qmsg = prior_queries(student, n, enc=enc,
-                                        seed=derive_seed(c.seed, c.scenario, e.stage, "queries"))
-                _, rep = self.bus.request(e.teacher, keys.CPM,
-                                          CpmQuery(queries=from_plain(QueryBlock, qmsg),
-                                                   p_enc=enc.p, p_k=enc.p_k), **ask)
-                assert isinstance(rep, CpmReply)
-                reply = to_plain(rep)
-                pseudo, tc = prior_receive(X, reply, self.num_classes)
-                sent, qbytes = len(reply["cpms"]["p"]), len(qmsg["x"])
-                req = replace(req, strategy="prior")
-            else:
-                _, rep = self.bus.request(
-                    e.teacher, keys.PROGRAM,
-                    ProgramQuery(request=req.to_dict(), x_dense=enc.x_dense, p_enc=enc.p,
-                                 p_k=enc.p_k), **ask)
-                assert isinstance(rep, PseudoReply)
-                reply = to_plain(rep)
-                pseudo, tc = student_receive(reply)
-                sent, qbytes = wire_bytes(reply["pseudo"]), 0
-        except ValueError as err:  # the teacher's answer failed validation: learn nothing
+            res = meet(self.student, teacher, spec, cfg, fit=fit)
+        except TeacherMismatch as err:
+            raise ProtocolError("rejected", f"{e.teacher}: {err}") from None
+        except BadAnswer as err:  # the teacher's answer failed validation: learn nothing
             raise ProtocolError("invalid_body", f"answer of {e.teacher}: {err}") from None
-        res = ccl_stage(student, pseudo, tc, strategy_req=req,
-                        seed=derive_seed(c.seed, c.scenario, e.stage, "distill"),
-                        config=cfg.train)
         self.student = res.student
-        return (pseudo.n, sent, qbytes, res.self_pseudo.n,
-                int(reply.get("queries", pseudo.n)))
-
-
-def link_spec(body: m.Link) -> LinkSpec:
-    """The message's link (0 = unlimited) as a LinkSpec."""
-    return LinkSpec(bandwidth_bps=body.bandwidth_bps or math.inf, latency_s=body.latency_s,
-                    loss=body.loss, window_s=body.window_s or math.inf,
-                    retries=body.retries, backoff_s=body.backoff_s)
+        return res
 
 
 # Bytes of a program answer / query besides the pseudo-sample rows (envelope, headers,
@@ -197,8 +153,7 @@ def fit_budget(link: LinkSession, strategy: str, n: int, p_enc: str, teacher_cla
                own_classes: int, C: int, e: m.Encounter, k: int) -> tuple[int, str]:
     """The largest N (<= the asked N) and the first encoding (the asked one, then top-k) whose
     answer fits in what is left of the window, with one attempt's latency each way."""
-    spec = link.spec
-    left = (spec.window_s - link.t - 2 * spec.latency_s) * spec.bandwidth_bps / 8
+    left = (link.window_s - link.t - 2 * link.spec.latency_s) * link.bandwidth_bps / 8
     left = 0.9 * left - ANSWER_OVERHEAD - REQUEST_BYTES  # a margin for the unforeseen
     for enc in dict.fromkeys((p_enc, "topk")):
         p_row = pseudo.p_row_bytes(enc, C, e.p_k)

@@ -6,32 +6,24 @@ import os
 import signal
 
 from agents.experience import LazySessions
+from agents.learning.ccl.encounter import LocalTeacher
 from agents.learning.ccl.experiment import build_teacher
-from agents.learning.ccl.pipeline import teacher_answer, teacher_serve
 from agents.learning.ccl.registry import get_strategy
 from agents.learning.ccl.wire import WireEncoding
 from agents.robot import Robot
 from bus_sim.world import World, WorldConfig
 from protocol import keys
 from protocol import messages as m
-from protocol.ccl import (
-    CPM_QUERY,
-    PROGRAM_QUERY,
-    CpmQuery,
-    CpmReply,
-    ProgramQuery,
-    PseudoReply,
-    from_plain,
-    to_plain,
-)
+from protocol.ccl import CPM_QUERY, PROGRAM_QUERY, CpmQuery, ProgramQuery
 from protocol.envelope import Envelope, ProtocolError
 
 
-class Teacher(Robot):
+class TeacherRobot(Robot):
     """Trains on K classes of its own session at start-up; answers, never exposes weights.
 
     It keeps its training set as the replay buffer that only the declared oracle programs
     (Replay, Mixup) read (paper Sec. IV-B); every other program sees only the black box.
+    Its endpoints are the encounter's teacher port (LocalTeacher) served over the bus.
     """
 
     def setup(self) -> None:
@@ -41,6 +33,7 @@ class Teacher(Robot):
         # strategy="replay": keep the buffer, so one teacher serves every strategy of a sweep.
         self.state = build_teacher(LazySessions(world), c.index, c.scenario, world.num_classes,
                                    seed=c.seed, strategy="replay", cfg=self.exp_cfg)
+        self.port = LocalTeacher(self.state)
         self.log(f"trained on {len(self.state.replay_y)} frames of {c.session}, "
                  f"classes {self.state.classes.tolist()}")
 
@@ -50,20 +43,19 @@ class Teacher(Robot):
         self.bus.serve(keys.PROGRAM, self.program, {PROGRAM_QUERY})
 
     def classes(self, env: Envelope, body: m.Body) -> m.Body:
-        return m.ClassesReply(classes=self.state.classes.tolist(),
-                              num_classes=self.state.num_classes)
+        return self.port.classes()
 
     def cpm(self, env: Envelope, body: m.Body) -> m.Body:
-        assert isinstance(body, CpmQuery)
-        enc = WireEncoding(p=body.p_enc, p_k=body.p_k)
+        if not isinstance(body, CpmQuery):  # the bus accepts only cpm.query here
+            raise ProtocolError("unexpected_kind", f"cpm endpoint got {type(body).__name__}")
         try:
-            reply = teacher_answer(self.state, to_plain(body.queries), enc)
+            return self.port.cpm(body.queries, WireEncoding(p=body.p_enc, p_k=body.p_k))
         except ValueError as e:
             raise ProtocolError("invalid_body", f"queries: {e}") from None
-        return from_plain(CpmReply, reply)
 
     def program(self, env: Envelope, body: m.Body) -> m.Body:
-        assert isinstance(body, ProgramQuery)
+        if not isinstance(body, ProgramQuery):  # the bus accepts only program.query here
+            raise ProtocolError("unexpected_kind", f"program endpoint got {type(body).__name__}")
         if self.cfg.params.get("kill_on_program_stage") == env.stage:
             # An injected fault (scenario [[faults]] kill, mid_transfer): die for real, with
             # the query received and its answer never sent.
@@ -71,10 +63,9 @@ class Teacher(Robot):
             os.kill(os.getpid(), signal.SIGKILL)
         try:
             enc = WireEncoding(x_dense=body.x_dense, p=body.p_enc, p_k=body.p_k)
-            strategy = get_strategy(str(body.request.get("strategy", "")))
+            strategy = get_strategy(body.request.strategy)
             if strategy.student_side:
                 raise ValueError(f"{strategy.name!r} is student-side: send cpm queries")
-            reply = teacher_serve(self.state, dict(body.request), enc)
+            return self.port.program(body.request, enc)
         except (TypeError, ValueError) as e:
             raise ProtocolError("rejected", f"program request: {e}") from None
-        return from_plain(PseudoReply, reply)

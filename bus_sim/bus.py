@@ -182,6 +182,10 @@ class Bus(ABC):
         self._services[endpoint] = _Service(handler, frozenset(accept))
         self._declare_queryable(keys.key(self.run, self.robot, endpoint), endpoint)
 
+    def served_endpoints(self) -> list[str]:
+        """The endpoints this robot serves."""
+        return sorted(self._services)
+
     def spin_once(self, timeout: float | None = 0.1) -> bool:
         """Handle at most one incoming query; return whether one was handled."""
         try:

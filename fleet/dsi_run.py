@@ -24,7 +24,8 @@ import msgpack
 import numpy as np
 
 from agents.config import RobotConfig
-from agents.dsi_node import Teacher, evaluate, session_data, w_digest
+from agents.dsi_node import RidgeTeacher as Teacher
+from agents.dsi_node import evaluate, session_data, w_digest
 from agents.learning.analytic import Statistics, entropy_filter
 from bus_sim.bus import BusUnavailable
 from bus_sim.world import World

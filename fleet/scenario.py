@@ -9,19 +9,22 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
+import msgspec
 from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
     ValidationError,
+    create_model,
     field_validator,
     model_validator,
 )
 
 from agents.config import LearningConfig, Timeouts
+from agents.dsi_config import DsiConfig
 from bus_sim.world import WorldConfig
-from fleet.dsi_config import DsiConfig
 from protocol import keys
+from protocol.messages import Link
 
 DEFAULT_SCENARIO = "quickstart.toml"
 
@@ -94,18 +97,27 @@ class SweepConfig(BaseModel):
         return v
 
 
-class LinkConfig(BaseModel):
-    """A wireless link in virtual time (bus_sim/link.py); 0 bandwidth or window = unlimited."""
+def _link_fields() -> dict[str, tuple[type, object]]:
+    """protocol.messages.Link's fields, bounds and descriptions as pydantic fields; `seed` is
+    left out (the supervisor seeds each encounter's link with its stage)."""
+    out: dict[str, tuple[type, object]] = {}
+    for f in msgspec.inspect.type_info(Link).fields:
+        if f.name == "seed":
+            continue
+        meta, t = f.type, f.type.type  # Annotated[..., Meta(...)] -> Metadata(type, ...)
+        bounds = {b: getattr(t, b) for b in ("ge", "gt", "le", "lt") if getattr(t, b) is not None}
+        py = float if isinstance(t, msgspec.inspect.FloatType) else int
+        out[f.name] = (py, Field(f.default, description=meta.extra_json_schema["description"],
+                                 **bounds))
+    return out
 
-    model_config = ConfigDict(extra="forbid")
 
-    bandwidth_bps: float = Field(0.0, ge=0, description="bit/s; 0 = unlimited")
-    latency_s: float = Field(0.0, ge=0, le=60)
-    loss: float = Field(0.0, ge=0, lt=1, description="probability a message is lost")
-    window_s: float = Field(0.0, ge=0, description="time in range; 0 = unlimited")
-    retries: int = Field(3, ge=0, le=100, description="re-sends of a lost exchange")
-    backoff_s: float = Field(0.5, ge=0, le=60, description="wait before retry k: b * 2^(k-1)")
-    budget_aware: bool = Field(False, description="the student fits N and encoding to it")
+LinkConfig = create_model(
+    "LinkConfig", __config__=ConfigDict(extra="forbid"),
+    __doc__="A [link] table: the fields of protocol.messages.Link (but its seed), and "
+            "whether the student fits N and the encoding to it.",
+    budget_aware=(bool, Field(False, description="the student fits N and encoding to it")),
+    **_link_fields())
 
 
 class StageLink(LinkConfig):

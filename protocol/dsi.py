@@ -172,7 +172,7 @@ def to_stats(body: StatsBody) -> dict[str, Any]:
 
 
 def from_stats(seq: int, msg: dict[str, Any]) -> StatsBody:
-    """A body from a protocol.stats message (`pack_stats` / `DSINode.flush`)."""
+    """A body from a protocol.stats message (`pack_stats` / `DsiNode.flush`)."""
     if msg.get("v") != wire.STATS_FORMAT_VERSION:
         raise ValueError(f"unsupported statistics format {msg.get('v')!r}")
     fields = {k: v for k, v in msg.items() if k not in ("v", "mode")}

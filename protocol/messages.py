@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+from typing import Annotated, TypeVar
 
 import msgspec
+from msgspec import Meta
 
 from protocol import keys
 
@@ -33,7 +35,7 @@ ERROR_CODES = (
     "unavailable",  # no reply (peer gone) or timeout, raised locally by the caller
 )
 
-MAX_CLASSES = 4096
+MAX_CLASSES = 4096  # place classes of any message (the world has at most 50 x 50 = 2,500)
 MAX_ID_LEN = 64
 
 
@@ -78,23 +80,34 @@ def _check_robot(name: str, value: str) -> None:
 
 
 class Link(Body):
-    """A link in virtual time (bus_sim.link.LinkSpec); 0 bandwidth / window = unlimited."""
+    """A wireless link in virtual time (bus_sim.link.LinkSession); 0 bandwidth or window =
+    unlimited.
 
-    bandwidth_bps: float = 0.0
-    latency_s: float = 0.0
-    loss: float = 0.0
-    window_s: float = 0.0
-    retries: int = 3
-    backoff_s: float = 0.5
-    seed: int = 0
+    The one definition of a link: its fields and ranges (the `Meta` bounds, which also refuse
+    NaN and infinity) are checked on decode, by `checked` for a link built in-process, and
+    the scenario's [link] tables (fleet.scenario.LinkConfig) are generated from them.
+    """
 
-    def __post_init__(self) -> None:
-        for name in ("bandwidth_bps", "latency_s", "window_s", "backoff_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"link {name} must be finite and >= 0")
-        if not 0.0 <= self.loss < 1.0 or not 0 <= self.retries <= 100:
-            raise ValueError("link loss must be in [0, 1) and retries in 0..100")
+    bandwidth_bps: Annotated[float, Meta(ge=0, le=1e12, description="bit/s; 0 = unlimited")] = 0.0
+    latency_s: Annotated[float, Meta(ge=0, le=60, description="per message, one way")] = 0.0
+    loss: Annotated[float, Meta(ge=0, lt=1, description="probability a message is lost")] = 0.0
+    window_s: Annotated[float, Meta(ge=0, le=1e6, description="time in range; 0 = unlimited")] = 0.0
+    retries: Annotated[int, Meta(ge=0, le=100, description="re-sends of a lost exchange")] = 3
+    backoff_s: Annotated[float, Meta(ge=0, le=60,
+                                     description="wait before retry k: b * 2^(k-1)")] = 0.5
+    seed: Annotated[int, Meta(ge=0, le=2**63 - 1, description="seeds the loss draws")] = 0
+
+
+B = TypeVar("B", bound=Body)
+
+
+def checked(body: B) -> B:
+    """`body` if it satisfies its schema's bounds (as a received one must), else ValueError.
+
+    msgspec checks `Meta` bounds when it decodes; this applies the same check to a body built
+    in-process.
+    """
+    return msgspec.convert(msgspec.to_builtins(body, builtin_types=(bytes,)), type(body))
 
 
 class Encounter(Body):

@@ -1,7 +1,9 @@
 """Wire encodings of CCL pseudo-samples (x, P(y|x)): packed k-hot ranks, float16/32, top-k CPMs.
 
-Pure numpy. Every layout has a byte count known in advance (`predicted_bytes`), and decoding
-rejects anything malformed with ValueError. Layouts (all per sample, rows concatenated):
+Pure numpy. The encoders return the typed blocks that travel inside message bodies
+(`PseudoBlock`, `QueryBlock`, `CpmBlock`) and the decoders take them. Every layout has a byte
+count known in advance (`predicted_bytes`), and decoding rejects anything malformed with
+ValueError. Layouts (all per sample, rows concatenated):
 
 x encodings
   "khot" : the sparse k-hot reciprocal-rank feature (paper Sec. V-A (7), k = 10). Only the
@@ -26,14 +28,48 @@ from typing import Any
 
 import numpy as np
 
+from protocol.messages import MAX_CLASSES, Body
+
 X_ENCODINGS = ("khot", "f16", "f32")
 P_ENCODINGS = ("f32", "f16", "topk")
-MAX_CLASSES = 1 << 16
 MAX_SAMPLES = 1 << 22
 F16_MAX = 65504.0
 # Row-sum tolerance of dense CPMs before renormalisation; float16 rounding of 100 values that
 # sum to 1 moves the sum by < 5e-4, so 1e-2 only rejects rows that are not distributions.
 ROW_SUM_TOL = {"f32": 1e-3, "f16": 1e-2}
+
+
+class PseudoBlock(Body):
+    """n pseudo-samples: x rows then P rows (`encode_pseudo`; k = 0 for dense x)."""
+
+    n: int
+    C: int
+    k: int
+    x_enc: str
+    p_enc: str
+    p_k: int
+    x: bytes
+    p: bytes
+
+
+class QueryBlock(Body):
+    """n explicit queries x (`encode_queries`)."""
+
+    n: int
+    C: int
+    k: int
+    x_enc: str
+    x: bytes
+
+
+class CpmBlock(Body):
+    """n class probability maps (`encode_cpms`)."""
+
+    n: int
+    C: int
+    p_enc: str
+    p_k: int
+    p: bytes
 
 
 def index_bits(num_classes: int) -> int:
@@ -175,12 +211,11 @@ def encode_pseudo(
     x_enc: str,
     p_enc: str,
     p_k: int = 10,
-) -> dict[str, Any]:
+) -> PseudoBlock:
     """Encode pseudo-samples. x: int [n, k] rank indices for "khot", float [n, C] otherwise.
 
-    Returns {"n", "C", "k", "x_enc", "p_enc", "p_k", "x": bytes, "p": bytes}; the msgpack
-    body carries this dict as is. len(x) + len(p) == predicted_bytes(n, C, x_enc, p_enc, k, p_k)
-    (k = 0 in the dict for dense x).
+    len(block.x) + len(block.p) == predicted_bytes(n, C, x_enc, p_enc, k, p_k) (block.k = 0
+    for dense x).
     """
     C = _check_C(num_classes)
     x, P = np.asarray(x), np.asarray(P)
@@ -188,44 +223,35 @@ def encode_pseudo(
         raise ValueError(f"x and P must be 2-D with equal rows, got {x.shape}, {P.shape}")
     xb, k = _encode_x(x, C, x_enc)
     pb = _encode_p(P, C, p_enc, p_k)
-    return {"n": int(P.shape[0]), "C": C, "k": k, "x_enc": x_enc, "p_enc": p_enc,
-            "p_k": int(p_k), "x": xb, "p": pb}
+    return PseudoBlock(n=int(P.shape[0]), C=C, k=k, x_enc=x_enc, p_enc=p_enc, p_k=int(p_k),
+                       x=xb, p=pb)
 
 
-def encode_queries(x: np.ndarray, *, num_classes: int, x_enc: str) -> dict[str, Any]:
-    """Explicit queries (the Prior strategy): {"n", "C", "k", "x_enc", "x": bytes}."""
+def encode_queries(x: np.ndarray, *, num_classes: int, x_enc: str) -> QueryBlock:
+    """Explicit queries (the Prior strategy)."""
     C = _check_C(num_classes)
     x = np.asarray(x)
     if x.ndim != 2:
         raise ValueError(f"x must be 2-D, got {x.shape}")
     xb, k = _encode_x(x, C, x_enc)
-    return {"n": int(x.shape[0]), "C": C, "k": k, "x_enc": x_enc, "x": xb}
+    return QueryBlock(n=int(x.shape[0]), C=C, k=k, x_enc=x_enc, x=xb)
 
 
-def encode_cpms(P: np.ndarray, *, num_classes: int, p_enc: str, p_k: int = 10) -> dict[str, Any]:
-    """Plain answers to explicit queries: {"n", "C", "p_enc", "p_k", "p": bytes}."""
+def encode_cpms(P: np.ndarray, *, num_classes: int, p_enc: str, p_k: int = 10) -> CpmBlock:
+    """Plain answers to explicit queries."""
     C = _check_C(num_classes)
     P = np.asarray(P)
-    return {"n": int(P.shape[0]) if P.ndim == 2 else -1, "C": C, "p_enc": p_enc,
-            "p_k": int(p_k), "p": _encode_p(P, C, p_enc, p_k)}
+    pb = _encode_p(P, C, p_enc, p_k)  # refuses anything but [n, C] first
+    return CpmBlock(n=int(P.shape[0]), C=C, p_enc=p_enc, p_k=int(p_k), p=pb)
 
 
-_FIELDS = {"n": int, "C": int, "k": int, "p_k": int, "x_enc": str, "p_enc": str,
-           "x": bytes, "p": bytes}
-
-
-def _fields(msg: Any, names: tuple[str, ...]) -> None:
-    if not isinstance(msg, dict):
-        raise ValueError(f"pseudo-sample message must be a dict, got {type(msg).__name__}")
-    for key in names:
-        typ = _FIELDS[key]
-        if key not in msg:
-            raise ValueError(f"pseudo-sample message lacks field {key!r}")
-        if not isinstance(msg[key], typ) or isinstance(msg[key], bool):
-            raise ValueError(f"field {key!r} must be {typ.__name__}, got {type(msg[key]).__name__}")
-    _check_C(msg["C"])
-    if not 0 <= msg["n"] <= MAX_SAMPLES:
-        raise ValueError(f"n = {msg['n']} out of range [0, {MAX_SAMPLES}]")
+def _check_block(block: PseudoBlock | QueryBlock | CpmBlock, cls: type) -> None:
+    """The block's kind and header ranges; the byte strings are checked by the decoders."""
+    if not isinstance(block, cls):
+        raise ValueError(f"expected a {cls.__name__}, got {type(block).__name__}")
+    _check_C(block.C)
+    if isinstance(block.n, bool) or not isinstance(block.n, int) or not 0 <= block.n <= MAX_SAMPLES:
+        raise ValueError(f"n = {block.n!r} out of range [0, {MAX_SAMPLES}]")
 
 
 def _decode_x(data: bytes, n: int, C: int, k: int, x_enc: str) -> np.ndarray:
@@ -272,30 +298,29 @@ def _decode_p(data: bytes, n: int, C: int, p_enc: str, p_k: int) -> np.ndarray:
     return P.astype(np.float32)
 
 
-def decode_pseudo(msg: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """Decode and validate a dict from `encode_pseudo` -> (x, P float32 [n, C], rows sum to 1).
+def decode_pseudo(block: PseudoBlock) -> tuple[np.ndarray, np.ndarray]:
+    """Decode and validate a block from `encode_pseudo` -> (x, P float32 [n, C], rows sum to 1).
 
     x is int64 rank indices [n, k] for "khot", float32 [n, C] otherwise. Raises ValueError on
-    missing fields, wrong lengths, indices out of range or repeated, NaN/Inf, negative or
+    headers out of range, wrong lengths, indices out of range or repeated, NaN/Inf, negative or
     non-normalised probabilities.
     """
-    _fields(msg, ("n", "C", "k", "p_k", "x_enc", "p_enc", "x", "p"))
-    n, C = msg["n"], msg["C"]
-    x = _decode_x(msg["x"], n, C, msg["k"], msg["x_enc"])
-    P = _decode_p(msg["p"], n, C, msg["p_enc"], msg["p_k"])
+    _check_block(block, PseudoBlock)
+    x = _decode_x(block.x, block.n, block.C, block.k, block.x_enc)
+    P = _decode_p(block.p, block.n, block.C, block.p_enc, block.p_k)
     return x, P
 
 
-def decode_queries(msg: dict[str, Any]) -> np.ndarray:
+def decode_queries(block: QueryBlock) -> np.ndarray:
     """Inverse of `encode_queries` with the same validation as `decode_pseudo`."""
-    _fields(msg, ("n", "C", "k", "x_enc", "x"))
-    return _decode_x(msg["x"], msg["n"], msg["C"], msg["k"], msg["x_enc"])
+    _check_block(block, QueryBlock)
+    return _decode_x(block.x, block.n, block.C, block.k, block.x_enc)
 
 
-def decode_cpms(msg: dict[str, Any]) -> np.ndarray:
+def decode_cpms(block: CpmBlock) -> np.ndarray:
     """Inverse of `encode_cpms`: float32 [n, C], rows renormalised to 1."""
-    _fields(msg, ("n", "C", "p_k", "p_enc", "p"))
-    return _decode_p(msg["p"], msg["n"], msg["C"], msg["p_enc"], msg["p_k"])
+    _check_block(block, CpmBlock)
+    return _decode_p(block.p, block.n, block.C, block.p_enc, block.p_k)
 
 
 # ---------------------------------------------------------------- validation helpers

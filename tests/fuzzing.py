@@ -14,54 +14,27 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import msgpack
+import msgspec
 import numpy as np
 
 from agents.config import LearningConfig, RobotConfig
 from agents.learning.mlp import state_digest
-from bus_sim.bus import Bus, IncomingQuery
+from bus_sim.inbox_bus import InboxBus
 from protocol import PROTOCOL_VERSION, keys, pseudo
 from protocol.envelope import decode
 from protocol.messages import ERROR_CODES
 from recordings.ledger import Ledger
 
 RUN = "fuzz"
-
-
-class InboxBus(Bus):
-    """A Bus with no transport: queries are handed to `_handle` directly; nothing is sent out."""
-
-    def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
-        return []  # nobody else is on this bus: every outgoing request is "unavailable"
-
-    def _declare_queryable(self, key: str, endpoint: str) -> None:
-        pass
-
-    def declare_alive(self) -> None:
-        pass
-
-    def watch_alive(self, on_change) -> None:  # noqa: ANN001
-        pass
-
-    def close(self) -> None:
-        self.ledger.close()
-
-    def deliver(self, endpoint: str, payload: bytes) -> bytes:
-        out: list[bytes] = []
-        self._handle(IncomingQuery(keys.key(self.run, self.robot, endpoint), endpoint, payload,
-                                   respond=out.append, discard=lambda: None))
-        assert len(out) == 1, "every query gets exactly one reply"
-        return out[0]
-
-
 DSI_DIM = 16
 
 
 def build_robot(role: str, tmp: str, *, max_bytes: int = 1 << 20):
     """A real teacher, student (narrow MLP) or DSI aggregator on an InboxBus, serving."""
-    from agents.aggregator import Aggregator
-    from agents.student import Student
-    from agents.teacher import Teacher
-    from fleet.dsi_config import DsiConfig
+    from agents.aggregator import AggregatorRobot
+    from agents.dsi_config import DsiConfig
+    from agents.student import StudentRobot
+    from agents.teacher import TeacherRobot
 
     robot_id = {"teacher": "teacher1", "student": "student0", "aggregator": "aggregator"}[role]
     extra = {}
@@ -74,10 +47,10 @@ def build_robot(role: str, tmp: str, *, max_bytes: int = 1 << 20):
                       session="2012-02-12" if role == "teacher" else "2012-01-08",
                       learning=LearningConfig(hidden=16), **extra)
     bus = InboxBus(RUN, robot_id, Ledger(robot_id, RUN, None), max_bytes=max_bytes)
-    robot = {"teacher": Teacher, "student": Student, "aggregator": Aggregator}[role](cfg, bus)
+    robot = {"teacher": TeacherRobot, "student": StudentRobot,
+             "aggregator": AggregatorRobot}[role](cfg, bus)
     robot.setup()
-    bus.serve(keys.CONTROL, robot._control, robot.control_kinds())
-    robot.endpoints()
+    robot.register()
     return robot, bus
 
 
@@ -102,15 +75,18 @@ def state_hash(robot) -> str:  # noqa: ANN001
     return h.hexdigest()
 
 
+def plain(block: object) -> dict:
+    """A typed block as the plain msgpack map the fuzzer mutates."""
+    return msgspec.to_builtins(block, builtin_types=(bytes,))
+
+
 def _env(kind: str, body: object, *, dst: str, v: int = PROTOCOL_VERSION, run: str = RUN):
     return [v, kind, run, "fuzzer", dst, 0, 1, time.time_ns(), body]
 
 
 def _stats_seeds(dst: str) -> list[list]:
     """Valid statistics messages (raw and dense) of a small DSI node."""
-    import msgspec
-
-    from agents.learning.analytic import DSINode
+    from agents.learning.analytic import DsiNode
     from bus_sim.world import World, WorldConfig
     from protocol import dsi
 
@@ -118,12 +94,12 @@ def _stats_seeds(dst: str) -> list[list]:
     rng = np.random.default_rng(0)
     out = []
     for n, allow_raw in ((3, True), (40, False)):
-        node = DSINode("dsi0", DSI_DIM, classes, allow_raw=allow_raw)
+        node = DsiNode("dsi0", DSI_DIM, classes, allow_raw=allow_raw)
         node.observe_labels(rng.standard_normal((n, DSI_DIM)), rng.integers(0, classes, n))
         seq, msg = node.flush()
         body = dsi.from_stats(seq + len(out), msg)
         kind = dsi.STATS_RAW if isinstance(body, dsi.StatsRaw) else dsi.STATS_DENSE
-        out.append(_env(kind, msgspec.to_builtins(body, builtin_types=(bytes,)), dst=dst))
+        out.append(_env(kind, plain(body), dst=dst))
     return out
 
 
@@ -133,9 +109,10 @@ def seeds(dst: str) -> dict[str, list[list]]:
         return {keys.STATS: _stats_seeds(dst), keys.MODEL: [_env("model.query", {}, dst=dst)],
                 keys.CONTROL: [_env("control.shutdown", {"reason": "x"}, dst=dst)]}
     P = np.full((2, 64), 1 / 64, np.float32)
-    q = pseudo.encode_queries(np.full((2, 64), 1 / 64, np.float32), num_classes=64, x_enc="f16")
-    khot = pseudo.encode_pseudo(np.array([[1, 2], [3, 4]]), P, num_classes=64, x_enc="khot",
-                                p_enc="f16")
+    q = plain(pseudo.encode_queries(np.full((2, 64), 1 / 64, np.float32), num_classes=64,
+                                    x_enc="f16"))
+    khot = plain(pseudo.encode_pseudo(np.array([[1, 2], [3, 4]]), P, num_classes=64,
+                                      x_enc="khot", p_enc="f16"))
     return {
         keys.CLASSES: [_env("classes.query", {}, dst=dst)],
         keys.CPM: [_env("cpm.query", {"queries": q, "p_enc": "f16", "p_k": 10}, dst=dst)],
@@ -206,7 +183,7 @@ class FuzzReport:
 def fuzz(robot, bus: InboxBus, count: int, *, seed: int = 0) -> FuzzReport:  # noqa: ANN001
     """Send `count` mutated or random messages to every endpoint the robot serves."""
     rng = random.Random(seed)
-    corpus = {ep: msgs for ep, msgs in seeds(bus.robot).items() if ep in bus._services}
+    corpus = {ep: msgs for ep, msgs in seeds(bus.robot).items() if ep in bus.served_endpoints()}
     rep = FuzzReport()
     before = state_hash(robot)
     for _ in range(count):

@@ -10,7 +10,7 @@ import threading
 import time
 
 from agents.config import LearningConfig, RobotConfig
-from agents.teacher import Teacher
+from agents.teacher import TeacherRobot
 from bus_sim.zenoh_bus import ZenohBus
 from bus_sim.zenoh_config import SECRET_ENV, Credentials
 from fleet.hub import open_hub
@@ -56,7 +56,7 @@ def test_outsider_cannot_connect_member_can(tmp_path, monkeypatch):
                       learning=LearningConfig(hidden=16))
     bus = ZenohBus("acl", "teacher1", Ledger("teacher1", "acl", tmp_path), hub=gate.endpoint,
                    credentials=Credentials.from_env())
-    robot = Teacher(cfg, bus)
+    robot = TeacherRobot(cfg, bus)
     thread = threading.Thread(target=robot.run, daemon=True)
     thread.start()
     try:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agents.learning.analytic import Aggregator, Statistics, entropy, one_hot
-from agents.learning.analytic.node import DSINode
+from agents.learning.analytic.node import DsiNode
 
 DIM, CLASSES, LAM = 40, 5, 0.7
 
@@ -21,7 +21,7 @@ def _batches(robots: int, per: int, seed: int):
 
 def test_delta_fleet_with_duplicates_equals_pooled() -> None:
     data = _batches(5, 12, seed=1)
-    nodes = [DSINode(f"r{k}", DIM, CLASSES) for k in range(5)]
+    nodes = [DsiNode(f"r{k}", DIM, CLASSES) for k in range(5)]
     agg = Aggregator(DIM, CLASSES)
     rng = np.random.default_rng(2)
     for step in range(3):
@@ -39,7 +39,7 @@ def test_delta_fleet_with_duplicates_equals_pooled() -> None:
 
 def test_cumulative_fleet_survives_lost_messages() -> None:
     data = _batches(3, 30, seed=3)
-    nodes = [DSINode(f"r{k}", DIM, CLASSES, mode="cumulative") for k in range(3)]
+    nodes = [DsiNode(f"r{k}", DIM, CLASSES, mode="cumulative") for k in range(3)]
     agg = Aggregator(DIM, CLASSES, mode="cumulative")
     for step in range(3):
         for node, batches in zip(nodes, data, strict=True):
@@ -60,7 +60,7 @@ def test_teacher_filter_and_bad_input() -> None:
     P[:25] = 0.01
     P[np.arange(25), rng.integers(0, CLASSES, 25)] = 0.96  # H = 0.22: admitted
     assert np.all(entropy(P[:25]) < 0.5) and np.all(entropy(P[25:]) > 0.5)
-    node = DSINode("r0", DIM, CLASSES, tau=0.5)
+    node = DsiNode("r0", DIM, CLASSES, tau=0.5)
     assert node.observe_teacher(X, P) == 25  # confident half admitted
     assert node.rejected == 25
     before = node.history.R

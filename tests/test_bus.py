@@ -37,10 +37,10 @@ class Server:
 
     def cpm(self, env, body):
         self.calls += 1
-        x = pseudo.decode_queries(ccl.to_plain(body.queries))
+        x = pseudo.decode_queries(body.queries)
         p = np.full((x.shape[0], 10), 0.1, dtype=np.float32)
-        return ccl.from_plain(ccl.CpmReply, {"classes": [1, 2, 3], "cpms": pseudo.encode_cpms(
-            p, num_classes=10, p_enc="f16")})
+        return ccl.CpmReply(classes=[1, 2, 3],
+                            cpms=pseudo.encode_cpms(p, num_classes=10, p_enc="f16"))
 
     def _loop(self):
         while not self._stop.is_set():
@@ -68,9 +68,9 @@ def test_request_reply_and_ledger_equality(pair, tmp_path):
     assert reply.classes == [1, 2, 3]
     a.stage = 1
     x = np.random.default_rng(0).random((5, 10)).astype(np.float32)
-    q = ccl.from_plain(ccl.QueryBlock, pseudo.encode_queries(x, num_classes=10, x_enc="f16"))
+    q = pseudo.encode_queries(x, num_classes=10, x_enc="f16")
     env, reply = a.request("teacher1", keys.CPM, ccl.CpmQuery(queries=q), timeout=5)
-    assert env.stage == 1 and pseudo.decode_cpms(ccl.to_plain(reply.cpms)).shape == (5, 10)
+    assert env.stage == 1 and pseudo.decode_cpms(reply.cpms).shape == (5, 10)
     server.stop()
     a.close()
     b.close()

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import msgpack
+import msgspec
 import numpy as np
 import pytest
+from msgspec.structs import replace
 
 from agents.learning.ccl.base import ProgramRequest, TeacherState
 from agents.learning.ccl.features import to_rrf
@@ -22,6 +23,7 @@ from agents.learning.ccl.pipeline import (
 from agents.learning.ccl.synthetic import synthetic_sessions
 from agents.learning.ccl.wire import WireEncoding, predicted_set_bytes, wire_bytes
 from agents.learning.mlp import TrainConfig, evaluate, train_supervised
+from protocol.ccl import PseudoReply
 
 C = 36
 CFG = TrainConfig(hidden=128, steps=150)
@@ -52,14 +54,14 @@ def test_serve_receive_through_msgpack_with_exact_bytes(world) -> None:
     student, teacher, _, _ = world
     enc = WireEncoding(p="topk", p_k=5)
     req = make_request("mixup", 4, student, seed=9)
-    body = msgpack.packb(teacher_serve(teacher, req.to_dict(), enc))
-    ps, tc = student_receive(msgpack.unpackb(body))
+    body = msgspec.msgpack.encode(teacher_serve(teacher, req, enc))
+    ps, tc = student_receive(msgspec.msgpack.decode(body, type=PseudoReply))
     assert np.array_equal(tc, B)
     assert ps.per_class() == {int(c): 4 for c in B}
     kh, de = ps.x_khot.shape[0], ps.x_dense.shape[0]
     assert (kh, de) == (3 * B.size, 1 * B.size)  # R = 1 replay row per class
-    reply = teacher_serve(teacher, req.to_dict(), enc)
-    assert wire_bytes(reply["pseudo"]) == predicted_set_bytes(kh, de, C, 10, enc)
+    reply = teacher_serve(teacher, req, enc)
+    assert wire_bytes(reply.pseudo) == predicted_set_bytes(kh, de, C, 10, enc)
 
 
 def test_boundary_request_carries_student_classes_only_for_boundary(world) -> None:
@@ -75,7 +77,7 @@ def test_distillation_learns_teacher_classes_and_keeps_own(world) -> None:
     before_A = _acc(student.model, Xt, yt, A)
     for name in ("rr", "boundary"):
         req = make_request(name, 30, student, seed=4)
-        ps, tc = student_receive(teacher_serve(teacher, req.to_dict(), enc))
+        ps, tc = student_receive(teacher_serve(teacher, req, enc))
         res = ccl_stage(student, ps, tc, strategy_req=req, seed=5, config=CFG)
         after_B = _acc(res.student.model, Xt, yt, B)
         after_A = _acc(res.student.model, Xt, yt, A)
@@ -106,7 +108,7 @@ def test_prior_flow_and_buffer_rules(world) -> None:
 def test_replay_stage_retains_received_rows(world) -> None:
     student, teacher, _, _ = world
     req = make_request("replay", 2, student, seed=0)
-    ps, tc = student_receive(teacher_serve(teacher, req.to_dict(), WireEncoding()))
+    ps, tc = student_receive(teacher_serve(teacher, req, WireEncoding()))
     res = ccl_stage(student, ps, tc, strategy_req=req, seed=0, config=CFG)
     assert res.student.buffer_X.shape[0] == student.buffer_X.shape[0] + 2 * B.size
     assert set(np.unique(res.student.buffer_y)) == set(A) | set(B)
@@ -114,24 +116,23 @@ def test_replay_stage_retains_received_rows(world) -> None:
 
 def test_malformed_reply_rejected(world) -> None:
     student, teacher, _, _ = world
-    reply = teacher_serve(teacher, make_request("rr", 2, student, seed=0).to_dict(),
-                          WireEncoding())
-    bad = {**reply, "classes": []}
+    reply = teacher_serve(teacher, make_request("rr", 2, student, seed=0), WireEncoding())
     with pytest.raises(ValueError, match="classes"):
-        student_receive(bad)
-    bad = {**reply, "pseudo": {**reply["pseudo"], "extra": 1}}
-    with pytest.raises(ValueError, match="keys"):
-        student_receive(bad)
-    kh = dict(reply["pseudo"]["khot"])
-    kh["x"] = kh["x"][:-1]
+        student_receive(replace(reply, classes=[]))
+    with pytest.raises(ValueError, match="classes"):
+        student_receive(replace(reply, classes=[B[0], B[0]]))
+    kh = replace(reply.pseudo.khot, x=reply.pseudo.khot.x[:-1])
     with pytest.raises(ValueError, match="bytes"):
-        student_receive({**reply, "pseudo": {**reply["pseudo"], "khot": kh}})
+        student_receive(replace(reply, pseudo=replace(reply.pseudo, khot=kh)))
+    cut = replace(reply.pseudo, khot_counts=reply.pseudo.khot_counts[:-1])
+    with pytest.raises(ValueError, match="khot_counts"):
+        student_receive(replace(reply, pseudo=cut))
 
 
 def test_model_level_wrapper_matches_ccl_stage(world) -> None:
     student, teacher, _, _ = world
     req = make_request("entropy", 5, student, seed=1)
-    ps, tc = student_receive(teacher_serve(teacher, req.to_dict(), WireEncoding()))
+    ps, tc = student_receive(teacher_serve(teacher, req, WireEncoding()))
     model, known = ccl_stage_model(student.model, student.known, ps, tc, strategy_req=req,
                                    seed=2, config=CFG)
     ref = ccl_stage(StudentState(student.model, student.known, C), ps, tc, strategy_req=req,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -130,13 +131,13 @@ def test_select_per_class_tops_up_a_class_that_never_wins() -> None:
     assert list(zip(chosen.tolist(), labels.tolist(), strict=True)) == [(0, 0), (2, 1), (4, 2)]
 
 
-def test_request_validation_and_dict_round_trip() -> None:
+def test_request_validation_and_wire_round_trip() -> None:
     r = ProgramRequest("boundary", 10, seed=5, student_classes=(7, 3))
     assert r.student_classes == (3, 7)
-    assert ProgramRequest.from_dict(r.to_dict()) == r
+    assert msgspec.msgpack.decode(msgspec.msgpack.encode(r), type=ProgramRequest) == r
     for bad in (dict(n=0), dict(n=10**6), dict(k=0), dict(seed=-1), dict(base="us"),
                 dict(mix=1.5), dict(student_classes=(1, 1)), dict(max_rounds=0)):
         with pytest.raises(ValueError):
             ProgramRequest("rr", **{"n": 3, **bad})
-    with pytest.raises(ValueError, match="unknown request fields"):
-        ProgramRequest.from_dict({"strategy": "rr", "n": 3, "code": "import os"})
+    with pytest.raises(msgspec.ValidationError, match="unknown field `code`"):
+        msgspec.convert({"strategy": "rr", "n": 3, "code": "import os"}, ProgramRequest)

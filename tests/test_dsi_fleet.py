@@ -19,11 +19,11 @@ from mcap.reader import make_reader
 
 from agents.aggregator import read_state
 from agents.config import RobotConfig
+from agents.dsi_config import DsiConfig
 from agents.learning.analytic import Statistics
 from bus_sim.zenoh_config import robot_config
 from fleet import launcher
 from fleet import scenario as scenario_mod
-from fleet.dsi_config import DsiConfig
 from fleet.dsi_run import centralised, rel_diff
 from protocol import stats as wire
 from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet

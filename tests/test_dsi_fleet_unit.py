@@ -8,15 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.aggregator import Aggregator as AggregatorRobot
-from agents.aggregator import read_state, state_path
+from agents.aggregator import AggregatorRobot, read_state, state_path
 from agents.config import RobotConfig
-from agents.dsi_node import Teacher, observe, session_data
-from agents.learning.analytic import Aggregator, DSINode, Statistics
+from agents.dsi_config import DsiConfig
+from agents.dsi_node import RidgeTeacher, observe, session_data
+from agents.learning.analytic import Aggregator, DsiNode, Statistics
 from agents.learning.analytic.experiment import world_tasks
 from bus_sim.world import World, WorldConfig
 from fleet import scenario as scenario_mod
-from fleet.dsi_config import DsiConfig
 from fleet.dsi_run import centralised, rel_diff, size_check
 from protocol import dsi
 from protocol import stats as wire
@@ -144,8 +143,8 @@ def test_star_data_path_with_teacher_labels_equals_the_pooled_solution(world):
                    test_per_session=10, teacher_session=5)
     d = sc.dsi
     C = world.s2_num_classes(d.pattern)
-    teacher = Teacher(world, d, sc.seed)
-    nodes = [DSINode(f"dsi{k}", 16, C, tau=d.tau) for k in range(d.nodes)]
+    teacher = RidgeTeacher(world, d, sc.seed)
+    nodes = [DsiNode(f"dsi{k}", 16, C, tau=d.tau) for k in range(d.nodes)]
     agg = Aggregator(16, C)
     admitted = 0
     for i, k in d.assignment().items():

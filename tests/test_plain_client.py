@@ -10,7 +10,7 @@ import msgpack
 import zenoh
 
 from agents.config import LearningConfig, RobotConfig
-from agents.teacher import Teacher
+from agents.teacher import TeacherRobot
 from bus_sim.zenoh_bus import ZenohBus
 from bus_sim.zenoh_config import robot_config
 from protocol import keys, pseudo
@@ -22,7 +22,7 @@ def test_plain_msgpack_client_gets_pseudo_samples(hub, tmp_path):
                       out_dir=str(tmp_path), seed=0, session="2012-02-12",
                       learning=LearningConfig(hidden=32))
     bus = ZenohBus("doc", "teacher1", Ledger("teacher1", "doc", tmp_path), hub=hub)
-    robot = Teacher(cfg, bus)
+    robot = TeacherRobot(cfg, bus)
     thread = threading.Thread(target=robot.run, daemon=True)
     thread.start()
     try:
@@ -43,7 +43,7 @@ def test_plain_msgpack_client_gets_pseudo_samples(hub, tmp_path):
             assert (v, kind, run, src, dst, stage) == (1, "program.pseudo", "doc", "teacher1",
                                                        "my-student", 1)
             assert len(body["classes"]) == 10
-            x, P = pseudo.decode_pseudo(body["pseudo"]["khot"])
+            x, P = pseudo.decode_pseudo(pseudo.PseudoBlock(**body["pseudo"]["khot"]))
             assert x.shape == (30, 10) and P.shape == (30, body["pseudo"]["C"])
             assert body["pseudo"]["khot_counts"] == [3] * 10
             bye = [1, "control.shutdown", "doc", "my-student", "teacher1", 1, 1, 0,

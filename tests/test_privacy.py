@@ -5,12 +5,14 @@ from __future__ import annotations
 import time
 
 import msgpack
+import msgspec
 import numpy as np
 
+from fleet.privacy_audit import audit
 from protocol import pseudo
+from recordings import privacy
 from recordings.golden import GOLDEN
 from recordings.mcap_io import McapLog
-from recordings.privacy import audit
 
 
 def test_golden_recordings_pass_the_audit():
@@ -31,11 +33,12 @@ def _write(path, messages):
 def test_dense_rows_in_a_black_box_answer_and_stray_queries_are_violations(tmp_path):
     C = 8
     P = np.full((1, C), 1 / C, np.float32)
-    dense = pseudo.encode_pseudo(np.full((1, C), 0.5, np.float32), P, num_classes=C,
-                                 x_enc="f16", p_enc="f16")
-    khot = pseudo.encode_pseudo(np.zeros((0, 2), np.int64), P[:0], num_classes=C,
-                                x_enc="khot", p_enc="f16")
-    q = pseudo.encode_queries(np.full((1, C), 0.5, np.float32), num_classes=C, x_enc="f16")
+    dense = _plain(pseudo.encode_pseudo(np.full((1, C), 0.5, np.float32), P, num_classes=C,
+                                        x_enc="f16", p_enc="f16"))
+    khot = _plain(pseudo.encode_pseudo(np.zeros((0, 2), np.int64), P[:0], num_classes=C,
+                                       x_enc="khot", p_enc="f16"))
+    q = _plain(pseudo.encode_queries(np.full((1, C), 0.5, np.float32), num_classes=C,
+                                     x_enc="f16"))
     t = time.time_ns()
     msgs = [
         ("fleet/r/teacher1/program", [1, "program.query", "r", "student0", "teacher1", 0, 1, t,
@@ -48,6 +51,11 @@ def test_dense_rows_in_a_black_box_answer_and_stray_queries_are_violations(tmp_p
                                   {"queries": q}]),
     ]
     _write(tmp_path / "bad.mcap", msgs)
-    a = audit(tmp_path / "bad.mcap", check_data=False)
+    a = privacy.audit(tmp_path / "bad.mcap")  # from the recording alone
     assert any("dense rows in a rr answer" in v for v in a.violations)
     assert any("outside a Prior encounter" in v for v in a.violations)
+    assert a.dense_by_teacher[("teacher1", "rr")][0].shape == (1, C)  # kept for the data check
+
+
+def _plain(block) -> dict:
+    return msgspec.to_builtins(block, builtin_types=(bytes,))

@@ -32,24 +32,64 @@ def test_envelope_round_trip_and_plain_msgpack_view():
 def test_cpm_query_round_trip(x_enc):
     x = np.random.default_rng(0).random((3, 10)).astype(np.float32)
     block = pseudo.encode_queries(x, num_classes=10, x_enc=x_enc)
-    payload = encode(ccl.CpmQuery(queries=ccl.from_plain(ccl.QueryBlock, block)), **META)
+    payload = encode(ccl.CpmQuery(queries=block), **META)
     _, body = decode(payload)
-    back = pseudo.decode_queries(ccl.to_plain(body.queries))
+    back = pseudo.decode_queries(body.queries)
     np.testing.assert_allclose(back, x, rtol=1e-3 if x_enc == "f16" else 0)
 
 
-def test_program_reply_keeps_bytes_through_plain_dicts():
+def test_program_reply_keeps_bytes_and_the_documented_layout():
     P = np.full((2, 10), 0.1, np.float32)
     khot = pseudo.encode_pseudo(np.array([[1, 2], [3, 4]]), P, num_classes=10, x_enc="khot",
                                 p_enc="f16")
     dense = pseudo.encode_pseudo(np.zeros((0, 10), np.float32), P[:0], num_classes=10,
                                  x_enc="f16", p_enc="f16")
-    reply = {"classes": [1, 3], "pseudo": {"C": 10, "khot": khot, "dense": dense,
-                                           "khot_counts": [1, 1], "dense_counts": [0, 0]},
-             "shortfall": {}, "queries": 4}
-    body = ccl.from_plain(ccl.PseudoReply, reply)
-    _, got = decode(encode(body, **META))
-    assert ccl.to_plain(got) == reply
+    body = ccl.PseudoReply(classes=[1, 3], pseudo=ccl.PseudoWire(
+        C=10, khot=khot, dense=dense, khot_counts=[1, 1], dense_counts=[0, 0]), queries=4)
+    payload = encode(body, **META)
+    _, got = decode(payload)
+    assert got == body
+    block = {"n": 2, "C": 10, "k": 2, "x_enc": "khot", "p_enc": "f16", "p_k": 10,
+             "x": khot.x, "p": khot.p}
+    assert msgpack.unpackb(payload, strict_map_key=False)[8] == {
+        "classes": [1, 3], "pseudo": {"C": 10, "khot": block, "dense": {
+            "n": 0, "C": 10, "k": 0, "x_enc": "f16", "p_enc": "f16", "p_k": 10, "x": b"",
+            "p": b""}, "khot_counts": [1, 1], "dense_counts": [0, 0]},
+        "shortfall": {}, "queries": 4}
+
+
+def _program_query(request: dict) -> bytes:
+    return msgpack.packb([PROTOCOL_VERSION, "program.query", "run1", "student0", "teacher1", 0,
+                          1, 1, {"request": request}])
+
+
+def test_program_request_is_a_typed_body_with_defaults():
+    _, body = decode(_program_query({"strategy": "rr", "n": 10, "seed": 1}))
+    assert body.request == ccl.ProgramRequest(strategy="rr", n=10, seed=1)
+    assert (body.request.k, body.request.max_rounds, body.request.mix) == (10, 8, 0.5)
+    # The request travels as a map of every field, in the documented order.
+    req = ccl.ProgramRequest("boundary", 5, seed=3, student_classes=(9, 2))
+    plain = msgpack.unpackb(encode(ccl.ProgramQuery(request=req), **META))[8]["request"]
+    assert list(plain) == ["strategy", "n", "k", "oversample", "seed", "r", "base",
+                           "max_rounds", "student_classes", "mix"]
+    assert plain["student_classes"] == [2, 9]
+
+
+@pytest.mark.parametrize("request_,match", [
+    ({"strategy": "rr"}, "missing required field `n`"),
+    ({"strategy": "rr", "n": 0}, "field 'n' must be an int in \\[1, 10000\\]"),
+    ({"strategy": "rr", "n": 3, "mix": 2.0}, "field 'mix'"),
+    ({"strategy": "rr", "n": "3"}, "Expected `int`, got `str` - at `\\$.request.n`"),
+    ({"strategy": "rr", "n": True}, "Expected `int`, got `bool`"),
+    ({"strategy": "rr", "n": 3, "student_classes": [1, 1]}, "student_classes"),
+    ({"strategy": "rr", "n": 3, "code": "import os"}, "unknown field `code`"),
+    ({"strategy": "", "n": 3}, "strategy"),
+])
+def test_invalid_program_requests_are_invalid_bodies_named_in_protocol_terms(request_, match):
+    with pytest.raises(ProtocolError, match=match) as e:
+        decode(_program_query(request_))
+    assert e.value.code == "invalid_body"
+    assert "__init__" not in e.value.detail and "Traceback" not in e.value.detail
 
 
 def _raw(env_list) -> bytes:

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import itertools
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.pseudo import (
+    PseudoBlock,
     decode_cpms,
     decode_pseudo,
     decode_queries,
@@ -55,7 +57,7 @@ def test_predicted_bytes_exact_and_round_trip(x_enc: str, p_enc: str) -> None:
     P = _cpm(rng, n, C)
     x = _khot(rng, n, C, k) if x_enc == "khot" else _cpm(rng, n, C)
     msg = encode_pseudo(x, P, num_classes=C, x_enc=x_enc, p_enc=p_enc, p_k=pk)
-    assert len(msg["x"]) + len(msg["p"]) == predicted_bytes(n, C, x_enc, p_enc, k, pk)
+    assert len(msg.x) + len(msg.p) == predicted_bytes(n, C, x_enc, p_enc, k, pk)
     x2, P2 = decode_pseudo(msg)
     if x_enc == "khot":
         assert np.array_equal(x2, x)
@@ -108,27 +110,40 @@ def test_queries_and_cpms_round_trip() -> None:
     assert P.shape == (8, 20) and np.all((P > 0).sum(1) == 3)
 
 
-def _good(n: int = 4, C: int = 100) -> dict:
+def _good(n: int = 4, C: int = 100) -> PseudoBlock:
     rng = np.random.default_rng(3)
     return encode_pseudo(_khot(rng, n, C, 10), _cpm(rng, n, C), num_classes=C, x_enc="khot",
                          p_enc="f16")
 
 
-@pytest.mark.parametrize("mutate,match", [
-    (lambda m: m.update(x=m["x"][:-1]), "bytes"),
-    (lambda m: m.update(p=m["p"] + b"\0\0"), "bytes"),
-    (lambda m: m.pop("p_enc"), "lacks"),
-    (lambda m: m.update(n="4"), "must be int"),
-    (lambda m: m.update(x_enc="png"), "unknown x encoding"),
-    (lambda m: m.update(p_enc="bf16"), "unknown P encoding"),
-    (lambda m: m.update(C=1), "num_classes"),
-    (lambda m: m.update(k=0), "k must be"),
+@pytest.mark.parametrize("field,value,match", [
+    ("x", lambda m: m.x[:-1], "bytes"),
+    ("p", lambda m: m.p + b"\0\0", "bytes"),
+    ("x_enc", "png", "unknown x encoding"),
+    ("p_enc", "bf16", "unknown P encoding"),
+    ("C", 1, "num_classes"),
+    ("C", 5000, "num_classes"),  # over the protocol's one MAX_CLASSES
+    ("k", 0, "k must be"),
+    ("n", -1, "out of range"),
 ])
-def test_decode_rejects_malformed(mutate, match: str) -> None:
+def test_decode_rejects_malformed(field: str, value, match: str) -> None:
     m = _good()
-    mutate(m)
+    setattr(m, field, value(m) if callable(value) else value)
     with pytest.raises(ValueError, match=match):
         decode_pseudo(m)
+
+
+@pytest.mark.parametrize("mutate,match", [
+    (lambda d: d.pop("p_enc"), "missing required field `p_enc`"),
+    (lambda d: d.update(n="4"), "Expected `int`, got `str`"),
+    (lambda d: d.update(x=[1, 2]), "Expected `bytes`, got `array`"),
+    (lambda d: d.update(extra=1), "unknown field `extra`"),
+])
+def test_block_schema_refuses_missing_and_mistyped_fields(mutate, match: str) -> None:
+    d = msgspec.to_builtins(_good(), builtin_types=(bytes,))
+    mutate(d)
+    with pytest.raises(msgspec.ValidationError, match=match):
+        msgspec.msgpack.decode(msgspec.msgpack.encode(d), type=PseudoBlock)
 
 
 def test_decode_rejects_index_out_of_range_repeats_and_padding() -> None:
@@ -156,19 +171,19 @@ def test_decode_rejects_bad_probabilities() -> None:
         (np.tile(np.r_[-0.1, 1.1, np.zeros(C - 2)], (2, 1)), "negative"),
         (np.full((2, C), 0.5), "sum to 1"),
     ]:
-        m = {"n": 2, "C": C, "k": 0, "x_enc": "f32", "p_enc": "f32", "p_k": 10,
-             "x": x.tobytes(), "p": P.astype("<f4").tobytes()}
+        m = PseudoBlock(n=2, C=C, k=0, x_enc="f32", p_enc="f32", p_k=10, x=x.tobytes(),
+                        p=P.astype("<f4").tobytes())
         with pytest.raises(ValueError, match=match):
             decode_pseudo(m)
     xb = x.copy()
     xb[0, 0] = np.inf
-    m = {"n": 2, "C": C, "k": 0, "x_enc": "f32", "p_enc": "f32", "p_k": 10,
-         "x": xb.tobytes(), "p": np.full((2, C), 0.1, "<f4").tobytes()}
+    m = PseudoBlock(n=2, C=C, k=0, x_enc="f32", p_enc="f32", p_k=10, x=xb.tobytes(),
+                    p=np.full((2, C), 0.1, "<f4").tobytes())
     with pytest.raises(ValueError, match="x contains"):
         decode_pseudo(m)
     vals = np.array([[-1.0, 2.0]], "<f2").tobytes()
-    m = {"n": 1, "C": C, "k": 0, "x_enc": "f32", "p_enc": "topk", "p_k": 2,
-         "x": x[:1].tobytes(), "p": pack_indices(np.array([[0, 1]]), C) + vals}
+    m = PseudoBlock(n=1, C=C, k=0, x_enc="f32", p_enc="topk", p_k=2, x=x[:1].tobytes(),
+                    p=pack_indices(np.array([[0, 1]]), C) + vals)
     with pytest.raises(ValueError, match="non-negative"):
         decode_pseudo(m)
 
@@ -201,19 +216,19 @@ def test_corrupted_messages_decode_cleanly_or_raise_value_error(data) -> None:
     msg = encode_pseudo(x, _cpm(rng, n, C), num_classes=C, x_enc=x_enc, p_enc=p_enc, p_k=k)
     field = data.draw(st.sampled_from(["x", "p", "n", "C", "k", "p_k"]))
     if field in ("x", "p"):
-        buf = bytearray(msg[field])
+        buf = bytearray(getattr(msg, field))
         if data.draw(st.booleans()) and buf:
             i = data.draw(st.integers(0, len(buf) - 1))
             buf[i] ^= data.draw(st.integers(1, 255))
         else:
             del buf[data.draw(st.integers(0, len(buf))):]
-        msg[field] = bytes(buf)
+        setattr(msg, field, bytes(buf))
     else:
-        msg[field] = data.draw(st.integers(-3, 300))
+        setattr(msg, field, data.draw(st.integers(-3, 300)))
     try:
         x2, P2 = decode_pseudo(msg)
     except ValueError:
         return
     assert np.all(np.isfinite(P2)) and np.all(P2 >= 0)
     np.testing.assert_allclose(P2.sum(axis=1), 1.0, atol=1e-4)
-    assert P2.shape == (msg["n"], msg["C"]) and x2.shape[0] == msg["n"]
+    assert P2.shape == (msg.n, msg.C) and x2.shape[0] == msg.n

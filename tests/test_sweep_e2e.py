@@ -103,7 +103,7 @@ def test_ledger_bytes_equal_the_encodings_prediction(sweep):
 
 
 def test_privacy_audit_of_the_sweep_recording(sweep):
-    from recordings.privacy import audit
+    from fleet.privacy_audit import audit
 
     tmp, _ = sweep
     a = audit(tmp / "full" / "fleet.mcap")

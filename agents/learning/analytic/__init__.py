@@ -4,12 +4,12 @@ from protocol.stats import StatsValidationError
 
 from .aggregator import Aggregator
 from .labels import entropy, entropy_filter, label_statistics, one_hot, softmax, teacher_statistics
-from .node import DSINode
+from .node import DsiNode
 from .statistics import Statistics
 
 __all__ = [
     "Aggregator",
-    "DSINode",
+    "DsiNode",
     "Statistics",
     "StatsValidationError",
     "entropy",

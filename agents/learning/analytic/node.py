@@ -17,7 +17,7 @@ from .labels import entropy_filter, one_hot
 from .statistics import Statistics, _check_X, _check_Y
 
 
-class DSINode:
+class DsiNode:
     """One robot's local statistics and message sequence."""
 
     def __init__(

@@ -1,84 +1,25 @@
-"""Query-program interface: requests, the teacher's black box, pseudo-sets, per-class picks."""
+"""Query-program interface: requests, the teacher's black box, pseudo-sets, per-class picks.
+
+A request is the protocol's `ProgramRequest` body (protocol.ccl): the same typed value the
+student builds, the wire carries and the teacher's program reads.
+"""
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from agents.learning.mlp import MLP, predict_proba
+from protocol.ccl import ProgramRequest
 
-from .features import entropy, khot_to_dense
+from .features import khot_to_dense
 
-MAX_N = 10_000  # pseudo-samples per class a request may ask for
-MAX_ROUNDS = 64
-
-
-@dataclass(frozen=True)
-class ProgramRequest:
-    """A declarative query program: a registry name plus parameters (never code on the wire).
-
-    n           pseudo-samples per place class (paper Sec. V-A (4))
-    k           ranks kept in a k-hot RR query (paper: k = 10)
-    oversample  Entropy: candidates generated per kept sample
-    seed        seeds every random choice of the program
-    r           Mixup: replay samples per class (paper: R = 1)
-    base        Mixup: strategy of the other N - R samples ("rr" or "entropy")
-    max_rounds  generation rounds before the per-class top-up (see docs/ccl.md)
-    student_classes  Boundary (ours): the student's known classes, its prior support
-    mix         Boundary (ours): probability that a rank 2..k slot is a student class
-    """
-
-    strategy: str
-    n: int
-    k: int = 10
-    oversample: int = 4
-    seed: int = 0
-    r: int = 1
-    base: str = "rr"
-    max_rounds: int = 8
-    student_classes: tuple[int, ...] = ()
-    mix: float = 0.5
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.strategy, str) or not self.strategy:
-            raise ValueError(f"strategy must be a non-empty str, got {self.strategy!r}")
-        for name, lo, hi in (("n", 1, MAX_N), ("k", 1, 1 << 16), ("oversample", 1, 1000),
-                             ("r", 0, MAX_N), ("max_rounds", 1, MAX_ROUNDS)):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
-                raise ValueError(f"{name} must be an int in [{lo}, {hi}], got {v!r}")
-        if not isinstance(self.seed, int) or not 0 <= self.seed < 2**63:
-            raise ValueError(f"seed must be an int in [0, 2**63), got {self.seed!r}")
-        if self.base not in ("rr", "entropy"):
-            raise ValueError(f"base must be 'rr' or 'entropy', got {self.base!r}")
-        if not 0.0 <= float(self.mix) <= 1.0:
-            raise ValueError(f"mix must lie in [0, 1], got {self.mix!r}")
-        sc = tuple(int(c) for c in self.student_classes)
-        if any(c < 0 for c in sc) or len(set(sc)) != len(sc):
-            raise ValueError("student_classes must be distinct non-negative ints")
-        object.__setattr__(self, "student_classes", tuple(sorted(sc)))
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain msgpack-able dict (the request body)."""
-        d = {f.name: getattr(self, f.name) for f in fields(self)}
-        d["student_classes"] = list(self.student_classes)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> ProgramRequest:
-        known = {f.name for f in fields(cls)}
-        extra = set(d) - known
-        if extra:
-            raise ValueError(f"unknown request fields {sorted(extra)}")
-        d = dict(d)
-        if "student_classes" in d:
-            d["student_classes"] = tuple(d["student_classes"])
-        return cls(**d)
-
+__all__ = ["ProgramRequest", "PseudoSet", "Strategy", "TeacherState", "finish",
+           "generate_until", "restricted_argmax", "select_per_class"]
 
 @dataclass
 class TeacherState:
@@ -289,6 +230,3 @@ def finish(
         kh, de = np.zeros((0, 10), np.int64), x[chosen].astype(np.float32)
     return PseudoSet(C, kh, de, P[chosen].astype(np.float32), labels, short, queries)
 
-
-def entropy_score(P: np.ndarray) -> np.ndarray:
-    return entropy(P)

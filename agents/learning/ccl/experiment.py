@@ -14,65 +14,23 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from agents.learning.mlp import TrainConfig, evaluate, train_supervised
+from agents.learning.mlp import evaluate, train_supervised
 
 from .base import TeacherState
-from .features import to_rrf
-from .pipeline import (
-    StudentState,
-    ccl_stage,
-    make_request,
-    prior_queries,
-    prior_receive,
-    student_receive,
-    teacher_answer,
-    teacher_serve,
-)
+from .config import SEED_ROLES, ExperimentConfig, derive_seed, model_inputs, session_index
+from .encounter import EncounterSpec, LocalTeacher, meet
+from .pipeline import StudentState
 from .registry import get_strategy
-from .wire import WireEncoding, wire_bytes
+from .wire import WireEncoding
 
-ROLES = {"classes": 1, "train": 2, "program": 3, "distill": 4, "queries": 5}
+__all__ = ["SEED_ROLES", "ExperimentConfig", "build_student", "build_teacher", "derive_seed",
+           "model_data", "model_inputs", "run_condition", "session_index"]
+
 BUFFER_STRATEGIES = ("replay", "prior", "mixup")  # training sets are retained (Sec. V-A (1))
-
-
-@dataclass(frozen=True)
-class ExperimentConfig:
-    """Protocol constants (paper defaults) and program parameters."""
-
-    k_classes: int = 10  # K place classes per model
-    num_teachers: int = 3
-    rr_k: int = 10  # k of the sparse k-hot RRF
-    input_repr: str = "rrf"  # model inputs: "rrf" (k-hot RRF of the embedding CPM) or "cpm"
-    oversample: int = 4  # Entropy / Boundary candidates per kept sample
-    r: int = 1  # Mixup replay samples per class
-    base: str = "rr"  # Mixup base strategy
-    mix: float = 0.5  # Boundary: share of rank 2..k slots given to student classes
-    train: TrainConfig = field(default_factory=TrainConfig)
-
-    def __post_init__(self) -> None:
-        if self.input_repr not in ("rrf", "cpm"):
-            raise ValueError(f"input_repr must be 'rrf' or 'cpm', got {self.input_repr!r}")
-        if self.k_classes < 1 or not 0 <= self.num_teachers <= 3:
-            raise ValueError("k_classes must be >= 1 and num_teachers in 0..3")
-
-
-def derive_seed(seed: int, scenario: int, stage: int, role: str) -> int:
-    """A 62-bit seed that depends only on (seed, scenario, stage-or-model id, role)."""
-    if role not in ROLES:
-        raise ValueError(f"unknown role {role!r}; roles: {sorted(ROLES)}")
-    s = np.random.SeedSequence([int(seed), int(scenario), int(stage), ROLES[role]])
-    a, b = s.generate_state(2, np.uint32)
-    return int((int(a) << 30) ^ int(b)) & ((1 << 62) - 1)
-
-
-def session_index(model_id: int, scenario: int, num_sessions: int = 25) -> int:
-    """Paper Sec. V-A (3): model i of scenario j trains on session (6i + j) mod 25."""
-    return (6 * model_id + scenario) % num_sessions
 
 
 class _ByDate(Sequence):
@@ -95,11 +53,6 @@ def _sessions(features_by_date: Mapping[Any, tuple] | Sequence[tuple]) -> Sequen
     return features_by_date
 
 
-def _inputs(X: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:
-    X = np.asarray(X, np.float32)
-    return to_rrf(X, cfg.rr_k) if cfg.input_repr == "rrf" else X
-
-
 def model_data(
     features_by_date: Mapping[Any, tuple] | Sequence[tuple],
     model_id: int, scenario: int, *, seed: int, cfg: ExperimentConfig,
@@ -114,7 +67,7 @@ def model_data(
     k = min(cfg.k_classes, present.size)
     classes = np.sort(rng.choice(present, size=k, replace=False))
     m = np.isin(y, classes)
-    return classes, _inputs(X[m], cfg), y[m]
+    return classes, model_inputs(X[m], cfg), y[m]
 
 
 def _trained(features_by_date, model_id, scenario, num_classes, seed, cfg, cache):
@@ -178,7 +131,7 @@ def run_condition(
     get_strategy(strategy)
     if not 0 <= scenario <= 5:
         raise ValueError(f"scenario must be in 0..5, got {scenario}")
-    Xt = _inputs(test_XY[0], cfg)
+    Xt = model_inputs(test_XY[0], cfg)
     yt = np.asarray(test_XY[1], np.int64)
     t0 = time.perf_counter()
     student = build_student(features_by_date, scenario, num_classes, seed=seed,
@@ -192,29 +145,14 @@ def run_condition(
         t1 = time.perf_counter()
         teacher = build_teacher(features_by_date, stage, scenario, num_classes, seed=seed,
                                 strategy=strategy, cfg=cfg, cache=cache)
-        req = make_request(
-            "rr" if strategy == "prior" else strategy, n, student,
-            seed=derive_seed(seed, scenario, stage, "program"), k=cfg.rr_k,
-            oversample=cfg.oversample, r=cfg.r, base=cfg.base, mix=cfg.mix,
-        )
-        if strategy == "prior":
-            X, qmsg = prior_queries(student, n, seed=derive_seed(seed, scenario, stage, "queries"),
-                                    enc=enc)
-            reply = teacher_answer(teacher, qmsg, enc)
-            pseudo, tc = prior_receive(X, reply, num_classes)
-            sent, qbytes = len(reply["cpms"]["p"]), len(qmsg["x"])
-            req = replace(req, strategy="prior")
-        else:
-            reply = teacher_serve(teacher, req.to_dict(), enc)
-            pseudo, tc = student_receive(reply)
-            sent, qbytes = wire_bytes(reply["pseudo"]), 0
-        res = ccl_stage(student, pseudo, tc, strategy_req=req,
-                        seed=derive_seed(seed, scenario, stage, "distill"), config=cfg.train)
+        spec = EncounterSpec(strategy, n, enc, seed=seed, scenario=scenario, stage=stage)
+        res = meet(student, LocalTeacher(teacher), spec, cfg)
         student = res.student
         acc, macro = evaluate(student.model, Xt, yt)
         rows.append({**base, "stage": stage, "accuracy": acc, "macro_accuracy": macro,
-                     "pseudo_samples": pseudo.n, "bytes": sent, "query_bytes": qbytes,
-                     "self_samples": res.self_pseudo.n, "teacher_queries": teacher.queries,
+                     "pseudo_samples": res.pseudo_samples, "bytes": res.payload_bytes,
+                     "query_bytes": res.query_bytes, "self_samples": res.self_samples,
+                     "teacher_queries": res.teacher_queries,
                      "known_classes": int(student.known.size),
                      "seconds": time.perf_counter() - t1})
     return rows

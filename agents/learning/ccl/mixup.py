@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
+from msgspec.structs import replace
 
 from .base import ProgramRequest, PseudoSet, Strategy, TeacherState, finish
 from .entropy import EntropyStrategy

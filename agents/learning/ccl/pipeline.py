@@ -6,15 +6,24 @@ the student's own reconstruction for classes only it knows (Sec. V-A (5)).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from msgspec.structs import replace
 
 from agents.learning.mlp import MLP, TrainConfig, distill
-from protocol.pseudo import decode_cpms, decode_queries, encode_cpms, encode_queries
+from protocol.ccl import CpmReply, ProgramRequest, PseudoReply
+from protocol.pseudo import (
+    QueryBlock,
+    decode_cpms,
+    decode_queries,
+    encode_cpms,
+    encode_queries,
+    khot_to_dense,
+)
 
-from .base import ProgramRequest, PseudoSet, TeacherState
+from .base import PseudoSet, TeacherState
 from .prior import answer_queries, assemble, make_queries
 from .registry import get_strategy, run_program
 from .wire import WireEncoding, pseudo_from_wire, pseudo_to_wire
@@ -56,60 +65,58 @@ def make_request(strategy: str, n: int, student: StudentState, *, seed: int,
 # ------------------------------------------------------------------ teacher side
 
 
-def teacher_serve(teacher: TeacherState, request: dict[str, Any],
-                  enc: WireEncoding) -> dict[str, Any]:
-    """Teacher side of a program query: request dict -> pseudo-set wire dict (+ its classes)."""
-    req = ProgramRequest.from_dict(request)
+def teacher_serve(teacher: TeacherState, req: ProgramRequest, enc: WireEncoding) -> PseudoReply:
+    """Teacher side of a program query: the program's pseudo-set (+ the teacher's classes)."""
     ps = run_program(req, teacher)
-    return {"classes": [int(c) for c in teacher.classes],
-            "pseudo": pseudo_to_wire(ps, enc, teacher.classes),
-            "shortfall": {int(c): int(m) for c, m in ps.shortfall.items()},
-            "queries": int(ps.queries)}
+    return PseudoReply(classes=[int(c) for c in teacher.classes],
+                       pseudo=pseudo_to_wire(ps, enc, teacher.classes),
+                       shortfall={int(c): int(m) for c, m in ps.shortfall.items()},
+                       queries=int(ps.queries))
 
 
-def teacher_answer(teacher: TeacherState, queries: dict[str, Any],
-                   enc: WireEncoding) -> dict[str, Any]:
-    """Teacher side of explicit queries (Prior): query dict -> CPM dict (+ its classes)."""
+def teacher_answer(teacher: TeacherState, queries: QueryBlock, enc: WireEncoding) -> CpmReply:
+    """Teacher side of explicit queries (Prior): plain CPMs (+ the teacher's classes)."""
     X = decode_queries(queries)
     if X.dtype.kind == "i":  # k-hot queries
-        from .features import khot_to_dense
-
         X = khot_to_dense(X, teacher.num_classes)
     P = answer_queries(teacher, X)
-    return {"classes": [int(c) for c in teacher.classes],
-            "cpms": encode_cpms(P, num_classes=teacher.num_classes, p_enc=enc.p, p_k=enc.p_k)}
+    return CpmReply(classes=[int(c) for c in teacher.classes],
+                    cpms=encode_cpms(P, num_classes=teacher.num_classes, p_enc=enc.p,
+                                     p_k=enc.p_k))
 
 
 # ------------------------------------------------------------------ student side
 
 
-def student_receive(reply: dict[str, Any]) -> tuple[PseudoSet, np.ndarray]:
+def student_receive(reply: PseudoReply) -> tuple[PseudoSet, np.ndarray]:
     """Decode a `teacher_serve` reply -> (I*(teacher), teacher classes)."""
-    tc = _classes(reply)
-    if "pseudo" not in reply:
-        raise ValueError("teacher reply lacks 'pseudo'")
-    ps = pseudo_from_wire(reply["pseudo"], tc)
-    ps.shortfall = {int(c): int(m) for c, m in dict(reply.get("shortfall", {})).items()}
-    ps.queries = int(reply.get("queries", 0))
+    if not isinstance(reply, PseudoReply):
+        raise ValueError(f"expected a pseudo-sample answer, got {type(reply).__name__}")
+    tc = _classes(reply.classes)
+    ps = pseudo_from_wire(reply.pseudo, tc)
+    ps.shortfall = {int(c): int(m) for c, m in reply.shortfall.items()}
+    ps.queries = int(reply.queries)
     return ps, tc
 
 
 def prior_queries(student: StudentState, n: int, *, seed: int,
-                  enc: WireEncoding) -> tuple[np.ndarray, dict[str, Any]]:
-    """Student side of Prior: (X kept locally, query dict to send)."""
+                  enc: WireEncoding) -> tuple[np.ndarray, QueryBlock]:
+    """Student side of Prior: (X kept locally, the queries to send)."""
     if student.buffer_X is None or student.buffer_y is None:
         raise ValueError("the Prior strategy needs the student's retained samples")
     own = np.isin(student.buffer_y, student.known)
     X, _ = make_queries(student.buffer_X[own], student.buffer_y[own], n, seed=seed)
-    msg = encode_queries(X, num_classes=student.num_classes, x_enc=enc.x_dense)
-    return decode_queries(msg), msg  # the student uses the values the teacher will see
+    block = encode_queries(X, num_classes=student.num_classes, x_enc=enc.x_dense)
+    return decode_queries(block), block  # the student uses the values the teacher will see
 
 
-def prior_receive(X: np.ndarray, reply: dict[str, Any], num_classes: int
+def prior_receive(X: np.ndarray, reply: CpmReply, num_classes: int
                   ) -> tuple[PseudoSet, np.ndarray]:
     """Student side of Prior: pair its queries with the teacher's CPMs."""
-    tc = _classes(reply)
-    P = decode_cpms(reply["cpms"])
+    if not isinstance(reply, CpmReply):
+        raise ValueError(f"expected a CPM answer, got {type(reply).__name__}")
+    tc = _classes(reply.classes)
+    P = decode_cpms(reply.cpms)
     if P.shape[0] != X.shape[0]:
         raise ValueError(f"teacher answered {P.shape[0]} CPMs for {X.shape[0]} queries")
     return assemble(X, P, tc, num_classes), tc
@@ -211,10 +218,8 @@ def ccl_stage_model(
     return res.student.model, res.student.known
 
 
-def _classes(reply: dict[str, Any]) -> np.ndarray:
-    if not isinstance(reply, dict) or "classes" not in reply:
-        raise ValueError("teacher reply lacks its 'classes'")
-    tc = np.asarray(reply["classes"])
+def _classes(classes: list[int]) -> np.ndarray:
+    tc = np.asarray(classes)
     if tc.ndim != 1 or tc.size == 0 or not np.issubdtype(tc.dtype, np.integer):
         raise ValueError("teacher 'classes' must be a non-empty list of ints")
     if np.unique(tc).size != tc.size:

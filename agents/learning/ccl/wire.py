@@ -1,12 +1,12 @@
-"""PseudoSet <-> wire dicts (protocol.pseudo layouts): a k-hot part and a dense part."""
+"""PseudoSet <-> the protocol's PseudoWire (protocol.pseudo layouts): k-hot and dense parts."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from protocol.ccl import PseudoWire
 from protocol.pseudo import (
     P_ENCODINGS,
     decode_pseudo,
@@ -35,8 +35,8 @@ class WireEncoding:
             raise ValueError(f"p must be one of {P_ENCODINGS}, got {self.p!r}")
 
 
-def pseudo_to_wire(ps: PseudoSet, enc: WireEncoding, classes: np.ndarray) -> dict[str, Any]:
-    """-> {"C", "khot", "dense", "khot_counts", "dense_counts"} (msgpack-able).
+def pseudo_to_wire(ps: PseudoSet, enc: WireEncoding, classes: np.ndarray) -> PseudoWire:
+    """The set as the protocol's PseudoWire block.
 
     Rows of each part are sent grouped by label in the order of `classes`; the counts (one int
     per class, a few bytes) let the receiver restore every label exactly.
@@ -49,28 +49,27 @@ def pseudo_to_wire(ps: PseudoSet, enc: WireEncoding, classes: np.ndarray) -> dic
     ok = np.argsort(np.array([rank[int(c)] for c in lk], np.int64), kind="stable")
     od = np.argsort(np.array([rank[int(c)] for c in ld], np.int64), kind="stable")
     C = ps.num_classes
-    return {
-        "C": C,
-        "khot": encode_pseudo(ps.x_khot[ok], pk[ok], num_classes=C, x_enc="khot", p_enc=enc.p,
-                              p_k=enc.p_k),
-        "dense": encode_pseudo(ps.x_dense[od], pd[od], num_classes=C, x_enc=enc.x_dense,
-                               p_enc=enc.p, p_k=enc.p_k),
-        "khot_counts": [int((lk == c).sum()) for c in cl],
-        "dense_counts": [int((ld == c).sum()) for c in cl],
-    }
+    return PseudoWire(
+        C=C,
+        khot=encode_pseudo(ps.x_khot[ok], pk[ok], num_classes=C, x_enc="khot", p_enc=enc.p,
+                           p_k=enc.p_k),
+        dense=encode_pseudo(ps.x_dense[od], pd[od], num_classes=C, x_enc=enc.x_dense,
+                            p_enc=enc.p, p_k=enc.p_k),
+        khot_counts=[int((lk == c).sum()) for c in cl],
+        dense_counts=[int((ld == c).sum()) for c in cl],
+    )
 
 
-def pseudo_from_wire(msg: dict[str, Any], teacher_classes: np.ndarray) -> PseudoSet:
+def pseudo_from_wire(msg: PseudoWire, teacher_classes: np.ndarray) -> PseudoSet:
     """Validate and decode; labels are restored from the per-class counts."""
-    keys = {"C", "khot", "dense", "khot_counts", "dense_counts"}
-    if not isinstance(msg, dict) or set(msg) != keys:
-        raise ValueError(f"pseudo-set message must be a dict with keys {sorted(keys)}")
-    xk, Pk = decode_pseudo(msg["khot"])
-    xd, Pd = decode_pseudo(msg["dense"])
-    C = msg["C"]
-    if msg["khot"]["C"] != C or msg["dense"]["C"] != C:
+    if not isinstance(msg, PseudoWire):
+        raise ValueError(f"expected a PseudoWire, got {type(msg).__name__}")
+    xk, Pk = decode_pseudo(msg.khot)
+    xd, Pd = decode_pseudo(msg.dense)
+    C = msg.C
+    if msg.khot.C != C or msg.dense.C != C:
         raise ValueError("pseudo-set parts disagree on the number of classes")
-    if msg["khot"]["x_enc"] != "khot" or msg["dense"]["x_enc"] == "khot":
+    if msg.khot.x_enc != "khot" or msg.dense.x_enc == "khot":
         raise ValueError("pseudo-set parts have the wrong x encodings")
     tc = np.asarray(teacher_classes, np.int64)
     if (tc.ndim != 1 or tc.size == 0 or tc.min() < 0 or tc.max() >= C
@@ -78,7 +77,7 @@ def pseudo_from_wire(msg: dict[str, Any], teacher_classes: np.ndarray) -> Pseudo
         raise ValueError(f"teacher classes must be distinct and lie in [0, {C})")
     labels = []
     for part, n in (("khot_counts", xk.shape[0]), ("dense_counts", xd.shape[0])):
-        cnt = msg[part]
+        cnt = getattr(msg, part)
         if (not isinstance(cnt, list) or len(cnt) != tc.size
                 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in cnt)
                 or sum(cnt) != n):
@@ -89,9 +88,9 @@ def pseudo_from_wire(msg: dict[str, Any], teacher_classes: np.ndarray) -> Pseudo
     return PseudoSet(C, xk, xd, np.concatenate([Pk, Pd]), np.concatenate(labels).astype(np.int64))
 
 
-def wire_bytes(msg: dict[str, Any]) -> int:
-    """Payload bytes of a pseudo-set message (x and p blocks; headers not counted)."""
-    return sum(len(msg[part]["x"]) + len(msg[part]["p"]) for part in ("khot", "dense"))
+def wire_bytes(msg: PseudoWire) -> int:
+    """Payload bytes of a pseudo-set (x and p blocks; headers not counted)."""
+    return sum(len(part.x) + len(part.p) for part in (msg.khot, msg.dense))
 
 
 def predicted_set_bytes(n_khot: int, n_dense: int, num_classes: int, k: int,

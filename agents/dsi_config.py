@@ -1,4 +1,4 @@
-"""The scenario's [dsi] table: Distributed Statistic Integration runs (paper Appendix A)."""
+"""The scenario's [dsi] table as the DSI robots read it (paper Appendix A)."""
 
 from __future__ import annotations
 

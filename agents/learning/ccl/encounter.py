@@ -1,0 +1,144 @@
+"""One CCL encounter, written once: classes -> program -> pseudo-set -> distil (paper Sec. III).
+
+M_s = L-bar( I(M_{s-1}) U I*(T_s) ). The student side runs against a `TeacherPort`: the
+in-process engine (`LocalTeacher`, a TeacherState behind the port) and the student robot (a
+teacher robot over the bus, agents.student.BusTeacher) implement it, so the engine and the
+fleet run the same code and give the same numbers. Every random choice is seeded by
+(seed, scenario, stage, role) only (`derive_seed`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+from msgspec.structs import replace
+
+from protocol.ccl import CpmReply, ProgramRequest, PseudoReply
+from protocol.messages import ClassesReply
+from protocol.pseudo import QueryBlock
+
+from .base import TeacherState
+from .config import ExperimentConfig, derive_seed
+from .pipeline import (
+    StudentState,
+    ccl_stage,
+    make_request,
+    prior_queries,
+    prior_receive,
+    student_receive,
+    teacher_answer,
+    teacher_serve,
+)
+from .wire import WireEncoding, wire_bytes
+
+
+class TeacherPort(Protocol):
+    """What a student can ask a teacher: its classes, a query program, explicit queries."""
+
+    def classes(self) -> ClassesReply: ...
+
+    def program(self, request: ProgramRequest, enc: WireEncoding) -> PseudoReply: ...
+
+    def cpm(self, queries: QueryBlock, enc: WireEncoding) -> CpmReply: ...
+
+
+class LocalTeacher:
+    """A teacher's black box (and, for the declared oracles, its replay buffer) behind the
+    port, in-process: the engine calls it directly, the teacher robot from its handlers."""
+
+    def __init__(self, state: TeacherState) -> None:
+        self.state = state
+
+    def classes(self) -> ClassesReply:
+        return ClassesReply(classes=self.state.classes.tolist(),
+                            num_classes=self.state.num_classes)
+
+    def program(self, request: ProgramRequest, enc: WireEncoding) -> PseudoReply:
+        return teacher_serve(self.state, request, enc)
+
+    def cpm(self, queries: QueryBlock, enc: WireEncoding) -> CpmReply:
+        return teacher_answer(self.state, queries, enc)
+
+
+class TeacherMismatch(ValueError):
+    """The teacher's class space is not the student's: nothing can be learnt from it."""
+
+
+class BadAnswer(ValueError):
+    """The teacher's answer failed validation: the student learns nothing from it."""
+
+
+@dataclass(frozen=True)
+class EncounterSpec:
+    """What the student asks for: strategy, N per class, the wire encoding, and the
+    (seed, scenario, stage) its random choices derive from."""
+
+    strategy: str
+    n: int
+    enc: WireEncoding
+    seed: int
+    scenario: int
+    stage: int
+
+    def seed_of(self, role: str) -> int:
+        return derive_seed(self.seed, self.scenario, self.stage, role)
+
+
+@dataclass(frozen=True)
+class EncounterResult:
+    student: StudentState  # the distilled student M_s
+    pseudo_samples: int  # I*(teacher): pseudo-samples received
+    payload_bytes: int  # their x and p bytes
+    query_bytes: int  # explicit query bytes sent (Prior)
+    self_samples: int  # I(M): pseudo-samples the student rebuilt from itself
+    teacher_queries: int  # black-box evaluations the teacher spent
+
+
+# A budget-aware student's choice: (N, P encoding, teacher's class count) -> (N, P encoding).
+FitBudget = Callable[[int, str, int], tuple[int, str]]
+
+
+def meet(student: StudentState, teacher: TeacherPort, spec: EncounterSpec,
+         cfg: ExperimentConfig, *, fit: FitBudget | None = None) -> EncounterResult:
+    """The student meets one teacher: ask its classes, query it, distil -> the new student.
+
+    Prior (an oracle) sends the student's own samples as explicit queries and is distilled
+    as Replay on the student's side; every other strategy is a declarative program the
+    teacher runs. `fit` lets a budget-aware student shrink N and the encoding once it knows
+    the teacher's classes. Raises TeacherMismatch or BadAnswer (both ValueError) when the
+    teacher's answers cannot be used; transport errors pass through.
+    """
+    cls = teacher.classes()
+    if cls.num_classes != student.num_classes:
+        raise TeacherMismatch(f"the teacher has {cls.num_classes} classes, the student "
+                              f"{student.num_classes}")
+    n, enc = spec.n, spec.enc
+    if fit is not None:
+        n, p_enc = fit(n, enc.p, len(cls.classes))
+        enc = WireEncoding(x_dense=enc.x_dense, p=p_enc, p_k=enc.p_k)
+    prior = spec.strategy == "prior"
+    # Prior's own program request only parameterises the student's self-inversion (Replay).
+    req = make_request("rr" if prior else spec.strategy, n, student,
+                       seed=spec.seed_of("program"), k=cfg.rr_k, oversample=cfg.oversample,
+                       r=cfg.r, base=cfg.base, mix=cfg.mix)
+    if prior:  # oracle: our own samples are the queries
+        X, block = prior_queries(student, n, enc=enc, seed=spec.seed_of("queries"))
+        answer = teacher.cpm(block, enc)
+        try:
+            pseudo, tc = prior_receive(X, answer, student.num_classes)
+        except ValueError as e:
+            raise BadAnswer(str(e)) from None
+        sent, qbytes, queries = len(answer.cpms.p), len(block.x), pseudo.n
+        req = replace(req, strategy="prior")
+    else:
+        reply = teacher.program(req, enc)
+        try:
+            pseudo, tc = student_receive(reply)
+        except ValueError as e:
+            raise BadAnswer(str(e)) from None
+        sent, qbytes, queries = wire_bytes(reply.pseudo), 0, int(reply.queries)
+    res = ccl_stage(student, pseudo, tc, strategy_req=req, seed=spec.seed_of("distill"),
+                    config=cfg.train)
+    return EncounterResult(res.student, pseudo.n, sent, qbytes, res.self_pseudo.n, queries)
