@@ -18,7 +18,7 @@ import numpy as np
 
 from agents.dsi_config import DsiConfig
 from agents.learning.analytic import Aggregator, DsiNode, Statistics, softmax
-from agents.learning.analytic.splits import split_session  # no torch in robots
+from agents.learning.analytic.splits import cut_session  # no torch in robots
 from agents.robot import Robot
 from bus_sim.bus import BusUnavailable
 from bus_sim.world import World, WorldConfig
@@ -42,14 +42,13 @@ class SessionData:
 
 def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig,
                  seed: int) -> SessionData:
-    """Session `index` exactly as `experiment.world_tasks` cuts it (same seeds, same frames),
-    for one S2 Pattern: 30-frame blocks, 25 % test blocks, then train/test frames drawn."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, index, 0xD51]))
+    """Session `index` cut exactly as `experiment.world_tasks` cuts it (splits.cut_session),
+    for one S2 Pattern."""
     X = world.descriptors(date, dsi_cfg.backbone)
     y = world.s2_labels(date, dsi_cfg.pattern).astype(np.int64)
-    tr, te = split_session(X.shape[0], test_frac=0.25, block=30, rng=rng)
-    tr = np.sort(rng.choice(tr, min(dsi_cfg.train_per_session, tr.size), replace=False))
-    te = np.sort(rng.choice(te, min(dsi_cfg.test_per_session, te.size), replace=False))
+    tr, te = cut_session(X.shape[0], index, seed=seed,
+                         train_per_session=dsi_cfg.train_per_session,
+                         test_per_session=dsi_cfg.test_per_session)
     return SessionData(X[tr].copy(), y[tr], X[te].copy(), y[te])
 
 

@@ -163,7 +163,8 @@ class DsiEvalReport(Body):
 
 
 def to_stats(body: StatsBody) -> dict[str, Any]:
-    """The plain statistics dict of protocol.stats (seq dropped) for decode/unpack_stats."""
+    """The plain statistics dict of protocol.stats (seq dropped): what decode_stats and
+    Statistics.from_message take."""
     d = msgspec.to_builtins(body, builtin_types=(bytes,))
     d.pop("seq")
     d["v"] = wire.STATS_FORMAT_VERSION
@@ -172,7 +173,7 @@ def to_stats(body: StatsBody) -> dict[str, Any]:
 
 
 def from_stats(seq: int, msg: dict[str, Any]) -> StatsBody:
-    """A body from a protocol.stats message (`pack_stats` / `DsiNode.flush`)."""
+    """A body from a protocol.stats message (`Statistics.to_message` / `DsiNode.flush`)."""
     if msg.get("v") != wire.STATS_FORMAT_VERSION:
         raise ValueError(f"unsupported statistics format {msg.get('v')!r}")
     fields = {k: v for k, v in msg.items() if k not in ("v", "mode")}

@@ -14,8 +14,9 @@ advance by :func:`predicted_bytes` (the sum of ``len()`` of the message's bytes 
 Received statistics are validated (shapes, count, finite, symmetric, positive semi-definite)
 and rejected with :class:`StatsValidationError`, whose ``code`` names the failed check.
 
-This module imports neither zenoh nor torch; :func:`unpack_stats` imports the in-process
-``Statistics`` class lazily, while :func:`decode_stats` returns plain numpy arrays.
+This module imports neither zenoh nor torch, nor the learning code: :func:`decode_stats`
+returns plain numpy arrays (``Statistics.from_message`` of agents.learning.analytic builds
+the in-process object from a message).
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ def predicted_bytes(
     *,
     raw_dtypes: tuple[str, str] | None = None,
 ) -> tuple[str, int]:
-    """Mode and array payload size that :func:`pack_stats` will choose.
+    """Mode and array payload size that ``Statistics.to_message`` will choose.
 
     ``raw_dtypes`` is ``(xdtype, ydtype)`` of the raw samples the sender still holds, or None
     when it holds none (then the message is dense). Ties go to dense.
@@ -321,20 +322,3 @@ def decode_stats(d: dict[str, Any], *, check_psd: bool = True) -> DecodedStats:
             validate_raw(X, Y, dim, classes)
         return DecodedStats(MODE_RAW, dim, classes, count, X=X, Y=Y)
     raise StatsValidationError("format", f"unknown statistics mode {mode!r}")
-
-
-def pack_stats(stats: Any, *, allow_raw: bool = True) -> dict[str, bytes | int | str]:
-    """Encode a ``Statistics`` in the smaller exact mode (raw only if it still holds samples)."""
-    return stats.to_message(allow_raw=allow_raw)
-
-
-def unpack_stats(d: dict[str, Any], *, check_psd: bool = True) -> Any:
-    """Decode, validate and rebuild a ``agents.learning.analytic.Statistics``."""
-    from agents.learning.analytic.statistics import Statistics  # lazy: keeps protocol numpy-only
-
-    # The PSD test runs in Statistics.check_psd (scipy's in-place Cholesky, same tolerance):
-    # about twice as fast at D = 4,096 as numpy's, which decode_stats uses to stay numpy-only.
-    stats = Statistics.from_decoded(decode_stats(d, check_psd=False))
-    if check_psd:
-        stats.check_psd()
-    return stats

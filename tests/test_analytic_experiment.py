@@ -11,11 +11,11 @@ from agents.learning.analytic.experiment import (
     Task,
     default_methods,
     run_protocol,
-    split_session,
     table_markdown,
 )
 from agents.learning.analytic.learner import heads_one_hot
 from agents.learning.analytic.sgd import SGDConfig
+from agents.learning.analytic.splits import split_session
 
 DIM, CLASSES = 48, (6, 9)
 

@@ -25,7 +25,6 @@ from bus_sim.zenoh_config import robot_config
 from fleet import launcher
 from fleet import scenario as scenario_mod
 from fleet.dsi_run import centralised, rel_diff
-from protocol import stats as wire
 from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet
 
 pytestmark = pytest.mark.timeout(300)
@@ -74,7 +73,8 @@ def test_star_fleet_w_equals_centralised_w(star_run):
     # Independently: the aggregator's durable total solves to the pooled W of this test.
     sc, _ = scenario_mod.load(toml)
     pooled, _ = centralised(sc, list(range(6)))
-    total = wire.unpack_stats(read_state(out / "robots" / "aggregator.total.msgpack")["stats"])
+    state = read_state(out / "robots" / "aggregator.total.msgpack")
+    total = Statistics.from_message(state["stats"])
     assert total.count == pooled.count == 6 * 30
     assert rel_diff(total.solve(1.0), pooled.solve(1.0)) <= 1e-9
     robots = {r["id"]: r for r in res["robots"]}

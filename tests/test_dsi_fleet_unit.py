@@ -62,7 +62,7 @@ def test_stats_bodies_round_trip_through_the_envelope(n):
     payload = encode(body, run=RUN, src="dsi0", dst="aggregator", seq=0, stage=1, t=0)
     _, back = decode(payload, run=RUN)
     assert back == body and back.seq == 7
-    t = wire.unpack_stats(dsi.to_stats(back))
+    t = Statistics.from_message(dsi.to_stats(back))
     assert t.count == n and np.array_equal(t.R, s.R) and np.array_equal(t.Q, s.Q)
     assert len(payload) - wire.payload_nbytes(s.to_message()) < 300  # framing is small
 

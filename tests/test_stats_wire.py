@@ -41,7 +41,7 @@ def test_round_trip_is_bit_exact(n, soft, dtype, mode) -> None:
     s = _stats(n, seed=n, soft=soft, dtype=dtype)
     msg = s.to_message()
     assert msg["mode"] == mode
-    got = wire.unpack_stats(_via_msgpack(msg))
+    got = Statistics.from_message(_via_msgpack(msg))
     assert got.count == s.count and (got.dim, got.classes) == (DIM, CLASSES)
     np.testing.assert_array_equal(got.R, s.R)
     np.testing.assert_array_equal(got.Q, s.Q)
@@ -72,7 +72,7 @@ def test_merged_raw_statistics_stay_raw_and_exact() -> None:
     m = a + b
     assert m.is_raw and m.count == 10
     np.testing.assert_allclose(m.R, a.R + b.R, rtol=1e-13, atol=1e-13)
-    got = wire.unpack_stats(m.to_message())
+    got = Statistics.from_message(m.to_message())
     np.testing.assert_array_equal(got.R, m.R)
 
 
@@ -121,7 +121,7 @@ def test_every_kind_of_bad_message_is_rejected() -> None:
         (_bad(raw, xdtype="<f2"), "format"),
     ]
     for msg, code in cases:
-        for fn in (wire.unpack_stats, wire.decode_stats):  # scipy and numpy-only paths
+        for fn in (Statistics.from_message, wire.decode_stats):  # scipy and numpy-only paths
             with pytest.raises(StatsValidationError) as e:
                 fn(msg)
             assert e.value.code == code, (fn.__name__, code, str(e.value))

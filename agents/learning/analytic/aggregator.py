@@ -54,11 +54,7 @@ class Aggregator:
 
     def _flush(self) -> None:
         if self._pending:
-            merged = Statistics(self.dim, self.classes)  # raw: concatenates the samples
-            for p in self._pending:
-                merged._rx += p._rx  # type: ignore[operator]
-                merged._ry += p._ry  # type: ignore[operator]
-                merged._n += p.count
+            merged = Statistics.raw_union(self.dim, self.classes, self._pending)
             self._total += merged  # one syrk straight into R
             self._pending, self._pending_rows = [], 0
 
@@ -80,7 +76,8 @@ class Aggregator:
             self._seen[key] = digest
             self.duplicates += 1
             return False
-        s = wire.unpack_stats(stats, check_psd=self.check_psd) if isinstance(stats, dict) else stats
+        s = (Statistics.from_message(stats, check_psd=self.check_psd) if isinstance(stats, dict)
+             else stats)
         if not isinstance(s, Statistics):
             raise TypeError(f"expected Statistics or a statistics message, got {type(s).__name__}")
         if (s.dim, s.classes) != (self.dim, self.classes):

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.learning.analytic.splits import split_session
+from agents.learning.analytic.splits import cut_session
 
 from .acil import ACIL
 from .acil_reg import ACILReg
@@ -153,12 +153,11 @@ def world_tasks(
     classes = tuple(int(world.s2_num_classes(p)) for p in patterns)
     tasks = []
     for i, date in enumerate(dates):
-        rng = np.random.default_rng(np.random.SeedSequence([seed, i, 0xD51]))
         X = world.descriptors(date, backbone)
         y = np.stack([world.s2_labels(date, p) for p in patterns], axis=1).astype(np.int64)
-        tr, te = split_session(X.shape[0], test_frac=test_frac, block=block, rng=rng)
-        tr = np.sort(rng.choice(tr, min(train_per_session, tr.size), replace=False))
-        te = np.sort(rng.choice(te, min(test_per_session, te.size), replace=False))
+        tr, te = cut_session(X.shape[0], i, seed=seed, train_per_session=train_per_session,
+                             test_per_session=test_per_session, test_frac=test_frac,
+                             block=block)
         tasks.append(Task(date, X[tr].copy(), y[tr], X[te].copy(), y[te]))
     return tasks, classes
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from .aggregator import CUMULATIVE, DELTA
 from .labels import entropy_filter, one_hot
-from .statistics import Statistics, _check_X, _check_Y
+from .statistics import Statistics, check_X, check_Y
 
 
 class DsiNode:
@@ -47,7 +47,7 @@ class DsiNode:
 
     def _add(self, X: np.ndarray, Y: np.ndarray) -> None:
         # Validate the whole batch first, so that a bad one changes neither accumulator.
-        _check_Y(Y, _check_X(X, self.dim).shape[0], self.classes)
+        check_Y(Y, check_X(X, self.dim).shape[0], self.classes)
         self.pending.update(X, Y)
         self.history.update(X, Y)
 
@@ -83,7 +83,3 @@ class DsiNode:
         self.last_message = msg
         self.pending = Statistics(self.dim, self.classes)
         return self.seq, msg
-
-    def local_solve(self, lam: float) -> np.ndarray:
-        """W from this robot's own history alone (what it knows without the fleet)."""
-        return self.history.solve(lam)

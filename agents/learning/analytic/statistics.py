@@ -33,7 +33,8 @@ def _symmetric(upper: np.ndarray) -> np.ndarray:
     return np.triu(upper) + np.triu(upper, 1).T
 
 
-def _check_X(X: Any, dim: int) -> np.ndarray:
+def check_X(X: Any, dim: int) -> np.ndarray:
+    """X as a finite real array [n, dim], or StatsValidationError / TypeError."""
     X = np.asarray(X)
     if X.dtype.kind not in "fiu" or X.dtype.kind == "b":
         raise TypeError(f"X must be a real numeric array, got dtype {X.dtype}")
@@ -44,7 +45,7 @@ def _check_X(X: Any, dim: int) -> np.ndarray:
     return X
 
 
-def _check_Y(Y: Any, n: int, classes: int) -> np.ndarray:
+def check_Y(Y: Any, n: int, classes: int) -> np.ndarray:
     """Y as one-hot/soft rows [n, classes] or integer labels [n] (converted to indices)."""
     Y = np.asarray(Y)
     if Y.dtype.kind not in "fiu" or Y.dtype.kind == "b":
@@ -172,8 +173,8 @@ class Statistics:
 
         Validates everything before touching state: bad input raises and changes nothing.
         """
-        X = _check_X(X, self.dim)
-        Y = _check_Y(Y, X.shape[0], self.classes)
+        X = check_X(X, self.dim)
+        Y = check_Y(Y, X.shape[0], self.classes)
         if X.shape[0] == 0:
             return self
         if self._rx is not None and self._ry is not None:
@@ -327,6 +328,30 @@ class Statistics:
         out._yy = yy.copy()
         out._n = int(count)
         return out
+
+    @classmethod
+    def raw_union(cls, dim: int, classes: int, parts: list[Statistics]) -> Statistics:
+        """Raw statistics holding every sample of the raw `parts`, never densified (so that
+        an aggregator adds them all to its total in one syrk)."""
+        out = cls(dim, classes)
+        for p in parts:
+            if not p.is_raw or (p.dim, p.classes) != (dim, classes):
+                raise StatsValidationError("shape", f"raw_union needs raw statistics of shape "
+                                           f"{(dim, classes)}, got {p!r}")
+            out._rx += p._rx  # type: ignore[operator]
+            out._ry += p._ry  # type: ignore[operator]
+            out._n += p.count
+        return out
+
+    @classmethod
+    def from_message(cls, msg: dict[str, Any], *, check_psd: bool = True) -> Statistics:
+        """Decode, validate and rebuild statistics from a wire message (protocol.stats)."""
+        # The PSD test runs in check_psd (scipy's in-place Cholesky, same tolerance): about
+        # twice as fast at D = 4,096 as numpy's, which decode_stats uses to stay numpy-only.
+        stats = cls.from_decoded(wire.decode_stats(msg, check_psd=False))
+        if check_psd:
+            stats.check_psd()
+        return stats
 
     @classmethod
     def from_decoded(cls, dec: wire.DecodedStats) -> Statistics:
