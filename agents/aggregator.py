@@ -97,7 +97,8 @@ class AggregatorRobot(Robot):
         self.bus.serve(keys.MODEL, self.model, {dsi.MODEL_QUERY})
 
     def stats(self, env: Envelope, body: Body) -> Body:
-        assert isinstance(body, dsi.StatsDense | dsi.StatsRaw)
+        if not isinstance(body, dsi.StatsDense | dsi.StatsRaw):  # the bus accepts only these
+            raise ProtocolError("unexpected_kind", f"stats endpoint got {type(body).__name__}")
         msg = dsi.to_stats(body)
         key = (env.src, body.seq)
         digest = message_digest(msg)

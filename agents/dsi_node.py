@@ -166,24 +166,25 @@ class DsiNodeRobot(Robot):
 
     def _send(self, stats: dsi.StatsBody) -> dict[str, Any]:
         """Send one statistics message to the aggregator until it acknowledges it."""
-        assert self.aggregator is not None
+        if self.aggregator is None:
+            raise ProtocolError("internal", "p2p node: statistics are fetched, not sent")
         for attempt in range(1, SEND_ATTEMPTS + 1):
             before = self.bus.ledger.sent["bytes"]
             try:
                 _, ack = self.bus.request(self.aggregator, keys.STATS, stats,
                                           timeout=self.cfg.timeouts.query_s,
                                           accept={dsi.STATS_ACK})
+                break
             except BusUnavailable:
                 if attempt == SEND_ATTEMPTS:
                     raise
                 self.log(f"no ack for statistics #{stats.seq}; re-sending (same seq)")
-                continue
-            assert isinstance(ack, dsi.StatsAck)
-            if ack.seq != stats.seq:
-                raise ProtocolError("internal", f"ack for seq {ack.seq}, sent {stats.seq}")
-            return {"message_bytes": self.bus.ledger.sent["bytes"] - before,
-                    "accepted": ack.accepted, "total_count": ack.count}
-        raise AssertionError("unreachable")
+        if not isinstance(ack, dsi.StatsAck):  # accept= admits only stats.ack
+            raise ProtocolError("unexpected_kind", f"answer {type(ack).__name__} to stats")
+        if ack.seq != stats.seq:
+            raise ProtocolError("internal", f"ack for seq {ack.seq}, sent {stats.seq}")
+        return {"message_bytes": self.bus.ledger.sent["bytes"] - before,
+                "accepted": ack.accepted, "total_count": ack.count}
 
     # ------------------------------------------------------------------ the fleet's W
     def evaluate(self) -> dsi.DsiEvalReport:
@@ -192,7 +193,8 @@ class DsiNodeRobot(Robot):
             _, reply = self.bus.request(self.aggregator, keys.MODEL, dsi.ModelQuery(),
                                         timeout=self.cfg.timeouts.query_s,
                                         accept={dsi.MODEL_REPLY})
-            assert isinstance(reply, dsi.ModelReply)
+            if not isinstance(reply, dsi.ModelReply):  # accept= admits only model.reply
+                raise ProtocolError("unexpected_kind", f"answer {type(reply).__name__} to model")
             if (reply.dim, reply.classes) != (self.dim, self.classes):
                 raise ProtocolError("internal", "aggregator's W has the wrong shape")
             self.W = np.frombuffer(reply.W, dtype="<f8").reshape(self.dim, self.classes)

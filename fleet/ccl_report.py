@@ -1,14 +1,22 @@
-"""Sweep outputs: results.csv, a plot like the paper's Fig. C, and a claims summary."""
+"""Sweep outputs: results.csv, reference levels, a plot like the paper's Fig. C; the summaries
+(fleet.ccl_summary) are re-exported here for the supervisor."""
 
 from __future__ import annotations
 
 import csv
 from collections import defaultdict
 from pathlib import Path
-from statistics import mean, stdev
+from statistics import mean
 
 import numpy as np
 
+from fleet.ccl_summary import (  # noqa: F401 - the sweep's summary writers, callers use them here
+    PAPER,
+    sd,
+    write_budget_summary,
+    write_encoding_summary,
+    write_summary,
+)
 from fleet.scenario import Scenario
 
 CSV_COLUMNS = ("strategy", "n", "scenario", "stage", "accuracy", "macro_accuracy",
@@ -16,7 +24,6 @@ CSV_COLUMNS = ("strategy", "n", "scenario", "stage", "accuracy", "macro_accuracy
                "teacher_queries")
 BUDGET_COLUMNS = ("budget", "n_used", "p_enc_used", "outcome")
 ENCODING_COLUMNS = ("p_enc",)
-PAPER = ("us", "rr", "entropy", "replay", "prior", "mixup")
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
@@ -48,28 +55,6 @@ def plot_budget(rows: list[dict], levels: dict[str, float], path: Path) -> None:
                 title="Budget-aware CCL")
 
 
-def _sd(xs: list[float]) -> float:
-    return stdev(xs) if len(xs) > 1 else 0.0
-
-
-def final_stats(rows: list[dict], key: str = "accuracy") -> dict[tuple[str, int], tuple]:
-    """(strategy, n) -> (mean, sd, count) of `key` after the last stage, over scenarios."""
-    last = max(r["stage"] for r in rows)
-    groups: dict[tuple[str, int], list[float]] = defaultdict(list)
-    for r in rows:
-        if r["stage"] == last:
-            groups[(r["strategy"], r["n"])].append(float(r[key]))
-    return {k: (mean(v), _sd(v), len(v)) for k, v in sorted(groups.items())}
-
-
-def mean_bytes(rows: list[dict]) -> dict[tuple[str, int], float]:
-    groups: dict[tuple[str, int], list[int]] = defaultdict(list)
-    for r in rows:
-        if r["stage"] > 0:
-            groups[(r["strategy"], r["n"])].append(int(r["bytes"]) + int(r["query_bytes"]))
-    return {k: mean(v) for k, v in groups.items()}
-
-
 def reference_levels(sc: Scenario) -> dict[str, float]:
     """Chance (uniform and majority class) and a supervised upper bound on the test session.
 
@@ -77,8 +62,7 @@ def reference_levels(sc: Scenario) -> dict[str, float]:
     sessions pooled (an oracle reference computed in-process: it breaks the fleet's
     locality on purpose), with the robots' own model and training settings.
     """
-    from agents.learning.ccl.experiment import _inputs as model_inputs
-    from agents.learning.ccl.experiment import derive_seed
+    from agents.learning.ccl.config import derive_seed, model_inputs
     from agents.learning.mlp import evaluate, train_supervised
     from bus_sim.world import World
 
@@ -124,7 +108,7 @@ def _plot_final(rows: list[dict], xkey: str, levels: dict[str, float], path: Pat
     for s in sorted({k[0] for k in groups}, key=lambda s: (s not in PAPER, s)):
         xs = sorted(x for t, x in groups if t == s)
         ax.errorbar(xs, [mean(groups[(s, x)]) for x in xs],
-                    yerr=[_sd(groups[(s, x)]) for x in xs], marker="o", capsize=3, label=s,
+                    yerr=[sd(groups[(s, x)]) for x in xs], marker="o", capsize=3, label=s,
                     linestyle="-" if s in PAPER else "--")
     ax.axhline(levels["chance_uniform"], color="grey", linestyle=":", label="chance (1/|C|)")
     if upper and "upper_accuracy" in levels:
@@ -140,162 +124,6 @@ def _plot_final(rows: list[dict], xkey: str, levels: dict[str, float], path: Pat
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
-
-
-def _fmt(t: tuple) -> str:
-    return f"{t[0]:.3f} ± {t[1]:.3f}"
-
-
-def claims(rows: list[dict]) -> list[tuple[str, str, bool | None, str]]:
-    """The paper's qualitative claims (Sec. V-B), each with our test rule and verdict."""
-    st = final_stats(rows)
-    byt = mean_bytes(rows)
-    ns = sorted({n for _, n in st})
-    have = {s for s, _ in st}
-
-    def acc(s: str, n: int) -> float:
-        return st[(s, n)][0]
-
-    def avg(s: str) -> float:
-        return mean(acc(s, n) for n in ns)
-
-    out: list[tuple[str, str, bool | None, str]] = []
-
-    def claim(text: str, rule: str, needs: tuple[str, ...], test) -> None:
-        if not set(needs) <= have:
-            out.append((text, rule, None, f"not run (needs {', '.join(needs)})"))
-            return
-        ok, detail = test()
-        out.append((text, rule, ok, detail))
-
-    others = [s for s in PAPER if s in have]
-    top = ns[-1]
-    claim("Replay performs best", f"Replay has the highest mean top-1 of the paper's strategies "
-          f"at the largest N ({top})", ("replay",),
-          lambda: (all(acc("replay", top) >= acc(s, top) for s in others),
-                   ", ".join(f"{s} {acc(s, top):.3f}" for s in others)))
-    claim("US performs worst", "US has the lowest mean top-1 at every N", ("us",),
-          lambda: (all(acc("us", n) <= min(acc(s, n) for s in others) for n in ns),
-                   "; ".join(f"N={n}: US {acc('us', n):.3f}, min of others "
-                             f"{min(acc(s, n) for s in others if s != 'us'):.3f}" for n in ns)))
-    claim("RR is surprisingly good", "RR, averaged over N, beats US and Prior",
-          ("rr", "us", "prior"),
-          lambda: (avg("rr") > avg("us") and avg("rr") > avg("prior"),
-                   f"RR {avg('rr'):.3f}, US {avg('us'):.3f}, Prior {avg('prior'):.3f}"))
-    small = ns[:2]
-    claim("Entropy ≥ RR, especially at small N",
-          f"mean top-1 of Entropy ≥ RR at the two smallest N ({', '.join(map(str, small))})",
-          ("entropy", "rr"),
-          lambda: (all(acc("entropy", n) >= acc("rr", n) for n in small),
-                   "; ".join(f"N={n}: Entropy {acc('entropy', n):.3f}, RR {acc('rr', n):.3f}"
-                             for n in small)))
-    claim("Mixup close to Replay at a fraction of its cost",
-          f"at N={top}: Mixup's top-1 within 0.05 of Replay's and its pseudo-sample bytes "
-          "at most half of Replay's", ("mixup", "replay"),
-          lambda: (acc("replay", top) - acc("mixup", top) <= 0.05
-                   and byt[("mixup", top)] <= 0.5 * byt[("replay", top)],
-                   f"Mixup {acc('mixup', top):.3f} vs Replay {acc('replay', top):.3f}; bytes "
-                   f"per stage {byt[('mixup', top)]:.0f} vs {byt[('replay', top)]:.0f}"))
-    claim("Prior performs poorly", "Prior, averaged over N, is below RR and Entropy",
-          ("prior", "rr", "entropy"),
-          lambda: (avg("prior") < avg("rr") and avg("prior") < avg("entropy"),
-                   f"Prior {avg('prior'):.3f}, RR {avg('rr'):.3f}, "
-                   f"Entropy {avg('entropy'):.3f}"))
-    return out
-
-
-def write_summary(rows: list[dict], levels: dict[str, float], path: Path, *,
-                  command: str) -> None:
-    st, stm = final_stats(rows), final_stats(rows, "macro_accuracy")
-    byt = mean_bytes(rows)
-    ns = sorted({n for _, n in st})
-    strategies = sorted({s for s, _ in st}, key=lambda s: (s not in PAPER, s))
-    n_sc = max(c for *_, c in st.values())
-    lines = [
-        "# CCL sweep: accuracy after the third teacher",
-        "",
-        f"Made by `{command}`. The world is simulated (real NCLT campus geometry, simulated "
-        "appearance; see docs/world.md): these are numbers about that world, not the paper's.",
-        "",
-        f"Mean ± sd over {n_sc} scenarios (j), top-1 on the test session 2012-08-04 after the "
-        "student met its three teachers; |C| = "
-        f"{int(levels['num_classes'])}.",
-        "",
-        f"- chance: {levels['chance_uniform']:.3f} (uniform 1/|C|), "
-        f"{levels['chance_majority']:.3f} (always the majority class)",
-    ]
-    if "upper_accuracy" in levels:
-        lines.append(f"- supervised upper bound (one MLP on every class of all 25 training "
-                     f"sessions, {int(levels['upper_train_samples'])} samples): top-1 "
-                     f"{levels['upper_accuracy']:.3f}, macro {levels['upper_macro_accuracy']:.3f}")
-    lines += ["", "## Top-1 accuracy", "", "| strategy | " + " | ".join(f"N={n}" for n in ns)
-              + " |", "|---|" + "---|" * len(ns)]
-    for s in strategies:
-        lines.append(f"| {s} | " + " | ".join(_fmt(st[(s, n)]) if (s, n) in st else "-"
-                                              for n in ns) + " |")
-    lines += ["", "## Macro (class-averaged) accuracy", "",
-              "| strategy | " + " | ".join(f"N={n}" for n in ns) + " |", "|---|" + "---|" * len(ns)]
-    for s in strategies:
-        lines.append(f"| {s} | " + " | ".join(_fmt(stm[(s, n)]) if (s, n) in stm else "-"
-                                              for n in ns) + " |")
-    lines += ["", "## Pseudo-sample bytes per encounter (x and P, plus explicit queries)", "",
-              "| strategy | " + " | ".join(f"N={n}" for n in ns) + " |", "|---|" + "---|" * len(ns)]
-    for s in strategies:
-        lines.append(f"| {s} | " + " | ".join(f"{byt[(s, n)]:.0f}" if (s, n) in byt else "-"
-                                              for n in ns) + " |")
-    lines += ["", "## The paper's claims (Sec. V-B) against this run", "",
-              "| claim | our test | verdict | numbers |", "|---|---|---|---|"]
-    for text, rule, ok, detail in claims(rows):
-        verdict = "not run" if ok is None else ("supported" if ok else "not supported")
-        lines.append(f"| {text} | {rule} | **{verdict}** | {detail} |")
-    lines += ours_vs_entropy(st, byt, ns)
-    path.write_text("\n".join(lines) + "\n")
-
-
-def ours_vs_entropy(st: dict, byt: dict, ns: list[int]) -> list[str]:
-    """Our strategies against Entropy at equal N (k-hot answers: equal bytes too)."""
-    ours = sorted({s for s, _ in st if s not in PAPER})
-    if not ours or not any(("entropy", n) in st for n in ns):
-        return []
-    out = ["", "## Ours against Entropy at equal N and equal bytes", "",
-           "| strategy | " + " | ".join(f"N={n}" for n in ns) + " |",
-           "|---|" + "---|" * len(ns)]
-    for s in ours:
-        cells = []
-        for n in ns:
-            if (s, n) in st and ("entropy", n) in st:
-                d = st[(s, n)][0] - st[("entropy", n)][0]
-                same = byt.get((s, n)) == byt.get(("entropy", n))
-                cells.append(f"{d:+.3f}" + ("" if same else " (bytes differ)"))
-            else:
-                cells.append("-")
-        out.append(f"| {s} − entropy | " + " | ".join(cells) + " |")
-    return out
-
-
-def write_encoding_summary(rows: list[dict], levels: dict[str, float], path: Path, *,
-                           command: str) -> None:
-    """Accuracy against pseudo-sample bytes for each wire encoding of P(y|x)."""
-    last = max(r["stage"] for r in rows)
-    acc: dict[tuple[str, int, str], list[float]] = defaultdict(list)
-    byt: dict[tuple[str, int, str], list[int]] = defaultdict(list)
-    for r in rows:
-        key = (r["strategy"], r["n"], r["p_enc"])
-        if r["stage"] == last:
-            acc[key].append(float(r["accuracy"]))
-        if r["stage"] > 0:
-            byt[key].append(int(r["bytes"]) / max(1, int(r["pseudo_samples"])))
-    n_sc = max(len(v) for v in acc.values())
-    lines = ["# Wire encodings of P(y|x): accuracy against bytes", "",
-             f"Made by `{command}`. Simulated world (docs/world.md). Mean ± sd over {n_sc} "
-             "scenarios, top-1 after the third teacher; bytes per pseudo-sample are exact "
-             f"(x and P); chance {levels['chance_uniform']:.3f}.", "",
-             "| strategy | N | P encoding | bytes / pseudo-sample | top-1 |",
-             "|---|---|---|---|---|"]
-    for key in sorted(acc, key=lambda k: (k[0], k[1], -mean(byt[k]))):
-        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {mean(byt[key]):.0f} | "
-                     f"{_fmt((mean(acc[key]), _sd(acc[key])))} |")
-    path.write_text("\n".join(lines) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -318,32 +146,3 @@ def main(argv: list[str] | None = None) -> int:
 if __name__ == "__main__":
     raise SystemExit(main())
 
-
-def write_budget_summary(rows: list[dict], levels: dict[str, float], path: Path, *,
-                         command: str) -> None:
-    """Accuracy, N actually asked for, and bytes delivered, per strategy and budget."""
-    last = max(r["stage"] for r in rows)
-    acc: dict[tuple[str, int], list[float]] = defaultdict(list)
-    used: dict[tuple[str, int], list[int]] = defaultdict(list)
-    for r in rows:
-        key = (r["strategy"], r["budget"])
-        if r["stage"] == last:
-            acc[key].append(float(r["accuracy"]))
-        if r["stage"] > 0:
-            used[key].append(int(r["n_used"]))
-    budgets = sorted({b for _, b in acc})
-    strategies = sorted({s for s, _ in acc}, key=lambda s: (s not in PAPER, s))
-    n_sc = max(len(v) for v in acc.values())
-    lines = ["# Budget-aware CCL: accuracy against the bytes an encounter can carry", "",
-             f"Made by `{command}`. Simulated world (docs/world.md). Each encounter is a link "
-             "whose window carries the budget; the student asks for the largest N (at most "
-             "the sweep's N) and the encoding whose answer fits (agents/student.py "
-             f"fit_budget). Mean ± sd over {n_sc} scenarios, top-1 after the third teacher; "
-             f"chance {levels['chance_uniform']:.3f}.", "",
-             "| strategy | " + " | ".join(f"{b} B" for b in budgets) + " |",
-             "|---|" + "---|" * len(budgets)]
-    for s in strategies:
-        lines.append(f"| {s} | " + " | ".join(
-            f"{_fmt((mean(acc[(s, b)]), _sd(acc[(s, b)])))} (N≈{mean(used[(s, b)]):.1f})"
-            if (s, b) in acc else "-" for b in budgets) + " |")
-    path.write_text("\n".join(lines) + "\n")

@@ -10,6 +10,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from agents.learning.metrics import macro_accuracy
+
 # Paper Sec. V-A: "MLP with a hidden layer of 4,096 dimensions".
 DEFAULT_HIDDEN = 4096
 
@@ -181,9 +183,7 @@ def evaluate(model: MLP, X: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     pred = predict_proba(model, X).argmax(axis=1)
     if y.shape != pred.shape:
         raise ValueError(f"y must have shape {pred.shape}, got {y.shape}")
-    top1 = float(np.mean(pred == y))
-    recalls = [float(np.mean(pred[y == c] == c)) for c in np.unique(y)]
-    return top1, float(np.mean(recalls))
+    return float(np.mean(pred == y)), macro_accuracy(pred, y)
 
 
 def state_digest(model: MLP) -> str:

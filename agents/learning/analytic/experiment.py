@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from agents.learning.analytic.splits import cut_session
+from agents.learning.metrics import macro_accuracy
 
 from .acil import ACIL
 from .acil_reg import ACILReg
@@ -76,11 +77,6 @@ def default_methods(
     }
 
 
-def _macro(pred: np.ndarray, y: np.ndarray) -> float:
-    """Mean over the classes present in y of the per-class recall."""
-    return float(np.mean([np.mean(pred[y == c] == c) for c in np.unique(y)]))
-
-
 def run_protocol(
     tasks: Sequence[Task],
     classes: int | Sequence[int],
@@ -120,7 +116,8 @@ def run_protocol(
             allp, ally = np.concatenate(preds), np.concatenate([s.y_test for s in tasks[: t + 1]])
             res.per_session[t] = acc
             res.avg_acc[t] = acc.mean(axis=0)
-            res.macro_acc[t] = np.array([_macro(allp[:, h], ally[:, h]) for h in range(len(cl))])
+            res.macro_acc[t] = np.array([macro_accuracy(allp[:, h], ally[:, h])
+                                       for h in range(len(cl))])
             res.eval_seconds += time.perf_counter() - t0
             if log:
                 log(
@@ -180,6 +177,17 @@ def table_markdown(summary: dict[str, dict[str, dict[str, list[float]]]], metric
             means.append(v.mean())
         lines.append(f"| {m} | " + " | ".join(cells) + f" | {np.mean(means):.1f} |")
     return "\n".join(lines)
+
+
+def table_document(summary: dict[str, dict[str, dict[str, list[float]]]], *, title: str,
+                   intro: str) -> str:
+    """The learners' table.md: a title, an intro, then the average and the macro accuracy
+    tables (`table_markdown`)."""
+    return (f"# {title}\n\n{intro}\n\n"
+            "## Average accuracy (%) after the final session, mean ± sd over the Patterns\n\n"
+            + table_markdown(summary, "avg_acc")
+            + "\n\n## Macro accuracy (%) after the final session, mean ± sd over the Patterns\n\n"
+            + table_markdown(summary, "macro_acc") + "\n")
 
 
 def provenance() -> str:
@@ -295,18 +303,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         cmd = "python -m agents.learning.analytic.experiment " + " ".join(
             sys.argv[1:] if argv is None else argv
         )
-        (a.out / "table.md").write_text(
-            "# DSI learners on the simulated world (generated; do not edit by hand)\n\n"
-            f"Command: `{cmd}`\n\n"
+        (a.out / "table.md").write_text(table_document(
+            summary, title="DSI learners on the simulated world (generated; do not edit by hand)",
+            intro=f"Command: `{cmd}`\n\n"
             f"{len(a.patterns)} S2 Patterns x {a.sessions} sessions; {a.train_per_session} train / "
             f"{a.test_per_session} test frames per session; seed {a.seed}, world seed "
-            f"{a.world_seed}; wall time {elapsed:.0f} s on one thread; code at {prov}.\n\n"
-            "## Average accuracy (%) after the final session, mean ± sd over the Patterns\n\n"
-            + avg
-            + "\n\n## Macro accuracy (%) after the final session, mean ± sd over the Patterns\n\n"
-            + mac
-            + "\n"
-        )
+            f"{a.world_seed}; wall time {elapsed:.0f} s on one thread; code at {prov}."))
     return 0
 
 

@@ -16,8 +16,7 @@ REGISTRY: dict[str, Strategy] = {
     for s in (UniformStrategy(), RRStrategy(), EntropyStrategy(), ReplayStrategy(),
               PriorStrategy(), MixupStrategy(), BoundaryStrategy(), ClassConditionalRR())
 }
-PAPER_STRATEGIES = ("us", "rr", "entropy", "replay", "prior", "mixup")
-OUR_STRATEGIES = ("boundary", "ccrr")
+PAPER_STRATEGIES = ("us", "rr", "entropy", "replay", "prior", "mixup")  # Sec. IV-B; the rest ours
 
 
 def get_strategy(name: str) -> Strategy:
