@@ -86,13 +86,17 @@ class InboxBus(Bus):
             return []  # nobody serves the key: no reply, as from a peer that is gone
         box: queue.Queue[bytes | None] = queue.Queue(maxsize=1)
         _, _, endpoint = keys.parse(key)
-        target._inbox.put(IncomingQuery(key, endpoint, payload, respond=box.put_nowait,
-                                        discard=lambda: box.put_nowait(None)))
+        target.enqueue(IncomingQuery(key, endpoint, payload, respond=box.put_nowait,
+                                     discard=lambda: box.put_nowait(None)))
         try:
             reply = box.get(timeout=timeout)
         except queue.Empty:
             return []  # too slow: the caller sees no reply (a late answer is dropped)
         return [] if reply is None else [reply]
+
+    def enqueue(self, query: IncomingQuery) -> None:
+        """A query for this robot: its own thread handles it (`spin_once`)."""
+        self._inbox.put(query)
 
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         self.network.serve(key, self)
@@ -114,11 +118,9 @@ class InboxBus(Bus):
         return out[0]
 
     def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        try:
+        """Leave the network: presence ends, queries left in the inbox are released."""
+        if not self._closed:
+            self._closed = True
             self._drain_inbox()
             self.network.detach(self)
-        finally:
             self.ledger.close()

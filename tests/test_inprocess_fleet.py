@@ -111,3 +111,27 @@ def test_a_robot_nobody_serves_is_unavailable(fleet):
     _, sup, _ = fleet
     with pytest.raises(BusUnavailable):
         sup.request("teacher9", keys.CONTROL, m.Shutdown(), timeout=1)
+
+
+def test_a_query_not_handled_in_time_is_unavailable_and_a_late_answer_dropped():
+    net = InboxNetwork()
+    a = InboxBus(RUN, "asker", Ledger("asker", RUN, None), network=net)
+    b = InboxBus(RUN, "server", Ledger("server", RUN, None), network=net)
+    b.serve(keys.CLASSES, lambda env, body: m.ClassesReply(classes=[1], num_classes=2),
+            {m.CLASSES_QUERY})
+    with pytest.raises(BusUnavailable):  # nobody spins the server's inbox
+        a.request("server", keys.CLASSES, m.ClassesQuery(), timeout=0.2)
+    assert b.spin_once(0.1)  # handled late: its answer goes nowhere
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: [b.spin_once(0.05) for _ in iter(stop.is_set, True)])
+    t.start()
+    try:
+        _, reply = a.request("server", keys.CLASSES, m.ClassesQuery(), timeout=10)
+        assert reply == m.ClassesReply(classes=[1], num_classes=2)
+    finally:
+        stop.set()
+        t.join()
+    b.close()
+    with pytest.raises(BusUnavailable):  # gone: its key is served by nobody
+        a.request("server", keys.CLASSES, m.ClassesQuery(), timeout=10)
+    a.close()
