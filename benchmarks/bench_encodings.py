@@ -65,7 +65,7 @@ def main() -> None:
             x = idx if x_enc == "khot" else dense
             for p_enc in ("topk", "f16", "f32"):
                 msg = encode_pseudo(x, P, num_classes=C, x_enc=x_enc, p_enc=p_enc, p_k=k)
-                got = len(msg["x"]) + len(msg["p"])
+                got = len(msg.x) + len(msg.p)
                 want = predicted_bytes(args.n, C, x_enc, p_enc, k, k)
                 assert got == want, (x_enc, p_enc, got, want)
                 per = got / args.n

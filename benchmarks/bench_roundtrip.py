@@ -51,7 +51,7 @@ def bus_roundtrips(hub: str, n_floats: int, n: int, tmp: str) -> tuple[list[floa
         n = body.queries.n
         cpms = pseudo.encode_cpms(np.full((n, n_floats), 1.0 / n_floats, np.float32),
                                   num_classes=n_floats, p_enc="f32")
-        return ccl.from_plain(ccl.CpmReply, {"classes": [0], "cpms": cpms})
+        return ccl.CpmReply(classes=[0], cpms=cpms)
 
     b.serve(keys.CPM, answer, {ccl.CPM_QUERY})
     stop = threading.Event()
@@ -65,7 +65,7 @@ def bus_roundtrips(hub: str, n_floats: int, n: int, tmp: str) -> tuple[list[floa
     time.sleep(0.3)
     q = pseudo.encode_queries(np.zeros((1, n_floats), np.float32), num_classes=n_floats,
                               x_enc="f32")
-    body = ccl.CpmQuery(queries=ccl.from_plain(ccl.QueryBlock, q), p_enc="f32")
+    body = ccl.CpmQuery(queries=q, p_enc="f32")
     out = []
     for _ in range(n):
         t0 = time.perf_counter()
