@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
 
 import msgspec
 import numpy as np
@@ -29,7 +28,16 @@ from protocol.envelope import Envelope, ProtocolError
 from protocol.messages import Body
 
 RESTORED = "_restored"  # contribution name of a total reloaded from disk (not a valid robot id)
-STATE_VERSION = 1
+STATE_VERSION = 2  # 2: the total is a protocol.stats.StatsDense body
+
+
+class AggregatorState(msgspec.Struct, forbid_unknown_fields=True):
+    """The persisted total: the dense statistics and every accepted (robot, seq, digest)."""
+
+    version: int
+    run: str
+    stats: wire.StatsDense
+    seen: list[tuple[str, int, str]]
 
 
 def state_path(out_dir: str | Path, robot: str) -> Path:
@@ -51,10 +59,14 @@ def write_atomic(path: Path, data: bytes) -> None:
         os.close(fd)
 
 
-def read_state(path: Path) -> dict[str, Any]:
-    """The persisted total: {"version", "run", "stats": dense message, "seen": [[r, s, d]]}."""
-    state = msgspec.msgpack.decode(path.read_bytes())
-    if not isinstance(state, dict) or state.get("version") != STATE_VERSION:
+def read_state(path: Path) -> AggregatorState:
+    """The persisted total, validated (a file of another version is refused)."""
+    try:
+        state = msgspec.msgpack.decode(path.read_bytes(), type=AggregatorState)
+    except msgspec.ValidationError as e:
+        raise ValueError(f"{path}: not an aggregator state file of version {STATE_VERSION}: "
+                         f"{e}") from None
+    if state.version != STATE_VERSION:
         raise ValueError(f"{path}: not an aggregator state file of version {STATE_VERSION}")
     return state
 
@@ -79,17 +91,18 @@ class AggregatorRobot(Robot):
 
     def _restore(self) -> None:
         state = read_state(self.path)
-        if state.get("run") != self.cfg.run:
-            raise ValueError(f"{self.path} belongs to run {state.get('run')!r}")
-        self.agg.add(RESTORED, 0, state["stats"])  # validated like any message
-        self.seen = {(r, int(s)): d for r, s, d in state["seen"]}
+        if state.run != self.cfg.run:
+            raise ValueError(f"{self.path} belongs to run {state.run!r}")
+        self.agg.add(RESTORED, 0, state.stats)  # validated like any message
+        self.seen = {(r, s): d for r, s, d in state.seen}
         self.log(f"restored {len(self.seen)} messages, {self.agg.count} samples")
 
     def _persist(self) -> None:
-        total = self.agg.total
-        state = {"version": STATE_VERSION, "run": self.cfg.run,
-                 "stats": total.to_message(allow_raw=False),
-                 "seen": [[r, s, d] for (r, s), d in sorted(self.seen.items())]}
+        total = self.agg.total.to_message(allow_raw=False)
+        if not isinstance(total, wire.StatsDense):  # allow_raw=False always gives dense sums
+            raise ProtocolError("internal", "the aggregator's total is not dense")
+        state = AggregatorState(STATE_VERSION, self.cfg.run, total,
+                                [(r, s, d) for (r, s), d in sorted(self.seen.items())])
         write_atomic(self.path, msgspec.msgpack.encode(state))
 
     def endpoints(self) -> None:
@@ -99,16 +112,15 @@ class AggregatorRobot(Robot):
     def stats(self, env: Envelope, body: Body) -> Body:
         if not isinstance(body, dsi.StatsDense | dsi.StatsRaw):  # the bus accepts only these
             raise ProtocolError("unexpected_kind", f"stats endpoint got {type(body).__name__}")
-        msg = dsi.to_stats(body)
         key = (env.src, body.seq)
-        digest = message_digest(msg)
+        digest = message_digest(body)
         if key in self.seen:  # duplicate or re-send: nothing changes
             if self.seen[key] != digest:
                 raise ProtocolError("rejected", f"{env.src} seq {body.seq} was already "
                                     "received with different content")
             return self._ack(body.seq, accepted=False)
         try:
-            added = self.agg.add(env.src, body.seq, msg)
+            added = self.agg.add(env.src, body.seq, body)
         except wire.StatsValidationError as e:  # validated before any state change
             raise ProtocolError("invalid_body", f"statistics refused [{e.code}]: {e}") from None
         if not added:  # (cannot happen: self.seen mirrors the aggregator's keys)

@@ -149,12 +149,10 @@ class DsiNodeRobot(Robot):
                       admitted=admitted, test_samples=int(data.y_test.size), seq=-1,
                       encoding="", payload_bytes=0, message_bytes=0, accepted=True,
                       total_count=-1)
-        out = self.node.flush()
-        if out is not None:
-            seq, msg = out
-            stats = dsi.from_stats(seq, msg)
-            report.update(seq=seq, encoding=dsi.encoding(stats),
-                          payload_bytes=wire.payload_nbytes(msg))
+        stats = self.node.flush()
+        if stats is not None:
+            report.update(seq=stats.seq, encoding=dsi.encoding(stats),
+                          payload_bytes=wire.payload_nbytes(stats))
             if self.aggregator is None:
                 self.latest = stats
             else:
@@ -220,7 +218,7 @@ class DsiNodeRobot(Robot):
                                             timeout=self.cfg.timeouts.query_s,
                                             accept={dsi.STATS_DENSE, dsi.STATS_RAW})
             try:
-                agg.add(peer, stats.seq, dsi.to_stats(stats))  # type: ignore[union-attr]
+                agg.add(peer, stats.seq, stats)  # type: ignore[union-attr, arg-type]
             except wire.StatsValidationError as e:
                 raise ProtocolError("internal", f"{peer}'s statistics refused: {e}") from None
         return agg.solve(self.dsi.lam), (agg.count, len(self.peers))
@@ -228,7 +226,7 @@ class DsiNodeRobot(Robot):
     def _latest_or_empty(self) -> dsi.StatsBody:
         if self.latest is not None:
             return self.latest
-        return dsi.from_stats(0, Statistics(self.dim, self.classes).to_message())
+        return Statistics(self.dim, self.classes).to_message()
 
     def serve_stats(self, env: Envelope, body: m.Body) -> m.Body:
         """p2p: our newest cumulative statistics (all we have seen, exact)."""

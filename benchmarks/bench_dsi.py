@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import msgpack
+import msgspec
 import numpy as np
 import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
@@ -84,8 +84,8 @@ def bench_bytes(dim: int, classes: int) -> None:
         s = Statistics(dim, classes).update(X, Y)
         msg = s.to_message()
         mode, pred = wire.predicted_bytes(dim, classes, n, raw_dtypes=s.raw_dtypes())
-        assert wire.payload_nbytes(msg) == pred and msg["mode"] == mode
-        packed = len(msgpack.packb(msg, use_bin_type=True))
+        assert wire.payload_nbytes(msg) == pred and wire.mode_of(msg) == mode
+        packed = len(msgspec.msgpack.encode(msg))
         print(f"{n:9d} | {mode:5s}| {pred:19,d} | {packed:16,d} | {packed / naive:.4f}")
 
 
@@ -94,7 +94,7 @@ def bench_aggregator(dim: int, classes: int, k: int, n_per: int, check_psd: bool
     for i in range(k):
         X, Y = _data(n_per, dim, classes, seed=100 + i)
         msgs.append(Statistics(dim, classes).update(X, Y).to_message())
-    mode = msgs[0]["mode"]
+    mode = wire.mode_of(msgs[0])
     agg = Aggregator(dim, classes, check_psd=check_psd)
     t0 = time.perf_counter()
     for i, m in enumerate(msgs):

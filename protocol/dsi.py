@@ -2,21 +2,20 @@
 
 A statistics message has one kind per wire encoding, so the ledger's per-kind counts show
 which encoding was sent and its bytes: `stats.dense` (upper triangle of R, Q, yy as float64)
-and `stats.raw` (the samples X, Y). Their fields are those of `protocol.stats` plus the
-sender's statistics sequence number `seq`; `to_stats` / `from_stats` convert between a body
-and the plain dict that `protocol.stats.decode_stats` validates. The byte strings are
-checked there (length, finiteness, PSD), not here: a body that parses can still be refused.
+and `stats.raw` (the samples X, Y). Their bodies are `protocol.stats.StatsDense` /
+`StatsRaw`, which carry the sender's statistics sequence number `seq`; their byte strings
+are checked by `protocol.stats.decode_stats` (length, finiteness, PSD), not on decode: a
+body that parses can still be refused.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
 
-import msgspec
+from protocol.messages import Body, register
+from protocol.stats import StatsBody, StatsDense, StatsRaw, check_header, mode_of
 
-from protocol import stats as wire
-from protocol.messages import MAX_CLASSES, Body, register
+__all__ = ["StatsBody", "StatsDense", "StatsRaw"]  # re-exported: the statistics bodies
 
 STATS_DENSE = "stats.dense"
 STATS_RAW = "stats.raw"
@@ -28,55 +27,6 @@ SESSION = "control.dsi_session"
 SESSION_REPORT = "control.dsi_session_report"
 EVALUATE = "control.dsi_evaluate"
 EVAL_REPORT = "control.dsi_eval_report"
-
-MAX_DIM = 16384  # the world's largest descriptor_dim
-MAX_SEQ = 1_000_000
-
-
-def _check_shape(dim: int, classes: int, count: int, seq: int) -> None:
-    if not 1 <= dim <= MAX_DIM:
-        raise ValueError(f"dim {dim} out of range 1..{MAX_DIM}")
-    if not 1 <= classes <= MAX_CLASSES:
-        raise ValueError(f"classes {classes} out of range 1..{MAX_CLASSES}")
-    if count < 0:
-        raise ValueError("count must be >= 0")
-    if not 0 <= seq <= MAX_SEQ:
-        raise ValueError(f"seq {seq} out of range 0..{MAX_SEQ}")
-
-
-class StatsDense(Body):
-    """Sufficient statistics, dense: R's upper triangle (row-major), Q [dim, classes], yy."""
-
-    seq: int
-    dim: int
-    classes: int
-    count: int
-    R: bytes
-    Q: bytes
-    yy: bytes
-
-    def __post_init__(self) -> None:
-        _check_shape(self.dim, self.classes, self.count, self.seq)
-
-
-class StatsRaw(Body):
-    """Sufficient statistics as the samples themselves (smaller while count < ~dim / 2)."""
-
-    seq: int
-    dim: int
-    classes: int
-    count: int
-    xdtype: str
-    ydtype: str
-    X: bytes
-    Y: bytes
-
-    def __post_init__(self) -> None:
-        _check_shape(self.dim, self.classes, self.count, self.seq)
-
-
-StatsBody = StatsDense | StatsRaw
-
 
 class StatsAck(Body):
     """Aggregator -> node: the message is durably in the total (or was already)."""
@@ -106,7 +56,7 @@ class ModelReply(Body):
     W: bytes
 
     def __post_init__(self) -> None:
-        _check_shape(self.dim, self.classes, self.count, 0)
+        check_header(self.dim, self.classes, self.count, 0)
         if not (math.isfinite(self.lam) and self.lam >= 0):
             raise ValueError("lam must be finite and >= 0")
         if len(self.W) != 8 * self.dim * self.classes:
@@ -162,29 +112,8 @@ class DsiEvalReport(Body):
             raise ValueError("accuracy must be a finite number in [0, 1]")
 
 
-def to_stats(body: StatsBody) -> dict[str, Any]:
-    """The plain statistics dict of protocol.stats (seq dropped): what decode_stats and
-    Statistics.from_message take."""
-    d = msgspec.to_builtins(body, builtin_types=(bytes,))
-    d.pop("seq")
-    d["v"] = wire.STATS_FORMAT_VERSION
-    d["mode"] = wire.MODE_DENSE if isinstance(body, StatsDense) else wire.MODE_RAW
-    return d
-
-
-def from_stats(seq: int, msg: dict[str, Any]) -> StatsBody:
-    """A body from a protocol.stats message (`Statistics.to_message` / `DsiNode.flush`)."""
-    if msg.get("v") != wire.STATS_FORMAT_VERSION:
-        raise ValueError(f"unsupported statistics format {msg.get('v')!r}")
-    fields = {k: v for k, v in msg.items() if k not in ("v", "mode")}
-    cls = {wire.MODE_DENSE: StatsDense, wire.MODE_RAW: StatsRaw}.get(msg.get("mode"))
-    if cls is None:
-        raise ValueError(f"unknown statistics mode {msg.get('mode')!r}")
-    return msgspec.convert({"seq": seq, **fields}, cls)
-
-
 def encoding(body: StatsBody) -> str:
-    return wire.MODE_DENSE if isinstance(body, StatsDense) else wire.MODE_RAW
+    return mode_of(body)
 
 
 for _kind, _cls in ((STATS_DENSE, StatsDense), (STATS_RAW, StatsRaw), (STATS_ACK, StatsAck),

@@ -1,16 +1,17 @@
 """Wire format and validation of DSI sufficient statistics (R, Q, count); numpy only.
 
-A statistics message is a flat ``dict[str, bytes | int | str]`` that a codec can put in a
-msgpack body unchanged. Two modes carry the same information exactly:
+A statistics message is a typed body, one kind per mode, carrying the sender's statistics
+sequence number `seq`. Two modes carry the same information exactly:
 
-* ``"dense"`` -- the upper triangle of the symmetric R = sum x x^T (float64, row-major,
-  little-endian), Q = sum x y^T (float64, row-major) and yy = diag(Y^T Y), the per-class
-  sum of y^2 (float64 [C]);
-* ``"raw"``   -- the samples (X, Y) themselves, from which the receiver rebuilds R, Q and yy
-  with the same arithmetic as the sender (Appendix A, eqs. for R_k and Q_k, without lambda).
+* ``StatsDense`` (mode ``"dense"``) -- the upper triangle of the symmetric R = sum x x^T
+  (float64, row-major, little-endian), Q = sum x y^T (float64, row-major) and
+  yy = diag(Y^T Y), the per-class sum of y^2 (float64 [C]);
+* ``StatsRaw`` (mode ``"raw"``) -- the samples (X, Y) themselves, from which the receiver
+  rebuilds R, Q and yy with the same arithmetic as the sender (Appendix A, eqs. for R_k and
+  Q_k, without lambda).
 
 The sender picks whichever is smaller; the array payload size of either mode is given in
-advance by :func:`predicted_bytes` (the sum of ``len()`` of the message's bytes values).
+advance by :func:`predicted_bytes` (the sum of ``len()`` of the body's byte strings).
 Received statistics are validated (shapes, count, finite, symmetric, positive semi-definite)
 and rejected with :class:`StatsValidationError`, whose ``code`` names the failed check.
 
@@ -26,9 +27,12 @@ from typing import Any
 
 import numpy as np
 
-STATS_FORMAT_VERSION = 1
+from protocol.messages import MAX_CLASSES, Body
+
 MODE_DENSE = "dense"
 MODE_RAW = "raw"
+MAX_DIM = 16384  # the world's largest descriptor_dim
+MAX_SEQ = 1_000_000
 
 # dtype tags of raw X / Y payloads.
 X_DTYPES = {"<f4": np.dtype("<f4"), "<f8": np.dtype("<f8")}
@@ -98,9 +102,62 @@ def predicted_bytes(
     return (MODE_RAW, raw) if raw < dense else (MODE_DENSE, dense)
 
 
-def payload_nbytes(msg: dict[str, Any]) -> int:
-    """Sum of the lengths of the bytes values of a message (what predicted_bytes predicts)."""
-    return sum(len(v) for v in msg.values() if isinstance(v, bytes | bytearray | memoryview))
+# ----------------------------------------------------------------------------- bodies
+
+
+def check_header(dim: int, classes: int, count: int, seq: int) -> None:
+    if not 1 <= dim <= MAX_DIM or not 1 <= classes <= MAX_CLASSES:
+        raise StatsValidationError("shape", f"dim {dim} and classes {classes} must lie in "
+                                   f"1..{MAX_DIM} and 1..{MAX_CLASSES}")
+    if count < 0:
+        raise StatsValidationError("count", f"count must be >= 0, got {count}")
+    if not 0 <= seq <= MAX_SEQ:
+        raise StatsValidationError("format", f"seq {seq} out of range 0..{MAX_SEQ}")
+
+
+class StatsDense(Body):
+    """Sufficient statistics, dense: R's upper triangle (row-major), Q [dim, classes], yy."""
+
+    seq: int
+    dim: int
+    classes: int
+    count: int
+    R: bytes
+    Q: bytes
+    yy: bytes
+
+    def __post_init__(self) -> None:
+        check_header(self.dim, self.classes, self.count, self.seq)
+
+
+class StatsRaw(Body):
+    """Sufficient statistics as the samples themselves (smaller while count < ~dim / 2)."""
+
+    seq: int
+    dim: int
+    classes: int
+    count: int
+    xdtype: str
+    ydtype: str
+    X: bytes
+    Y: bytes
+
+    def __post_init__(self) -> None:
+        check_header(self.dim, self.classes, self.count, self.seq)
+
+
+StatsBody = StatsDense | StatsRaw
+
+
+def mode_of(body: StatsBody) -> str:
+    """"dense" or "raw": the statistics' wire mode, which is also their message kind."""
+    return MODE_DENSE if isinstance(body, StatsDense) else MODE_RAW
+
+
+def payload_nbytes(body: StatsBody) -> int:
+    """Sum of the lengths of the body's byte strings (what predicted_bytes predicts)."""
+    return sum(len(getattr(body, f)) for f in body.__struct_fields__
+               if isinstance(getattr(body, f), bytes))
 
 
 # ----------------------------------------------------------------------------- validation
@@ -209,22 +266,16 @@ def unpack_triangle(tri: np.ndarray, dim: int) -> np.ndarray:
     return R
 
 
-def encode_dense(R_upper: np.ndarray, Q: np.ndarray, count: int, yy: np.ndarray) -> dict[str, Any]:
+def encode_dense(R_upper: np.ndarray, Q: np.ndarray, count: int, yy: np.ndarray, *,
+                 seq: int = 0) -> StatsDense:
     """Dense message from R (only its upper triangle is read), Q, count and yy."""
     dim, classes = Q.shape
-    return {
-        "v": STATS_FORMAT_VERSION,
-        "mode": MODE_DENSE,
-        "dim": int(dim),
-        "classes": int(classes),
-        "count": int(count),
-        "R": pack_triangle(R_upper),
-        "Q": np.ascontiguousarray(Q, dtype="<f8").tobytes(),
-        "yy": np.ascontiguousarray(yy, dtype="<f8").tobytes(),
-    }
+    return StatsDense(seq=int(seq), dim=int(dim), classes=int(classes), count=int(count),
+                      R=pack_triangle(R_upper), Q=np.ascontiguousarray(Q, dtype="<f8").tobytes(),
+                      yy=np.ascontiguousarray(yy, dtype="<f8").tobytes())
 
 
-def encode_raw(X: np.ndarray, Y: np.ndarray, classes: int) -> dict[str, Any]:
+def encode_raw(X: np.ndarray, Y: np.ndarray, classes: int, *, seq: int = 0) -> StatsRaw:
     """Raw message; Y is either an int32 index vector [n] (one-hot rows) or a float [n, C]."""
     xdt = X.dtype.newbyteorder("<").str
     if Y.ndim == 1:
@@ -235,17 +286,9 @@ def encode_raw(X: np.ndarray, Y: np.ndarray, classes: int) -> dict[str, Any]:
         ybytes = np.ascontiguousarray(Y, dtype=ydt).tobytes()
     if xdt not in X_DTYPES or ydt not in Y_DTYPES:
         raise ValueError(f"unsupported raw dtypes x={xdt} y={ydt}")
-    return {
-        "v": STATS_FORMAT_VERSION,
-        "mode": MODE_RAW,
-        "dim": int(X.shape[1]),
-        "classes": int(classes),
-        "count": int(X.shape[0]),
-        "xdtype": xdt,
-        "ydtype": ydt,
-        "X": np.ascontiguousarray(X, dtype=xdt).tobytes(),
-        "Y": ybytes,
-    }
+    return StatsRaw(seq=int(seq), dim=int(X.shape[1]), classes=int(classes),
+                    count=int(X.shape[0]), xdtype=xdt, ydtype=ydt,
+                    X=np.ascontiguousarray(X, dtype=xdt).tobytes(), Y=ybytes)
 
 
 @dataclass(frozen=True)
@@ -263,62 +306,45 @@ class DecodedStats:
     Y: np.ndarray | None = None  # int32 [n] when ydtype == "idx32", else float [n, C]
 
 
-def _field(d: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:
-    if key not in d:
-        raise StatsValidationError("format", f"statistics message lacks field {key!r}")
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, kind):
-        raise StatsValidationError("format", f"field {key!r} has type {type(v).__name__}")
-    return v
-
-
-def _buffer(d: dict[str, Any], key: str, dtype: np.dtype, n_items: int) -> np.ndarray:
-    b = _field(d, key, (bytes, bytearray, memoryview))
+def _buffer(b: bytes, key: str, dtype: np.dtype, n_items: int) -> np.ndarray:
+    if not isinstance(b, bytes):
+        raise StatsValidationError("format", f"field {key!r} has type {type(b).__name__}")
     if len(b) != n_items * dtype.itemsize:
         raise StatsValidationError(
             "shape", f"field {key!r} has {len(b)} bytes, expected {n_items * dtype.itemsize}"
         )
-    return np.frombuffer(bytes(b), dtype=dtype).copy()
+    return np.frombuffer(b, dtype=dtype).copy()
 
 
-def decode_stats(d: dict[str, Any], *, check_psd: bool = True) -> DecodedStats:
-    """Decode and validate a statistics message into numpy arrays (no Statistics object)."""
-    if not isinstance(d, dict):
+def decode_stats(body: StatsBody, *, check_psd: bool = True) -> DecodedStats:
+    """Decode and validate a statistics body into numpy arrays (no Statistics object)."""
+    if not isinstance(body, StatsDense | StatsRaw):
         raise StatsValidationError(
-            "format", f"statistics message must be a dict, got {type(d).__name__}"
-        )
-    v = _field(d, "v", (int, np.integer))
-    if v != STATS_FORMAT_VERSION:
-        raise StatsValidationError("format", f"unsupported statistics format version {v}")
-    mode = _field(d, "mode", str)
-    dim = _field(d, "dim", (int, np.integer))
-    classes = _field(d, "classes", (int, np.integer))
+            "format", f"expected a statistics body, got {type(body).__name__}")
+    dim, classes = body.dim, body.classes
     validate_shapes(dim, classes)
-    count = validate_count(_field(d, "count", (int, np.integer)))
-    if mode == MODE_DENSE:
-        tri = _buffer(d, "R", np.dtype("<f8"), triangle_len(dim))
-        Q = _buffer(d, "Q", np.dtype("<f8"), dim * classes).reshape(dim, classes)
-        yy = _buffer(d, "yy", np.dtype("<f8"), classes)
+    count = validate_count(body.count)
+    if isinstance(body, StatsDense):
+        tri = _buffer(body.R, "R", np.dtype("<f8"), triangle_len(dim))
+        Q = _buffer(body.Q, "Q", np.dtype("<f8"), dim * classes).reshape(dim, classes)
+        yy = _buffer(body.yy, "yy", np.dtype("<f8"), classes)
         R = unpack_triangle(tri, dim)
         validate_sums(
             R, Q, count, yy, dim=dim, classes=classes, check_psd=check_psd, check_symmetry=False
         )
         return DecodedStats(MODE_DENSE, dim, classes, count, R=R, Q=Q, yy=yy)
-    if mode == MODE_RAW:
-        xdt = _field(d, "xdtype", str)
-        ydt = _field(d, "ydtype", str)
-        if xdt not in X_DTYPES or ydt not in Y_DTYPES:
-            raise StatsValidationError("format", f"unknown raw dtypes x={xdt!r} y={ydt!r}")
-        X = _buffer(d, "X", X_DTYPES[xdt], count * dim).reshape(count, dim)
-        if ydt == "idx32":
-            Y = _buffer(d, "Y", Y_DTYPES[ydt], count)
-            if np.any((Y < 0) | (Y >= classes)):
-                raise StatsValidationError("shape", f"label index outside [0, {classes})")
-            dense_y = np.zeros((count, classes))
-            dense_y[np.arange(count), Y] = 1.0
-            validate_raw(X, dense_y, dim, classes)
-        else:
-            Y = _buffer(d, "Y", Y_DTYPES[ydt], count * classes).reshape(count, classes)
-            validate_raw(X, Y, dim, classes)
-        return DecodedStats(MODE_RAW, dim, classes, count, X=X, Y=Y)
-    raise StatsValidationError("format", f"unknown statistics mode {mode!r}")
+    xdt, ydt = body.xdtype, body.ydtype
+    if xdt not in X_DTYPES or ydt not in Y_DTYPES:
+        raise StatsValidationError("format", f"unknown raw dtypes x={xdt!r} y={ydt!r}")
+    X = _buffer(body.X, "X", X_DTYPES[xdt], count * dim).reshape(count, dim)
+    if ydt == "idx32":
+        Y = _buffer(body.Y, "Y", Y_DTYPES[ydt], count)
+        if np.any((Y < 0) | (Y >= classes)):
+            raise StatsValidationError("shape", f"label index outside [0, {classes})")
+        dense_y = np.zeros((count, classes))
+        dense_y[np.arange(count), Y] = 1.0
+        validate_raw(X, dense_y, dim, classes)
+    else:
+        Y = _buffer(body.Y, "Y", Y_DTYPES[ydt], count * classes).reshape(count, classes)
+        validate_raw(X, Y, dim, classes)
+    return DecodedStats(MODE_RAW, dim, classes, count, X=X, Y=Y)

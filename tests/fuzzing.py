@@ -96,8 +96,8 @@ def _stats_seeds(dst: str) -> list[list]:
     for n, allow_raw in ((3, True), (40, False)):
         node = DsiNode("dsi0", DSI_DIM, classes, allow_raw=allow_raw)
         node.observe_labels(rng.standard_normal((n, DSI_DIM)), rng.integers(0, classes, n))
-        seq, msg = node.flush()
-        body = dsi.from_stats(seq + len(out), msg)
+        body = node.flush()
+        body = msgspec.structs.replace(body, seq=body.seq + len(out))
         kind = dsi.STATS_RAW if isinstance(body, dsi.StatsRaw) else dsi.STATS_DENSE
         out.append(_env(kind, plain(body), dst=dst))
     return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from msgspec.structs import replace
 
 from agents.learning.analytic import Aggregator, Statistics, StatsValidationError, one_hot
 
@@ -47,7 +48,7 @@ def test_conflicting_resend_and_bad_message_are_rejected_without_change() -> Non
     before = agg.total
     with pytest.raises(ValueError, match="conflicting"):
         agg.add("r0", 0, b)
-    bad = dict(b, count=-1)
+    bad = replace(b, count=b.count + 1)  # more samples than its bytes hold
     with pytest.raises(StatsValidationError):
         agg.add("r1", 0, bad)
     with pytest.raises(StatsValidationError):

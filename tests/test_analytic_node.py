@@ -27,9 +27,9 @@ def test_delta_fleet_with_duplicates_equals_pooled() -> None:
     for step in range(3):
         for node, batches in zip(nodes, data, strict=True):
             node.observe_labels(*batches[step])
-            seq, msg = node.flush()
+            msg = node.flush()
             for _ in range(1 + rng.integers(0, 3)):  # delivered 1..3 times
-                agg.add(node.robot, seq, msg)
+                agg.add(node.robot, msg.seq, msg)
     X = np.concatenate([b[0] for r in data for b in r])
     y = np.concatenate([b[1] for r in data for b in r])
     pooled = Statistics(DIM, CLASSES).update(X, one_hot(y, CLASSES))
@@ -44,9 +44,9 @@ def test_cumulative_fleet_survives_lost_messages() -> None:
     for step in range(3):
         for node, batches in zip(nodes, data, strict=True):
             node.observe_labels(*batches[step])
-            seq, msg = node.flush()
+            msg = node.flush()
             if step != 1:  # every seq 1 is lost
-                agg.add(node.robot, seq, msg)
+                agg.add(node.robot, msg.seq, msg)
     X = np.concatenate([b[0] for r in data for b in r])
     y = np.concatenate([b[1] for r in data for b in r])
     pooled = Statistics(DIM, CLASSES).update(X, one_hot(y, CLASSES))

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 import zenoh
@@ -74,7 +75,7 @@ def test_star_fleet_w_equals_centralised_w(star_run):
     sc, _ = scenario_mod.load(toml)
     pooled, _ = centralised(sc, list(range(6)))
     state = read_state(out / "robots" / "aggregator.total.msgpack")
-    total = Statistics.from_message(state["stats"])
+    total = Statistics.from_message(state.stats)
     assert total.count == pooled.count == 6 * 30
     assert rel_diff(total.solve(1.0), pooled.solve(1.0)) <= 1e-9
     robots = {r["id"]: r for r in res["robots"]}
@@ -132,8 +133,8 @@ def _ask(session, run, endpoint, kind, seq, body, src="plain-client"):
 
 
 def _dense_body(seq, s: Statistics) -> dict:
-    msg = s.to_message(allow_raw=False)
-    return {"seq": seq, **{k: v for k, v in msg.items() if k not in ("v", "mode")}}
+    """The plain msgpack map a third-party client sends (docs/protocol.md)."""
+    return msgspec.to_builtins(s.to_message(allow_raw=False, seq=seq), builtin_types=(bytes,))
 
 
 def test_plain_zenoh_bad_statistics_get_typed_errors_and_change_nothing(hub, tmp_path):

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
+from msgspec.structs import replace
 
 from agents.aggregator import AggregatorRobot, read_state, state_path
 from agents.config import RobotConfig
@@ -57,12 +59,12 @@ def _stats(n: int, seed: int, dim: int = 16, classes: int = 23) -> Statistics:
 @pytest.mark.parametrize("n", [3, 200])  # raw (few samples) and dense
 def test_stats_bodies_round_trip_through_the_envelope(n):
     s = _stats(n, 1)
-    body = dsi.from_stats(7, s.to_message())
+    body = s.to_message(seq=7)
     assert dsi.encoding(body) == ("raw" if n == 3 else "dense")
     payload = encode(body, run=RUN, src="dsi0", dst="aggregator", seq=0, stage=1, t=0)
     _, back = decode(payload, run=RUN)
     assert back == body and back.seq == 7
-    t = Statistics.from_message(dsi.to_stats(back))
+    t = Statistics.from_message(back)
     assert t.count == n and np.array_equal(t.R, s.R) and np.array_equal(t.Q, s.Q)
     assert len(payload) - wire.payload_nbytes(s.to_message()) < 300  # framing is small
 
@@ -92,31 +94,31 @@ def _snapshot(robot: AggregatorRobot):
 def test_aggregator_dedups_refuses_and_persists_before_ack(tmp_path):
     robot = _robot(tmp_path)
     a, b = _stats(5, 1), _stats(300, 2)
-    ack = _send(robot, "dsi0", dsi.from_stats(0, a.to_message()))
+    ack = _send(robot, "dsi0", a.to_message())
     assert ack.accepted and ack.count == 5 and ack.messages == 1
-    assert read_state(robot.path)["seen"][0][:2] == ["dsi0", 0]  # on disk before the ack
-    ack = _send(robot, "dsi1", dsi.from_stats(0, b.to_message()))
+    assert read_state(robot.path).seen[0][:2] == ("dsi0", 0)  # on disk before the ack
+    ack = _send(robot, "dsi1", b.to_message())
     assert ack.accepted and ack.count == 305
     before = _snapshot(robot)
-    dup = _send(robot, "dsi1", dsi.from_stats(0, b.to_message()))  # duplicate: no change
+    dup = _send(robot, "dsi1", b.to_message())  # duplicate: no change
     assert not dup.accepted and dup.count == 305
     with pytest.raises(ProtocolError) as e:  # same (robot, seq), other content
-        _send(robot, "dsi1", dsi.from_stats(0, a.to_message()))
+        _send(robot, "dsi1", a.to_message())
     assert e.value.code == "rejected"
     good = b.to_message()
-    tri = np.frombuffer(good["R"], "<f8").copy()
+    tri = np.frombuffer(good.R, "<f8").copy()
     bad_bodies = {
-        "non_finite": {**good, "R": np.where(np.arange(tri.size) == 3, np.nan, tri).tobytes()},
-        "shape": {**good, "R": good["R"][:-8]},
-        "count": {**good, "count": 0},
-        "not_psd": {**good, "R": (-tri).tobytes()},
+        "non_finite": replace(good, R=np.where(np.arange(tri.size) == 3, np.nan, tri).tobytes()),
+        "shape": replace(good, R=good.R[:-8]),
+        "count": replace(good, count=0),
+        "not_psd": replace(good, R=(-tri).tobytes()),
     }
     full = b.R
     full[0, 1] += 1.0  # an asymmetric R can only travel as a full D x D matrix
-    bad_bodies["asymmetric"] = {**good, "R": np.ascontiguousarray(full, "<f8").tobytes()}
+    bad_bodies["asymmetric"] = replace(good, R=np.ascontiguousarray(full, "<f8").tobytes())
     for code, msg in bad_bodies.items():
         with pytest.raises(ProtocolError) as e:
-            _send(robot, "dsi2", dsi.from_stats(0, msg))
+            _send(robot, "dsi2", msg)
         assert e.value.code == "invalid_body"
         want = "shape" if code == "asymmetric" else code  # a full R has the wrong length
         assert f"[{want}]" in e.value.detail
@@ -125,14 +127,14 @@ def test_aggregator_dedups_refuses_and_persists_before_ack(tmp_path):
         assert after[2:] == before[2:]
     wrong_dim = _stats(300, 3, dim=8)
     with pytest.raises(ProtocolError) as e:
-        _send(robot, "dsi2", dsi.from_stats(0, wrong_dim.to_message()))
+        _send(robot, "dsi2", wrong_dim.to_message())
     assert e.value.code == "invalid_body" and "[shape]" in e.value.detail
     W = np.frombuffer(robot.model(_env("x", dsi.MODEL_QUERY), dsi.ModelQuery()).W, "<f8")
     assert rel_diff(W.reshape(16, -1), (a + b).solve(1.0)) < 1e-12
     # A restarted aggregator reloads its durable total and still knows every (robot, seq).
     again = _robot(tmp_path)
     assert again.agg.count == 305 and set(again.seen) == {("dsi0", 0), ("dsi1", 0)}
-    assert not _send(again, "dsi0", dsi.from_stats(0, a.to_message())).accepted
+    assert not _send(again, "dsi0", a.to_message()).accepted
     W2 = np.frombuffer(again.model(_env("x", dsi.MODEL_QUERY), dsi.ModelQuery()).W, "<f8")
     assert rel_diff(W2, W) < 1e-12
     assert state_path(tmp_path, "aggregator") == robot.path
@@ -150,11 +152,11 @@ def test_star_data_path_with_teacher_labels_equals_the_pooled_solution(world):
     for i, k in d.assignment().items():
         data = session_data(world, i, world.training_dates[i], d, sc.seed)
         admitted += observe(nodes[k], data, teacher)
-        out = nodes[k].flush()
-        if out is not None:
-            seq, msg = out
-            body = dsi.from_stats(seq, msg)  # through the wire body and back
-            assert agg.add(nodes[k].robot, body.seq, dsi.to_stats(body))
+        body = nodes[k].flush()
+        if body is not None:  # through the envelope and back
+            _, back = decode(encode(body, run=RUN, src=nodes[k].robot, dst="aggregator",
+                                    seq=0, stage=1, t=0), run=RUN)
+            assert agg.add(nodes[k].robot, back.seq, back)
     assert 0 < admitted < 4 * 30  # the entropy filter admitted some, not all
     pooled, tests = centralised(sc, list(range(4)))
     assert pooled.count == agg.count == admitted
@@ -212,9 +214,8 @@ def test_fuzzed_aggregator_answers_typed_errors_and_changes_nothing_when_refusin
 
     bases = []
     for n, kind in ((5, dsi.STATS_RAW), (300, dsi.STATS_DENSE)):
-        body = {k: v for k, v in _stats(n, n).to_message().items() if k not in ("v", "mode")}
-        bases.append([1, kind, RUN, "fuzzer", "aggregator", 0, 1, time.time_ns(),
-                      {"seq": n, **body}])
+        body = msgspec.to_builtins(_stats(n, n).to_message(seq=n), builtin_types=(bytes,))
+        bases.append([1, kind, RUN, "fuzzer", "aggregator", 0, 1, time.time_ns(), body])
     rng = random.Random(0)
     replies: dict[str, int] = {}
     before = state()

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import msgpack
+import msgspec
 import numpy as np
 import pytest
+from msgspec.structs import replace
 
 from agents.learning.analytic import Statistics, StatsValidationError, one_hot
 from protocol import stats as wire
@@ -23,8 +24,8 @@ def _stats(n: int, seed: int, *, soft: bool = False, dtype=np.float32, keep_raw=
     return Statistics(DIM, CLASSES, keep_raw=keep_raw).update(X, Y)
 
 
-def _via_msgpack(msg: dict) -> dict:
-    return msgpack.unpackb(msgpack.packb(msg, use_bin_type=True), raw=False)
+def _via_msgpack(msg: wire.StatsBody) -> wire.StatsBody:
+    return msgspec.msgpack.decode(msgspec.msgpack.encode(msg), type=type(msg))
 
 
 @pytest.mark.parametrize(
@@ -40,7 +41,7 @@ def _via_msgpack(msg: dict) -> dict:
 def test_round_trip_is_bit_exact(n, soft, dtype, mode) -> None:
     s = _stats(n, seed=n, soft=soft, dtype=dtype)
     msg = s.to_message()
-    assert msg["mode"] == mode
+    assert wire.mode_of(msg) == mode
     got = Statistics.from_message(_via_msgpack(msg))
     assert got.count == s.count and (got.dim, got.classes) == (DIM, CLASSES)
     np.testing.assert_array_equal(got.R, s.R)
@@ -58,11 +59,11 @@ def test_compact_choice_and_predicted_bytes_are_exact() -> None:
         s = _stats(n, seed=n)
         msg = s.to_message()
         mode, nbytes = wire.predicted_bytes(DIM, CLASSES, n, raw_dtypes=s.raw_dtypes())
-        assert msg["mode"] == mode == ("raw" if n < break_even else "dense")
+        assert wire.mode_of(msg) == mode == ("raw" if n < break_even else "dense")
         assert wire.payload_nbytes(msg) == nbytes
     s = _stats(5, seed=1)
     forced = s.to_message(allow_raw=False)
-    assert forced["mode"] == "dense" and wire.payload_nbytes(forced) == dense
+    assert wire.mode_of(forced) == "dense" and wire.payload_nbytes(forced) == dense
     assert wire.predicted_bytes(DIM, CLASSES, 5) == ("dense", dense)
     assert dense < wire.naive_nbytes(DIM, CLASSES)
 
@@ -76,16 +77,14 @@ def test_merged_raw_statistics_stay_raw_and_exact() -> None:
     np.testing.assert_array_equal(got.R, m.R)
 
 
-def _bad(msg: dict, **changes) -> dict:
-    out = dict(msg)
-    out.update(changes)
-    return out
+def _bad(msg: wire.StatsBody, **changes) -> wire.StatsBody:
+    return replace(msg, **changes)
 
 
 def test_every_kind_of_bad_message_is_rejected() -> None:
     s = _stats(3000, seed=9)
     good = s.to_message()
-    tri = np.frombuffer(good["R"], "<f8").copy()
+    tri = np.frombuffer(good.R, "<f8").copy()
     iu = np.triu_indices(DIM)
     diag_pos = np.flatnonzero(iu[0] == iu[1])
     nan_tri = tri.copy()
@@ -96,25 +95,19 @@ def test_every_kind_of_bad_message_is_rejected() -> None:
     off = tri.copy()
     off[1] = 2.0 * np.sqrt(tri[0] * tri[diag_pos[1]])
     raw = _stats(3, seed=1).to_message()
-    assert raw["mode"] == "raw"
-    bad_x = np.frombuffer(raw["X"], "<f4").copy()
+    assert wire.mode_of(raw) == "raw"
+    bad_x = np.frombuffer(raw.X, "<f4").copy()
     bad_x[0] = np.inf
     cases = [
         (_bad(good, R=nan_tri.tobytes()), "non_finite"),
         (_bad(good, R=neg_tri.tobytes()), "not_psd"),
         (_bad(good, R=off.tobytes()), "not_psd"),
-        (_bad(good, R=good["R"][:-8]), "shape"),
-        (_bad(good, Q=good["Q"] + b"\0" * 8), "shape"),
+        (_bad(good, R=good.R[:-8]), "shape"),
+        (_bad(good, Q=good.Q + b"\0" * 8), "shape"),
         (_bad(good, dim=DIM + 1), "shape"),
-        (_bad(good, classes=0), "shape"),
-        (_bad(good, count=-2), "count"),
-        (_bad(good, count=1.5), "format"),
         (_bad(good, count=0), "count"),
         (_bad(good, yy=np.full(CLASSES, np.nan).tobytes()), "non_finite"),
-        (_bad(good, yy=good["yy"][:-8]), "shape"),
-        (_bad(good, mode="sparse"), "format"),
-        (_bad(good, v=99), "format"),
-        ({k: v for k, v in good.items() if k != "Q"}, "format"),
+        (_bad(good, yy=good.yy[:-8]), "shape"),
         (_bad(raw, X=bad_x.tobytes()), "non_finite"),
         (_bad(raw, count=4), "shape"),
         (_bad(raw, Y=np.array([0, 1, CLASSES], "<i4").tobytes()), "shape"),
@@ -125,6 +118,18 @@ def test_every_kind_of_bad_message_is_rejected() -> None:
             with pytest.raises(StatsValidationError) as e:
                 fn(msg)
             assert e.value.code == code, (fn.__name__, code, str(e.value))
+    # Headers out of range, missing or mistyped fields: refused when the body is decoded.
+    plain = msgspec.to_builtins(good, builtin_types=(bytes,))
+    for change, match in ((dict(classes=0), "\\[shape\\]"), (dict(count=-2), "\\[count\\]"),
+                          (dict(dim=10**6), "\\[shape\\]"), (dict(count=1.5), "Expected `int`"),
+                          (dict(Q=None), "Expected `bytes`"),
+                          (dict(mode="sparse"), "unknown field")):
+        data = msgspec.msgpack.encode({**plain, **change})
+        with pytest.raises(msgspec.ValidationError, match=match):
+            msgspec.msgpack.decode(data, type=wire.StatsDense)
+    with pytest.raises(StatsValidationError) as e:  # and when built in-process
+        _bad(good, classes=0)
+    assert e.value.code == "shape"
 
 
 def test_asymmetric_dense_sums_are_rejected() -> None:
@@ -142,11 +147,12 @@ def test_protocol_stats_imports_neither_zenoh_nor_torch() -> None:
     import sys
 
     code = (
-        "import sys, protocol.stats as s, msgpack; "
-        "m = s.decode_stats(msgpack.unpackb(sys.stdin.buffer.read())); "
+        "import sys, msgspec, protocol.stats as s; "
+        "b = msgspec.msgpack.decode(sys.stdin.buffer.read(), type=s.StatsDense); "
+        "m = s.decode_stats(b); "
         "assert m.count == 5; "
         "assert not {'torch', 'zenoh', 'scipy', 'agents'} & set(sys.modules), sys.modules.keys()"
     )
-    msg = msgpack.packb(_stats(5, seed=1).to_message(allow_raw=False), use_bin_type=True)
+    msg = msgspec.msgpack.encode(_stats(5, seed=1).to_message(allow_raw=False))
     r = subprocess.run([sys.executable, "-c", code], input=msg, capture_output=True, timeout=60)
     assert r.returncode == 0, r.stderr.decode()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-from typing import Any
 
 import numpy as np
 
@@ -15,13 +14,16 @@ DELTA = "delta"  # each (robot, seq) message is an increment; the total is their
 CUMULATIVE = "cumulative"  # each message is a robot's whole history; the newest seq wins
 
 
-def message_digest(msg: dict[str, Any]) -> str:
-    """Content digest of a statistics message (all fields, sorted by key)."""
+def message_digest(msg: wire.StatsBody) -> str:
+    """Content digest of a statistics body: its mode and every field but `seq`."""
     h = hashlib.blake2b(digest_size=16)
-    for k in sorted(msg):
-        v = msg[k]
+    h.update(wire.mode_of(msg).encode())
+    for k in sorted(msg.__struct_fields__):
+        if k == "seq":
+            continue
+        v = getattr(msg, k)
         h.update(k.encode())
-        h.update(bytes(v) if isinstance(v, bytes | bytearray | memoryview) else repr(v).encode())
+        h.update(v if isinstance(v, bytes) else repr(v).encode())
     return h.hexdigest()
 
 
@@ -58,14 +60,15 @@ class Aggregator:
             self._total += merged  # one syrk straight into R
             self._pending, self._pending_rows = [], 0
 
-    def add(self, robot: str, seq: int, stats: Statistics | dict[str, Any]) -> bool:
-        """Add one message (a Statistics or a wire dict); False if it was a duplicate/stale."""
+    def add(self, robot: str, seq: int, stats: Statistics | wire.StatsBody) -> bool:
+        """Add one message (a Statistics or a wire body); False if it was a duplicate/stale."""
         if not isinstance(robot, str) or not robot:
             raise ValueError(f"robot must be a non-empty str, got {robot!r}")
         if isinstance(seq, bool) or not isinstance(seq, int | np.integer) or seq < 0:
             raise ValueError(f"seq must be a non-negative int, got {seq!r}")
         key = (robot, int(seq))
-        digest = message_digest(stats) if isinstance(stats, dict) else None
+        is_body = isinstance(stats, wire.StatsDense | wire.StatsRaw)
+        digest = message_digest(stats) if is_body else None
         if key in self._seen:
             first = self._seen[key]
             if digest is not None and first is not None and first != digest:
@@ -76,8 +79,7 @@ class Aggregator:
             self._seen[key] = digest
             self.duplicates += 1
             return False
-        s = (Statistics.from_message(stats, check_psd=self.check_psd) if isinstance(stats, dict)
-             else stats)
+        s = Statistics.from_message(stats, check_psd=self.check_psd) if is_body else stats
         if not isinstance(s, Statistics):
             raise TypeError(f"expected Statistics or a statistics message, got {type(s).__name__}")
         if (s.dim, s.classes) != (self.dim, self.classes):

@@ -1,9 +1,10 @@
 """DSI node (robot side, in-process): filter, accumulate and emit numbered statistics messages.
 
-The bus process around it (agents/) publishes what ``flush`` returns with the robot name; the
-aggregator feeds it to ``Aggregator.add(robot, seq, msg)``. In ``"delta"`` mode each message
-carries the samples since the previous flush (the aggregator must get every seq once); in
-``"cumulative"`` mode each carries the whole history (lossy links: the newest seq suffices).
+The bus process around it (agents/) sends what ``flush`` returns (a protocol.stats body)
+with the robot name; the aggregator feeds it to ``Aggregator.add(robot, msg.seq, msg)``. In
+``"delta"`` mode each message carries the samples since the previous flush (the aggregator
+must get every seq once); in ``"cumulative"`` mode each carries the whole history (lossy
+links: the newest seq suffices).
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from protocol import stats as wire
 
 from .aggregator import CUMULATIVE, DELTA
 from .labels import entropy_filter, one_hot
@@ -41,7 +44,7 @@ class DsiNode:
         self.pending = Statistics(self.dim, self.classes)  # since the last flush (delta)
         self.history = Statistics(self.dim, self.classes)  # everything (cumulative, local W)
         self.seq = -1  # seq of the last emitted message
-        self.last_message: dict[str, Any] | None = None  # for re-sends
+        self.last_message: wire.StatsBody | None = None  # for re-sends
         self.admitted = 0
         self.rejected = 0
 
@@ -73,13 +76,14 @@ class DsiNode:
         self.rejected += int((~mask).sum())
         return int(mask.sum())
 
-    def flush(self) -> tuple[int, dict[str, Any]] | None:
-        """Next (seq, message), or None if nothing new was observed since the last flush."""
+    def flush(self) -> wire.StatsBody | None:
+        """The next statistics message (its `seq` numbers it), or None if nothing new was
+        observed since the last flush."""
         if self.pending.count == 0:
             return None
         src = self.pending if self.mode == DELTA else self.history
-        msg = src.to_message(allow_raw=self.allow_raw)
         self.seq += 1
+        msg = src.to_message(allow_raw=self.allow_raw, seq=self.seq)
         self.last_message = msg
         self.pending = Statistics(self.dim, self.classes)
-        return self.seq, msg
+        return msg

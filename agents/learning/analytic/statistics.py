@@ -344,8 +344,8 @@ class Statistics:
         return out
 
     @classmethod
-    def from_message(cls, msg: dict[str, Any], *, check_psd: bool = True) -> Statistics:
-        """Decode, validate and rebuild statistics from a wire message (protocol.stats)."""
+    def from_message(cls, msg: wire.StatsBody, *, check_psd: bool = True) -> Statistics:
+        """Decode, validate and rebuild statistics from a wire body (protocol.stats)."""
         # The PSD test runs in check_psd (scipy's in-place Cholesky, same tolerance): about
         # twice as fast at D = 4,096 as numpy's, which decode_stats uses to stay numpy-only.
         stats = cls.from_decoded(wire.decode_stats(msg, check_psd=False))
@@ -370,16 +370,16 @@ class Statistics:
             out._n = dec.count
         return out
 
-    def to_message(self, *, allow_raw: bool = True) -> dict[str, Any]:
-        """Wire message in the smaller exact mode (see protocol.stats.predicted_bytes)."""
+    def to_message(self, *, allow_raw: bool = True, seq: int = 0) -> wire.StatsBody:
+        """Wire body in the smaller exact mode (see protocol.stats.predicted_bytes)."""
         mode, _ = wire.predicted_bytes(
             self.dim, self.classes, self._n, raw_dtypes=self.raw_dtypes() if allow_raw else None
         )
         if mode == wire.MODE_RAW:
             X, Y = self.raw_samples()
-            return wire.encode_raw(X, Y, self.classes)
+            return wire.encode_raw(X, Y, self.classes, seq=seq)
         Ru, Q, yy = self._sums()
-        return wire.encode_dense(Ru, Q, self._n, yy)
+        return wire.encode_dense(Ru, Q, self._n, yy, seq=seq)
 
     def __repr__(self) -> str:
         mode = "raw" if self.is_raw else "dense"
