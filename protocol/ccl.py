@@ -18,7 +18,6 @@ CPM_QUERY = "cpm.query"
 CPM_REPLY = "cpm.reply"
 
 MAX_N = 10_000  # pseudo-samples per class a request may ask for
-MAX_K = 1 << 16  # ranks of a k-hot query (a strategy clips it to the class count)
 MAX_OVERSAMPLE = 1000
 MAX_ROUNDS = 64
 MAX_STRATEGY_LEN = 32
@@ -77,9 +76,9 @@ class ProgramRequest(Body):
                 or not 1 <= len(self.strategy) <= MAX_STRATEGY_LEN):
             raise ValueError("program request field 'strategy' must be a name of 1.."
                              f"{MAX_STRATEGY_LEN} characters, got {self.strategy!r}")
-        for name, lo, hi in (("n", 1, MAX_N), ("k", 1, MAX_K), ("oversample", 1, MAX_OVERSAMPLE),
-                             ("r", 0, MAX_N), ("max_rounds", 1, MAX_ROUNDS),
-                             ("seed", 0, 2**63 - 1)):
+        for name, lo, hi in (("n", 1, MAX_N), ("k", 1, MAX_CLASSES),
+                             ("oversample", 1, MAX_OVERSAMPLE), ("r", 0, MAX_N),
+                             ("max_rounds", 1, MAX_ROUNDS), ("seed", 0, 2**63 - 1)):
             _int_in(name, getattr(self, name), lo, hi)
         if self.base not in ("rr", "entropy"):
             raise ValueError(f"program request field 'base' must be 'rr' or 'entropy', "
