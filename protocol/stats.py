@@ -106,6 +106,7 @@ def predicted_bytes(
 
 
 def check_header(dim: int, classes: int, count: int, seq: int) -> None:
+    """The shape, count and sequence number of a statistics (or model) message."""
     if not 1 <= dim <= MAX_DIM or not 1 <= classes <= MAX_CLASSES:
         raise StatsValidationError("shape", f"dim {dim} and classes {classes} must lie in "
                                    f"1..{MAX_DIM} and 1..{MAX_CLASSES}")
@@ -115,35 +116,33 @@ def check_header(dim: int, classes: int, count: int, seq: int) -> None:
         raise StatsValidationError("format", f"seq {seq} out of range 0..{MAX_SEQ}")
 
 
-class StatsDense(Body):
-    """Sufficient statistics, dense: R's upper triangle (row-major), Q [dim, classes], yy."""
+class _StatsHeader(Body):
+    """The fields every statistics body starts with (on the wire, in this order)."""
 
     seq: int
     dim: int
     classes: int
     count: int
+
+    def __post_init__(self) -> None:
+        check_header(self.dim, self.classes, self.count, self.seq)
+
+
+class StatsDense(_StatsHeader):
+    """Sufficient statistics, dense: R's upper triangle (row-major), Q [dim, classes], yy."""
+
     R: bytes
     Q: bytes
     yy: bytes
 
-    def __post_init__(self) -> None:
-        check_header(self.dim, self.classes, self.count, self.seq)
 
-
-class StatsRaw(Body):
+class StatsRaw(_StatsHeader):
     """Sufficient statistics as the samples themselves (smaller while count < ~dim / 2)."""
 
-    seq: int
-    dim: int
-    classes: int
-    count: int
     xdtype: str
     ydtype: str
     X: bytes
     Y: bytes
-
-    def __post_init__(self) -> None:
-        check_header(self.dim, self.classes, self.count, self.seq)
 
 
 StatsBody = StatsDense | StatsRaw
