@@ -1,7 +1,7 @@
 """DSI node robot (Appendix A): observes its own sessions, sends sufficient statistics, adopts W.
 
 Each node builds only the sessions the supervisor hands it, from the seed (no data crosses the
-bus), accumulates R = sum x x^T and Q = sum x y^T with `DSINode` and sends them: to the
+bus), accumulates R = sum x x^T and Q = sum x y^T with `DsiNode` and sends them: to the
 aggregator as one increment per session (`topology = "star"`, delta messages), or keeps its
 whole history for peers to fetch (`"p2p"`, cumulative messages). On `control.dsi_evaluate`
 it adopts the fleet's W = (R + lam I)^-1 Q (fetched from the aggregator, or solved locally
@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from agents.learning.analytic import Aggregator, DSINode, Statistics, softmax
-from agents.learning.analytic.splits import split_session  # no torch in robots
+from agents.dsi_config import DsiConfig
+from agents.learning.analytic import Aggregator, DsiNode, Statistics, softmax
+from agents.learning.analytic.splits import cut_session  # no torch in robots
 from agents.robot import Robot
 from bus_sim.bus import BusUnavailable
 from bus_sim.world import World, WorldConfig
-from fleet.dsi_config import DsiConfig
 from protocol import dsi, keys
 from protocol import messages as m
 from protocol import stats as wire
@@ -42,18 +42,17 @@ class SessionData:
 
 def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig,
                  seed: int) -> SessionData:
-    """Session `index` exactly as `experiment.world_tasks` cuts it (same seeds, same frames),
-    for one S2 Pattern: 30-frame blocks, 25 % test blocks, then train/test frames drawn."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, index, 0xD51]))
+    """Session `index` cut exactly as `experiment.world_tasks` cuts it (splits.cut_session),
+    for one S2 Pattern."""
     X = world.descriptors(date, dsi_cfg.backbone)
     y = world.s2_labels(date, dsi_cfg.pattern).astype(np.int64)
-    tr, te = split_session(X.shape[0], test_frac=0.25, block=30, rng=rng)
-    tr = np.sort(rng.choice(tr, min(dsi_cfg.train_per_session, tr.size), replace=False))
-    te = np.sort(rng.choice(te, min(dsi_cfg.test_per_session, te.size), replace=False))
+    tr, te = cut_session(X.shape[0], index, seed=seed,
+                         train_per_session=dsi_cfg.train_per_session,
+                         test_per_session=dsi_cfg.test_per_session)
     return SessionData(X[tr].copy(), y[tr], X[te].copy(), y[te])
 
 
-class Teacher:
+class RidgeTeacher:
     """The black-box teacher of the `labels = "teacher"` mode: a ridge classifier fit on one
     training session; it answers P(y|x) = softmax(x W_t / T) and nothing else."""
 
@@ -69,7 +68,7 @@ class Teacher:
         return softmax(X.astype(np.float64) @ self._W, self.temperature)
 
 
-def observe(node: DSINode, data: SessionData, teacher: Teacher | None) -> int:
+def observe(node: DsiNode, data: SessionData, teacher: RidgeTeacher | None) -> int:
     """Accumulate one session's training frames; return how many were admitted."""
     if teacher is None:
         return node.observe_labels(data.X_train, data.y_train)
@@ -112,9 +111,9 @@ class DsiNodeRobot(Robot):
         self.dim = self.world.cfg.descriptor_dim
         self.classes = self.world.s2_num_classes(self.dsi.pattern)
         mode = "delta" if self.dsi.topology == "star" else "cumulative"
-        self.node = DSINode(c.robot, self.dim, self.classes, tau=self.dsi.tau, mode=mode,
+        self.node = DsiNode(c.robot, self.dim, self.classes, tau=self.dsi.tau, mode=mode,
                             allow_raw=self.dsi.allow_raw)
-        self.teacher = (Teacher(self.world, self.dsi, c.seed) if self.dsi.labels == "teacher"
+        self.teacher = (RidgeTeacher(self.world, self.dsi, c.seed) if self.dsi.labels == "teacher"
                         else None)
         self.tests: list[tuple[np.ndarray, np.ndarray]] = []
         self.latest: dsi.StatsBody | None = None  # p2p: the newest cumulative message
@@ -150,12 +149,10 @@ class DsiNodeRobot(Robot):
                       admitted=admitted, test_samples=int(data.y_test.size), seq=-1,
                       encoding="", payload_bytes=0, message_bytes=0, accepted=True,
                       total_count=-1)
-        out = self.node.flush()
-        if out is not None:
-            seq, msg = out
-            stats = dsi.from_stats(seq, msg)
-            report.update(seq=seq, encoding=dsi.encoding(stats),
-                          payload_bytes=wire.payload_nbytes(msg))
+        stats = self.node.flush()
+        if stats is not None:
+            report.update(seq=stats.seq, encoding=dsi.encoding(stats),
+                          payload_bytes=wire.payload_nbytes(stats))
             if self.aggregator is None:
                 self.latest = stats
             else:
@@ -167,24 +164,25 @@ class DsiNodeRobot(Robot):
 
     def _send(self, stats: dsi.StatsBody) -> dict[str, Any]:
         """Send one statistics message to the aggregator until it acknowledges it."""
-        assert self.aggregator is not None
+        if self.aggregator is None:
+            raise ProtocolError("internal", "p2p node: statistics are fetched, not sent")
         for attempt in range(1, SEND_ATTEMPTS + 1):
             before = self.bus.ledger.sent["bytes"]
             try:
                 _, ack = self.bus.request(self.aggregator, keys.STATS, stats,
                                           timeout=self.cfg.timeouts.query_s,
                                           accept={dsi.STATS_ACK})
+                break
             except BusUnavailable:
                 if attempt == SEND_ATTEMPTS:
                     raise
                 self.log(f"no ack for statistics #{stats.seq}; re-sending (same seq)")
-                continue
-            assert isinstance(ack, dsi.StatsAck)
-            if ack.seq != stats.seq:
-                raise ProtocolError("internal", f"ack for seq {ack.seq}, sent {stats.seq}")
-            return {"message_bytes": self.bus.ledger.sent["bytes"] - before,
-                    "accepted": ack.accepted, "total_count": ack.count}
-        raise AssertionError("unreachable")
+        if not isinstance(ack, dsi.StatsAck):  # accept= admits only stats.ack
+            raise ProtocolError("unexpected_kind", f"answer {type(ack).__name__} to stats")
+        if ack.seq != stats.seq:
+            raise ProtocolError("internal", f"ack for seq {ack.seq}, sent {stats.seq}")
+        return {"message_bytes": self.bus.ledger.sent["bytes"] - before,
+                "accepted": ack.accepted, "total_count": ack.count}
 
     # ------------------------------------------------------------------ the fleet's W
     def evaluate(self) -> dsi.DsiEvalReport:
@@ -193,7 +191,8 @@ class DsiNodeRobot(Robot):
             _, reply = self.bus.request(self.aggregator, keys.MODEL, dsi.ModelQuery(),
                                         timeout=self.cfg.timeouts.query_s,
                                         accept={dsi.MODEL_REPLY})
-            assert isinstance(reply, dsi.ModelReply)
+            if not isinstance(reply, dsi.ModelReply):  # accept= admits only model.reply
+                raise ProtocolError("unexpected_kind", f"answer {type(reply).__name__} to model")
             if (reply.dim, reply.classes) != (self.dim, self.classes):
                 raise ProtocolError("internal", "aggregator's W has the wrong shape")
             self.W = np.frombuffer(reply.W, dtype="<f8").reshape(self.dim, self.classes)
@@ -219,7 +218,7 @@ class DsiNodeRobot(Robot):
                                             timeout=self.cfg.timeouts.query_s,
                                             accept={dsi.STATS_DENSE, dsi.STATS_RAW})
             try:
-                agg.add(peer, stats.seq, dsi.to_stats(stats))  # type: ignore[union-attr]
+                agg.add(peer, stats.seq, stats)  # type: ignore[union-attr, arg-type]
             except wire.StatsValidationError as e:
                 raise ProtocolError("internal", f"{peer}'s statistics refused: {e}") from None
         return agg.solve(self.dsi.lam), (agg.count, len(self.peers))
@@ -227,7 +226,7 @@ class DsiNodeRobot(Robot):
     def _latest_or_empty(self) -> dsi.StatsBody:
         if self.latest is not None:
             return self.latest
-        return dsi.from_stats(0, Statistics(self.dim, self.classes).to_message())
+        return Statistics(self.dim, self.classes).to_message()
 
     def serve_stats(self, env: Envelope, body: m.Body) -> m.Body:
         """p2p: our newest cumulative statistics (all we have seen, exact)."""

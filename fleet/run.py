@@ -12,13 +12,11 @@ from __future__ import annotations
 
 import os
 import secrets
-import signal
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import FrameType
-from typing import Any
+from typing import Any, Protocol
 
 from agents.config import RobotConfig
 from bus_sim.bus import BusUnavailable
@@ -27,15 +25,14 @@ from fleet import launcher
 from fleet.hub import Hub, open_hub
 from fleet.progress import Progress
 from fleet.results import write_results
+from fleet.run_signals import Ready, Signals
 from fleet.run_types import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_OK,
     SUPERVISOR,
-    Driver,
     Group,
     Interrupted,
-    Mode,
     RunFailed,
     RunState,
 )
@@ -44,46 +41,41 @@ from protocol import keys
 from protocol import messages as m
 from protocol.envelope import ProtocolError
 
-
-def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
-    raise Interrupted(signal.Signals(signum).name)
+Driver = Callable[["FleetRun", ZenohBus, Group], None]
 
 
-class _Signals:
-    """SIGINT/SIGTERM raise Interrupted while armed; ignored while the logs are finished."""
+class Mode(Protocol):
+    """What differs between CCL and DSI runs; everything else is the FleetRun's."""
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    def groups(self, run: FleetRun) -> list[Group]:
+        """The robots to start, grouped by the supervisor identity that drives them."""
 
-    def __init__(self) -> None:
-        self.old = {s: signal.signal(s, _raise_interrupted) for s in self.SIGNALS}
+    def wave(self, run: FleetRun) -> int:
+        """How many groups run at the same time."""
 
-    def arm(self) -> None:
-        for s in self.SIGNALS:
-            signal.signal(s, _raise_interrupted)
+    def total_stages(self, groups: list[Group]) -> int:
+        """Length of the progress bar."""
 
-    def ignore(self) -> None:
-        for s in self.SIGNALS:
-            signal.signal(s, signal.SIG_IGN)  # finish the logs even on a second Ctrl-C
+    def drive(self, run: FleetRun, bus: ZenohBus, group: Group) -> None:
+        """Talk to one ready group and leave it shut down."""
 
-    def restore(self) -> None:
-        for s, h in self.old.items():
-            signal.signal(s, h)
+    def record(self, run: FleetRun, robot: str, reply: m.Body) -> None:
+        """File one reply of a robot (the live driver and the replay driver share it)."""
 
+    def check(self, run: FleetRun) -> None:
+        """After teardown of a successful run: verify it (may fail it)."""
 
-class _Ready:
-    """Robots whose liveliness token is up, as the hub sees them."""
+    def outputs(self, run: FleetRun) -> None:
+        """After results.json of a successful run: tables, plots."""
 
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.alive: set[str] = set()
+    def table_rows(self, run: FleetRun, results: dict[str, Any]) -> list[dict[str, Any]]:
+        """Rows of the terminal results table."""
 
-    def on_change(self, robot: str, alive: bool) -> None:
-        with self.lock:
-            (self.alive.add if alive else self.alive.discard)(robot)
+    def sections(self, run: FleetRun) -> dict[str, Any]:
+        """Mode-specific parts of results.json (fleet.mcap is merged by then)."""
 
-    def snapshot(self) -> set[str]:
-        with self.lock:
-            return set(self.alive)
+    def report(self, run: FleetRun) -> None:
+        """Mode-specific lines after the results table."""
 
 
 class FleetRun:
@@ -97,7 +89,7 @@ class FleetRun:
         self.progress = progress or Progress(quiet=quiet)
         self.driver = driver
         self.hub: Hub | None = None
-        self.ready = _Ready()
+        self.ready = Ready()
         self.groups: list[Group] = []
         self._buses: list[ZenohBus] = []
 
@@ -130,7 +122,7 @@ class FleetRun:
         """Run every group of the mode to the end; return the exit code."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / "scenario.toml").write_text(self.text)
-        signals = _Signals()
+        signals = Signals()
         st = self.state
         code = EXIT_FAILED
         try:
@@ -165,7 +157,7 @@ class FleetRun:
             signals.restore()
         return code
 
-    def _guarded(self, signals: _Signals, step: Callable[[FleetRun], None], code: int) -> int:
+    def _guarded(self, signals: Signals, step: Callable[[FleetRun], None], code: int) -> int:
         """Run a post-run step interruptibly; a failure or Ctrl-C there fails the run."""
         signals.arm()
         try:

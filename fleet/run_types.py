@@ -1,21 +1,15 @@
-"""What a fleet run is made of: its state, its groups of robots, its mode, its exit codes."""
+"""What a fleet run is made of: its state, its groups of robots, its exit codes."""
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any
 
 from agents.config import RobotConfig
 from fleet import launcher
-from protocol import messages as m
-
-if TYPE_CHECKING:
-    from bus_sim.zenoh_bus import ZenohBus
-    from fleet.run import FleetRun
 
 SUPERVISOR = "supervisor"
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -53,40 +47,3 @@ class Group:
     robots: list[RobotConfig]
     plan: Any  # the mode's own plan of this group (conditions, session assignment, ...)
     procs: list[launcher.RobotProcess] = field(default_factory=list)
-
-
-Driver = Callable[["FleetRun", "ZenohBus", Group], None]
-
-
-class Mode(Protocol):
-    """What differs between CCL and DSI runs; everything else is the FleetRun's."""
-
-    def groups(self, run: FleetRun) -> list[Group]:
-        """The robots to start, grouped by the supervisor identity that drives them."""
-
-    def wave(self, run: FleetRun) -> int:
-        """How many groups run at the same time."""
-
-    def total_stages(self, groups: list[Group]) -> int:
-        """Length of the progress bar."""
-
-    def drive(self, run: FleetRun, bus: ZenohBus, group: Group) -> None:
-        """Talk to one ready group and leave it shut down."""
-
-    def record(self, run: FleetRun, robot: str, reply: m.Body) -> None:
-        """File one reply of a robot (the live driver and the replay driver share it)."""
-
-    def check(self, run: FleetRun) -> None:
-        """After teardown of a successful run: verify it (may fail it)."""
-
-    def outputs(self, run: FleetRun) -> None:
-        """After results.json of a successful run: tables, plots."""
-
-    def table_rows(self, run: FleetRun, results: dict[str, Any]) -> list[dict[str, Any]]:
-        """Rows of the terminal results table."""
-
-    def sections(self, run: FleetRun) -> dict[str, Any]:
-        """Mode-specific parts of results.json (fleet.mcap is merged by then)."""
-
-    def report(self, run: FleetRun) -> None:
-        """Mode-specific lines after the results table."""

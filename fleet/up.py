@@ -7,8 +7,8 @@ from typing import Literal
 
 from agents.config import RobotConfig
 from fleet.progress import Progress
-from fleet.run import FleetRun
-from fleet.run_types import EXIT_INVALID, Driver, Mode
+from fleet.run import Driver, FleetRun, Mode
+from fleet.run_types import EXIT_INVALID
 from fleet.scenario import Condition, Scenario, conditions
 from protocol import keys
 

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 import zenoh
@@ -19,13 +20,12 @@ from mcap.reader import make_reader
 
 from agents.aggregator import read_state
 from agents.config import RobotConfig
+from agents.dsi_config import DsiConfig
 from agents.learning.analytic import Statistics
 from bus_sim.zenoh_config import robot_config
 from fleet import launcher
 from fleet import scenario as scenario_mod
 from fleet.dsi.check import centralised, rel_diff
-from fleet.dsi_config import DsiConfig
-from protocol import stats as wire
 from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]  # robot processes, loopback hub
@@ -74,7 +74,8 @@ def test_star_fleet_w_equals_centralised_w(star_run):
     # Independently: the aggregator's durable total solves to the pooled W of this test.
     sc, _ = scenario_mod.load(toml)
     pooled, _ = centralised(sc, list(range(6)))
-    total = wire.unpack_stats(read_state(out / "robots" / "aggregator.total.msgpack")["stats"])
+    state = read_state(out / "robots" / "aggregator.total.msgpack")
+    total = Statistics.from_message(state.stats)
     assert total.count == pooled.count == 6 * 30
     assert rel_diff(total.solve(1.0), pooled.solve(1.0)) <= 1e-9
     robots = {r["id"]: r for r in res["robots"]}
@@ -132,8 +133,8 @@ def _ask(session, run, endpoint, kind, seq, body, src="plain-client"):
 
 
 def _dense_body(seq, s: Statistics) -> dict:
-    msg = s.to_message(allow_raw=False)
-    return {"seq": seq, **{k: v for k, v in msg.items() if k not in ("v", "mode")}}
+    """The plain msgpack map a third-party client sends (docs/protocol.md)."""
+    return msgspec.to_builtins(s.to_message(allow_raw=False, seq=seq), builtin_types=(bytes,))
 
 
 def test_plain_zenoh_bad_statistics_get_typed_errors_and_change_nothing(hub, tmp_path):

@@ -9,6 +9,7 @@ recording replays as equivalent under other torch kernels (tests/test_golden.py)
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import numpy as np
 
@@ -73,7 +74,10 @@ def test_a_protocol_field_change_is_caught(tmp_path, monkeypatch):
     class ClassesReplyV2(messages.ClassesReply):
         coverage: float = 1.0  # one more field on the wire
 
-    monkeypatch.setattr(messages, "ClassesReply", ClassesReplyV2)
+    original = messages.ClassesReply
+    for module in list(sys.modules.values()):  # every module that builds the body
+        if getattr(module, "ClassesReply", None) is original:
+            monkeypatch.setattr(module, "ClassesReply", ClassesReplyV2)
     monkeypatch.setitem(messages.KIND_OF, ClassesReplyV2, messages.CLASSES_REPLY)
     v = judge(tmp_path, ["teacher1"])
     assert v.verdict == replay.DIVERGED, v.summary()

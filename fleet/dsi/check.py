@@ -8,7 +8,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from agents.dsi_node import Teacher, evaluate, session_data, w_digest
+from agents.dsi_node import RidgeTeacher, evaluate, session_data, w_digest
 from agents.learning.analytic import Statistics, entropy_filter
 from bus_sim.world import World
 from fleet.dsi.plan import DsiPlan
@@ -24,7 +24,7 @@ def centralised(sc: Scenario, sessions: list[int]) -> tuple[Statistics, list[tup
     and every session's test frames; built in-process from the same seed."""
     d = sc.dsi
     world = World(sc.world, seed=sc.seed)
-    teacher = Teacher(world, d, sc.seed) if d.labels == "teacher" else None
+    teacher = RidgeTeacher(world, d, sc.seed) if d.labels == "teacher" else None
     dates = world.training_dates
     data = [session_data(world, i, dates[i], d, sc.seed) for i in sessions]
     X = np.concatenate([s.X_train for s in data])

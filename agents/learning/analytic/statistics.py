@@ -33,7 +33,8 @@ def _symmetric(upper: np.ndarray) -> np.ndarray:
     return np.triu(upper) + np.triu(upper, 1).T
 
 
-def _check_X(X: Any, dim: int) -> np.ndarray:
+def check_X(X: Any, dim: int) -> np.ndarray:
+    """X as a finite real array [n, dim], or StatsValidationError / TypeError."""
     X = np.asarray(X)
     if X.dtype.kind not in "fiu" or X.dtype.kind == "b":
         raise TypeError(f"X must be a real numeric array, got dtype {X.dtype}")
@@ -44,7 +45,7 @@ def _check_X(X: Any, dim: int) -> np.ndarray:
     return X
 
 
-def _check_Y(Y: Any, n: int, classes: int) -> np.ndarray:
+def check_Y(Y: Any, n: int, classes: int) -> np.ndarray:
     """Y as one-hot/soft rows [n, classes] or integer labels [n] (converted to indices)."""
     Y = np.asarray(Y)
     if Y.dtype.kind not in "fiu" or Y.dtype.kind == "b":
@@ -172,8 +173,8 @@ class Statistics:
 
         Validates everything before touching state: bad input raises and changes nothing.
         """
-        X = _check_X(X, self.dim)
-        Y = _check_Y(Y, X.shape[0], self.classes)
+        X = check_X(X, self.dim)
+        Y = check_Y(Y, X.shape[0], self.classes)
         if X.shape[0] == 0:
             return self
         if self._rx is not None and self._ry is not None:
@@ -329,6 +330,30 @@ class Statistics:
         return out
 
     @classmethod
+    def raw_union(cls, dim: int, classes: int, parts: list[Statistics]) -> Statistics:
+        """Raw statistics holding every sample of the raw `parts`, never densified (so that
+        an aggregator adds them all to its total in one syrk)."""
+        out = cls(dim, classes)
+        for p in parts:
+            if not p.is_raw or (p.dim, p.classes) != (dim, classes):
+                raise StatsValidationError("shape", f"raw_union needs raw statistics of shape "
+                                           f"{(dim, classes)}, got {p!r}")
+            out._rx += p._rx  # type: ignore[operator]
+            out._ry += p._ry  # type: ignore[operator]
+            out._n += p.count
+        return out
+
+    @classmethod
+    def from_message(cls, msg: wire.StatsBody, *, check_psd: bool = True) -> Statistics:
+        """Decode, validate and rebuild statistics from a wire body (protocol.stats)."""
+        # The PSD test runs in check_psd (scipy's in-place Cholesky, same tolerance): about
+        # twice as fast at D = 4,096 as numpy's, which decode_stats uses to stay numpy-only.
+        stats = cls.from_decoded(wire.decode_stats(msg, check_psd=False))
+        if check_psd:
+            stats.check_psd()
+        return stats
+
+    @classmethod
     def from_decoded(cls, dec: wire.DecodedStats) -> Statistics:
         """Statistics from a decoded, validated wire message (see protocol.stats)."""
         if dec.mode == wire.MODE_DENSE:
@@ -345,16 +370,16 @@ class Statistics:
             out._n = dec.count
         return out
 
-    def to_message(self, *, allow_raw: bool = True) -> dict[str, Any]:
-        """Wire message in the smaller exact mode (see protocol.stats.predicted_bytes)."""
+    def to_message(self, *, allow_raw: bool = True, seq: int = 0) -> wire.StatsBody:
+        """Wire body in the smaller exact mode (see protocol.stats.predicted_bytes)."""
         mode, _ = wire.predicted_bytes(
             self.dim, self.classes, self._n, raw_dtypes=self.raw_dtypes() if allow_raw else None
         )
         if mode == wire.MODE_RAW:
             X, Y = self.raw_samples()
-            return wire.encode_raw(X, Y, self.classes)
+            return wire.encode_raw(X, Y, self.classes, seq=seq)
         Ru, Q, yy = self._sums()
-        return wire.encode_dense(Ru, Q, self._n, yy)
+        return wire.encode_dense(Ru, Q, self._n, yy, seq=seq)
 
     def __repr__(self) -> str:
         mode = "raw" if self.is_raw else "dense"
