@@ -10,15 +10,20 @@ from every peer's statistics) and reports accuracy on its own test frames.
 
 from __future__ import annotations
 
-import hashlib
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from agents.dsi_config import DsiConfig
-from agents.learning.analytic import Aggregator, DsiNode, Statistics, softmax
-from agents.learning.analytic.splits import cut_session  # no torch in robots
+from agents.learning.analytic import Aggregator, DsiNode, Statistics
+from agents.learning.analytic.fleet_data import (  # no torch in robots
+    RidgeTeacher,
+    SessionData,
+    evaluate,
+    session_data,
+    w_bytes,
+    w_digest,
+)
 from agents.robot import Robot
 from bus_sim.bus import BusUnavailable
 from bus_sim.world import World, WorldConfig
@@ -30,73 +35,11 @@ from protocol.envelope import Envelope, ProtocolError
 SEND_ATTEMPTS = 3  # a statistics message whose ack is lost is re-sent with the same seq
 
 
-@dataclass(frozen=True)
-class SessionData:
-    """One session's train and test frames (descriptors float32, labels int64)."""
-
-    X_train: np.ndarray
-    y_train: np.ndarray
-    X_test: np.ndarray
-    y_test: np.ndarray
-
-
-def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig,
-                 seed: int) -> SessionData:
-    """Session `index` cut exactly as `experiment.world_tasks` cuts it (splits.cut_session),
-    for one S2 Pattern."""
-    X = world.descriptors(date, dsi_cfg.backbone)
-    y = world.s2_labels(date, dsi_cfg.pattern).astype(np.int64)
-    tr, te = cut_session(X.shape[0], index, seed=seed,
-                         train_per_session=dsi_cfg.train_per_session,
-                         test_per_session=dsi_cfg.test_per_session)
-    return SessionData(X[tr].copy(), y[tr], X[te].copy(), y[te])
-
-
-class RidgeTeacher:
-    """The black-box teacher of the `labels = "teacher"` mode: a ridge classifier fit on one
-    training session; it answers P(y|x) = softmax(x W_t / T) and nothing else."""
-
-    def __init__(self, world: World, dsi_cfg: DsiConfig, seed: int) -> None:
-        date = world.training_dates[dsi_cfg.teacher_session]
-        d = session_data(world, dsi_cfg.teacher_session, date, dsi_cfg, seed)
-        s = Statistics(d.X_train.shape[1], world.s2_num_classes(dsi_cfg.pattern))
-        s.update(d.X_train, d.y_train)
-        self._W = s.solve(dsi_cfg.lam)
-        self.temperature = dsi_cfg.temperature
-
-    def probs(self, X: np.ndarray) -> np.ndarray:
-        return softmax(X.astype(np.float64) @ self._W, self.temperature)
-
-
 def observe(node: DsiNode, data: SessionData, teacher: RidgeTeacher | None) -> int:
     """Accumulate one session's training frames; return how many were admitted."""
     if teacher is None:
         return node.observe_labels(data.X_train, data.y_train)
     return node.observe_teacher(data.X_train, teacher.probs(data.X_train))  # H(P) < tau
-
-
-def w_bytes(W: np.ndarray) -> bytes:
-    return np.ascontiguousarray(W, dtype="<f8").tobytes()
-
-
-def w_digest(W: np.ndarray) -> str:
-    return hashlib.blake2b(w_bytes(W), digest_size=16).hexdigest()
-
-
-def evaluate(W: np.ndarray, tests: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, Any]:
-    """Top-1 accuracy of argmax(x W) and per-class counts over the given test sets."""
-    if not tests:
-        return {"test_samples": 0, "correct": 0, "accuracy": 0.0, "class_correct": {},
-                "class_total": {}}
-    X = np.concatenate([t[0] for t in tests]).astype(np.float64)
-    y = np.concatenate([t[1] for t in tests])
-    pred = np.argmax(X @ W, axis=1)
-    hit = pred == y
-    classes = np.unique(y)
-    return {"test_samples": int(y.size), "correct": int(hit.sum()),
-            "accuracy": float(hit.mean()),
-            "class_correct": {int(c): int(hit[y == c].sum()) for c in classes},
-            "class_total": {int(c): int((y == c).sum()) for c in classes}}
 
 
 class DsiNodeRobot(Robot):

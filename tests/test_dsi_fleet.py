@@ -22,10 +22,11 @@ from agents.aggregator import read_state
 from agents.config import RobotConfig
 from agents.dsi_config import DsiConfig
 from agents.learning.analytic import Statistics
+from agents.learning.analytic.fleet_data import centralised, rel_diff
+from bus_sim.world import World
 from bus_sim.zenoh_config import robot_config
 from fleet import launcher
 from fleet import scenario as scenario_mod
-from fleet.dsi.check import centralised, rel_diff
 from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]  # robot processes, loopback hub
@@ -73,7 +74,7 @@ def test_star_fleet_w_equals_centralised_w(star_run):
         ["dsi0", "dsi1", "dsi2"] * 2  # session i -> node i mod 3, in date order
     # Independently: the aggregator's durable total solves to the pooled W of this test.
     sc, _ = scenario_mod.load(toml)
-    pooled, _ = centralised(sc, list(range(6)))
+    pooled, _ = centralised(World(sc.world, seed=sc.seed), sc.dsi, sc.seed, list(range(6)))
     state = read_state(out / "robots" / "aggregator.total.msgpack")
     total = Statistics.from_message(state.stats)
     assert total.count == pooled.count == 6 * 30

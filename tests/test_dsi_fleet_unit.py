@@ -13,12 +13,12 @@ from msgspec.structs import replace
 from agents.aggregator import AggregatorRobot, read_state, state_path
 from agents.config import RobotConfig
 from agents.dsi_config import DsiConfig
-from agents.dsi_node import RidgeTeacher, observe, session_data
+from agents.dsi_node import observe
 from agents.learning.analytic import Aggregator, DsiNode, Statistics
 from agents.learning.analytic.experiment import world_tasks
+from agents.learning.analytic.fleet_data import RidgeTeacher, centralised, rel_diff, session_data
 from bus_sim.world import World, WorldConfig
 from fleet import scenario as scenario_mod
-from fleet.dsi.check import centralised, rel_diff
 from fleet.dsi.plan import size_check
 from protocol import dsi
 from protocol import stats as wire
@@ -159,7 +159,7 @@ def test_star_data_path_with_teacher_labels_equals_the_pooled_solution(world):
                                     seq=0, stage=1, t=0), run=RUN)
             assert agg.add(nodes[k].robot, back.seq, back)
     assert 0 < admitted < 4 * 30  # the entropy filter admitted some, not all
-    pooled, tests = centralised(sc, list(range(4)))
+    pooled, tests = centralised(World(sc.world, seed=sc.seed), sc.dsi, sc.seed, list(range(4)))
     assert pooled.count == agg.count == admitted
     assert rel_diff(agg.solve(d.lam), pooled.solve(d.lam)) < 1e-9
     assert len(tests) == 4
@@ -246,7 +246,7 @@ def test_centralised_reference_predicts_like_the_engines_acil(world):
     acil = ACIL(16, classes, gamma=sc.dsi.lam, form="closed")
     for t in tasks:
         acil.fit_task(t.X_train, t.y_train)
-    pooled, tests = centralised(sc, [0, 1, 2])
+    pooled, tests = centralised(World(sc.world, seed=sc.seed), sc.dsi, sc.seed, [0, 1, 2])
     W = pooled.solve(sc.dsi.lam)
     for (X, y), t in zip(tests, tasks, strict=True):
         assert np.array_equal(np.argmax(X.astype(np.float64) @ W, axis=1),

@@ -8,8 +8,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from agents.dsi_node import RidgeTeacher, evaluate, session_data, w_digest
-from agents.learning.analytic import Statistics, entropy_filter
+from agents.learning.analytic.fleet_data import centralised, evaluate, rel_diff, w_digest
 from bus_sim.world import World
 from fleet.dsi.plan import DsiPlan
 from fleet.progress import Progress
@@ -19,39 +18,12 @@ from protocol import stats as wire
 from recordings.mcap_io import iter_fleet
 
 
-def centralised(sc: Scenario, sessions: list[int]) -> tuple[Statistics, list[tuple[Any, Any]]]:
-    """One Statistics over every session's training frames pooled (the batch of App. A),
-    and every session's test frames; built in-process from the same seed."""
-    d = sc.dsi
-    world = World(sc.world, seed=sc.seed)
-    teacher = RidgeTeacher(world, d, sc.seed) if d.labels == "teacher" else None
-    dates = world.training_dates
-    data = [session_data(world, i, dates[i], d, sc.seed) for i in sessions]
-    X = np.concatenate([s.X_train for s in data])
-    y = np.concatenate([s.y_train for s in data])
-    pooled = Statistics(X.shape[1], world.s2_num_classes(d.pattern), keep_raw=False)
-    if teacher is None:
-        pooled.update(X, y)
-    else:
-        P = teacher.probs(X)
-        keep = np.ones(len(P), bool) if d.tau is None else entropy_filter(P, d.tau)
-        pooled.update(X[keep], P[keep])
-    return pooled, [(s.X_test, s.y_test) for s in data]
-
-
-def rel_diff(A: np.ndarray, B: np.ndarray) -> float:
-    """max |A - B| / max |B| (0 when both are 0)."""
-    scale = float(np.max(np.abs(B))) if B.size else 0.0
-    diff = float(np.max(np.abs(A - B))) if A.size else 0.0
-    return diff / scale if scale > 0 else diff
-
-
 def exactness(sc: Scenario, out: DsiPlan, progress: Progress) -> dict[str, Any]:
     """Compare every W the fleet served with the centralised W; also every node's digest."""
     sessions = sorted(r["session"] for r in out.sessions)
     progress.console.print(f"centralised reference: pooling {len(sessions)} sessions "
                            "in-process ...")
-    pooled, tests = centralised(sc, sessions)
+    pooled, tests = centralised(World(sc.world, seed=sc.seed), sc.dsi, sc.seed, sessions)
     W_c = pooled.solve(sc.dsi.lam)
     diffs = {robot: rel_diff(W, W_c) for robot, W in sorted(out.models.items())}
     digests = {w_digest(W) for W in out.models.values()}
