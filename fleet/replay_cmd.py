@@ -99,10 +99,18 @@ def _live(rec: replay.Recording, sc: scenario_mod.Scenario, out_dir: Path, quiet
         run.wait_exit(group.procs)
 
     code = up(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet, driver=resend,
-              command=f"fleet replay {path}")
+              only=recorded_conditions(rec), command=f"fleet replay {path}")
     verdict = replay.compare(rec.messages, list(iter_fleet(out_dir / "fleet.mcap")),
                              exact=exact)
     return _verdict(verdict, len(rec.messages), out_dir, failed=code != 0)
+
+
+def recorded_conditions(rec: replay.Recording) -> list[scenario_mod.Condition] | None:
+    """The CCL conditions the recorded run drove (all of the scenario's if not recorded)."""
+    try:
+        return [scenario_mod.Condition(**c) for c in json.loads(rec.metadata["conditions"])]
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def _src(r: Recorded) -> str:

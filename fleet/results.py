@@ -43,6 +43,8 @@ def write_results(sc: Scenario, text: str, state: RunState,
     meta = {"fleet": {"scenario": text, "seed": str(sc.seed), "version": package_version(),
                       "protocol_version": str(PROTOCOL_VERSION), "run_id": state.run_id,
                       "name": sc.name, "fingerprint": json.dumps(fp, sort_keys=True)}}
+    if state.conditions:
+        meta["fleet"]["conditions"] = json.dumps(state.conditions)
     meta.update(view_records(sc, state))  # plan, campus, outcome: the recording explains itself
     merged = merge(parts, state.out_dir / "fleet.mcap", meta)
     ledger = _ledger_totals(ledgers)

@@ -62,6 +62,11 @@ def test_only_reproduces_the_sweep_rows_exactly(sweep):
     full = [r for r in _rows(tmp / "full" / "results.csv")
             if r["strategy"] == "entropy" and r["n"] == "3"]
     assert _rows(tmp / "one" / "results.csv") == full
+    # The one-cell run replays live with exactly its own conditions (recorded in fleet.mcap).
+    rep = run_fleet("replay", str(tmp / "one" / "fleet.mcap"), "--live", "--exact", "--quiet",
+                    "--out", str(tmp / "one-replay"))
+    assert rep.returncode == 0, rep.stderr[-3000:]
+    assert "IDENTICAL" in rep.stderr
 
 
 def test_fleet_equals_in_process_engine(sweep):

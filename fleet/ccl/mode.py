@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from typing import Any
@@ -23,6 +24,7 @@ class CclMode:
     conds: list[Condition]
 
     def groups(self, run: FleetRun) -> list[Group]:
+        run.state.conditions = [dataclasses.asdict(c) for c in self.conds]
         return plan_groups(run, self.conds)
 
     def wave(self, run: FleetRun) -> int:
@@ -42,7 +44,8 @@ class CclMode:
         pass
 
     def outputs(self, run: FleetRun) -> None:
-        if run.sc.sweep is not None:
+        # A replay re-sends recorded requests without conditions: no sweep rows to report.
+        if run.sc.sweep is not None and any("strategy" in r for r in run.state.stages):
             sweep_outputs(run)
 
     def table_rows(self, run: FleetRun, results: dict[str, Any]) -> list[dict[str, Any]]:
