@@ -1,102 +1,237 @@
-"""Query round trip on loopback: the agent stack (envelope, validation, ledger, MCAP) vs raw zenoh.
+"""Query round trip on loopback: the agent stack vs raw zenoh get, interleaved in one run.
 
-Both go through the same hub, the same payload size and the same number of round trips, in one
-run, and the ratio is printed (the machine is shared and noisy, absolute numbers drift).
+    python benchmarks/bench_roundtrip.py [--n 2000] [--bytes 1024] [--block 50] [--inprocess]
 
-    python benchmarks/bench_roundtrip.py [--n 2000] [--bytes 1024]
+Topology, the same for both sides: a router-mode hub in this process; a server process (a
+robot) holding a raw zenoh queryable and a teacher's ZenohBus; this process as the client,
+holding a raw zenoh session and a student's ZenohBus. Every query goes client -> hub ->
+server -> hub -> client, as between two robots of a fleet. Raw and agent queries alternate in
+blocks (ABBA order) after a warm-up, so load changes hit both alike, and raw zenoh carries
+exactly the agent's request and reply sizes (measured from the agent's ledgers), with the
+same encoding and congestion control the bus uses.
+
+The agent side is the whole stack on both ends: envelope encoding, msgpack validation of the
+envelope and the typed body, the ledger's counters and its MCAP log of every message sent,
+the hand-off from the zenoh thread to the robot's thread. The teacher's handler returns a
+reply body built once (a CPM reply of --bytes), so what is measured is the stack, not the
+application's work; `--build-reply` builds the CPM body in every call instead, as the first
+version of this benchmark did (its cost is in docs/benchmarks.md's profile).
+`--inprocess` runs the server in a thread of this process instead (the first version's
+topology: client and server then share one interpreter lock).
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
+import sys
 import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import zenoh
 
-from bus_sim.zenoh_bus import ZenohBus
-from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config
-from protocol import ccl, keys, pseudo
-from recordings.ledger import Ledger
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.common import Row, load, median, p90, python  # noqa: E402
+from bus_sim.zenoh_bus import ZenohBus  # noqa: E402
+from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config  # noqa: E402
+from protocol import ccl, keys, pseudo  # noqa: E402
+from recordings.ledger import Ledger  # noqa: E402
+
+RUN, STUDENT, TEACHER = "bench", "student0", "teacher1"
+RAW_KEY, RAW_CONFIG = "bench/raw/cpm", "bench/raw/config"
+ENCODING = zenoh.Encoding("application/msgpack")
+BLOCK = zenoh.CongestionControl.BLOCK
 
 
-def raw_roundtrips(hub: str, payload: bytes, n: int) -> list[float]:
-    with zenoh.open(robot_config(hub)) as server, zenoh.open(robot_config(hub)) as client:
-        key = "bench/raw/echo"
-
-        def on_query(q: zenoh.Query) -> None:
-            q.reply(key, q.payload.to_bytes())
-            q.drop()
-
-        qa = server.declare_queryable(key, on_query)
-        time.sleep(0.3)
-        out = []
-        for _ in range(n):
-            t0 = time.perf_counter()
-            replies = list(client.get(key, payload=payload, timeout=5))
-            out.append(time.perf_counter() - t0)
-            assert replies and replies[0].ok is not None
-        qa.undeclare()
-        return out
+def n_floats(nbytes: int) -> int:
+    return max(1, (nbytes - 120) // 4)
 
 
-def bus_roundtrips(hub: str, n_floats: int, n: int, tmp: str) -> tuple[list[float], int]:
-    a = ZenohBus("bench", "student0", Ledger("student0", "bench", tmp), hub=hub)
-    b = ZenohBus("bench", "teacher1", Ledger("teacher1", "bench", tmp), hub=hub)
-    # Echo-like: answer n CPM rows for n query rows, the Prior exchange of the fleet.
-    def answer(env, body):
-        n = body.queries.n
-        cpms = pseudo.encode_cpms(np.full((n, n_floats), 1.0 / n_floats, np.float32),
-                                  num_classes=n_floats, p_enc="f32")
-        return ccl.from_plain(ccl.CpmReply, {"classes": [0], "cpms": cpms})
+def cpm_reply(floats: int) -> ccl.CpmReply:
+    cpms = pseudo.encode_cpms(np.full((1, floats), 1.0 / floats, np.float32),
+                              num_classes=floats, p_enc="f32")
+    return ccl.from_plain(ccl.CpmReply, {"classes": [0], "cpms": cpms})
 
-    b.serve(keys.CPM, answer, {ccl.CPM_QUERY})
-    stop = threading.Event()
 
-    def loop() -> None:
-        while not stop.is_set():
-            b.spin_once(0.05)
+def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
+          stop: threading.Event, ready: threading.Event) -> None:
+    """The server robot: a raw echo-like queryable and a teacher bus, until `stop`."""
+    raw_reply = [b""]
 
-    th = threading.Thread(target=loop, daemon=True)
-    th.start()
-    time.sleep(0.3)
-    q = pseudo.encode_queries(np.zeros((1, n_floats), np.float32), num_classes=n_floats,
+    def on_raw(q: zenoh.Query) -> None:
+        q.payload.to_bytes()  # the agent side reads every request too
+        q.reply(RAW_KEY, raw_reply[0], encoding=ENCODING)
+        q.drop()
+
+    def on_config(q: zenoh.Query) -> None:
+        raw_reply[0] = b"\x01" * int(q.payload.to_bytes())
+        q.reply(RAW_CONFIG, b"ok")
+        q.drop()
+
+    fixed = cpm_reply(floats)
+
+    def answer(env: object, body: object) -> ccl.CpmReply:
+        return cpm_reply(floats) if build_reply else fixed
+
+    with zenoh.open(robot_config(hub)) as raw:
+        entities = [raw.declare_queryable(RAW_KEY, on_raw),
+                    raw.declare_queryable(RAW_CONFIG, on_config)]
+        bus = ZenohBus(RUN, TEACHER, Ledger(TEACHER, RUN, log_dir), hub=hub)
+        try:
+            bus.serve(keys.CPM, answer, {ccl.CPM_QUERY})
+            ready.set()
+            while not stop.is_set():
+                bus.spin_once(0.05)
+        finally:
+            bus.close()
+            for e in entities:
+                e.undeclare()
+
+
+def server_main(hub: str, floats: int, build_reply: bool, mcap: bool) -> None:
+    """`--serve`: run `serve` in this process until stdin closes."""
+    stop, ready = threading.Event(), threading.Event()
+
+    def watch_stdin() -> None:
+        sys.stdin.read()
+        stop.set()
+
+    threading.Thread(target=watch_stdin, daemon=True).start()
+    threading.Thread(target=lambda: (ready.wait(), print("ready", flush=True)),
+                     daemon=True).start()
+    with tempfile.TemporaryDirectory() as tmp:
+        serve(hub, floats, build_reply, tmp if mcap else None, stop, ready)
+
+
+def measure(n: int, nbytes: int = 1024, block: int = 50, warmup: int = 200,
+            inprocess: bool = False, build_reply: bool = False,
+            mcap: bool = True) -> dict[str, object]:
+    """Interleaved raw and agent round trips; returns samples (seconds) and sizes."""
+    floats = n_floats(nbytes)
+    port = free_port()
+    hub = endpoint(port)
+    with zenoh.open(hub_config(port)), tempfile.TemporaryDirectory() as tmp:
+        stop, ready = threading.Event(), threading.Event()
+        server: object
+        if inprocess:
+            server = threading.Thread(target=serve, args=(
+                hub, floats, build_reply, tmp + "/srv" if mcap else None, stop, ready))
+            server.start()
+            if not ready.wait(30):
+                raise RuntimeError("in-process server did not start")
+        else:
+            server = python([str(Path(__file__).resolve()), "--serve", hub, "--floats",
+                             str(floats)] + (["--build-reply"] if build_reply else [])
+                            + ([] if mcap else ["--no-mcap"]),
+                            stdin=-1, stdout=-1)
+            line = server.stdout.readline()  # type: ignore[attr-defined]
+            if line.strip() != "ready":
+                raise RuntimeError(f"server process did not start: {line!r}")
+        try:
+            return _client(hub, floats, n, block, warmup, tmp if mcap else None)
+        finally:
+            if inprocess:
+                stop.set()
+                server.join()  # type: ignore[attr-defined]
+            else:
+                server.stdin.close()  # type: ignore[attr-defined]
+                server.wait(30)  # type: ignore[attr-defined]
+
+
+def _client(hub: str, floats: int, n: int, block: int, warmup: int,
+            tmp: str | None) -> dict[str, object]:
+    q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
                               x_enc="f32")
     body = ccl.CpmQuery(queries=ccl.from_plain(ccl.QueryBlock, q), p_enc="f32")
-    out = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        a.request("teacher1", keys.CPM, body, timeout=5)
-        out.append(time.perf_counter() - t0)
-    size = a.ledger.summary()["sent"]["bytes"] // n
-    stop.set()
-    th.join()
-    a.close()
-    b.close()
-    return out, size
+    with zenoh.open(robot_config(hub)) as raw:
+        bus = ZenohBus(RUN, STUDENT, Ledger(STUDENT, RUN, tmp), hub=hub)
+        try:
+            time.sleep(0.3)  # let the hub propagate both servers' declarations
+
+            def agent_block(k: int, out: list[float] | None) -> None:
+                for _ in range(k):
+                    t0 = time.perf_counter()
+                    bus.request(TEACHER, keys.CPM, body, timeout=5)
+                    if out is not None:
+                        out.append(time.perf_counter() - t0)
+
+            agent_block(warmup, None)
+            led = bus.ledger
+            req_size = round(led.sent["bytes"] / led.sent["messages"])
+            rep_size = round(led.received["bytes"] / led.received["messages"])
+            list(raw.get(RAW_CONFIG, payload=str(rep_size).encode(), timeout=5))
+            request = b"\x01" * req_size
+
+            def raw_block(k: int, out: list[float] | None) -> None:
+                for _ in range(k):
+                    t0 = time.perf_counter()
+                    replies = raw.get(RAW_KEY, payload=request, encoding=ENCODING,
+                                      timeout=5, congestion_control=BLOCK)
+                    got = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+                    if out is not None:
+                        out.append(time.perf_counter() - t0)
+                    if len(got) != 1 or len(got[0]) != rep_size:
+                        raise RuntimeError("raw query got no reply of the expected size")
+
+            raw_block(warmup, None)
+            raw_t: list[float] = []
+            agent_t: list[float] = []
+            rounds = max(1, n // block)
+            for i in range(rounds):
+                first, second = ((raw_block, raw_t), (agent_block, agent_t))[::1 - 2 * (i % 2)]
+                first[0](block, first[1])
+                second[0](block, second[1])
+        finally:
+            bus.close()
+    return {"raw": raw_t, "agent": agent_t, "request_bytes": req_size, "reply_bytes": rep_size}
+
+
+def rows(res: dict[str, object]) -> list[Row]:
+    raw, agent = res["raw"], res["agent"]
+    return [Row("roundtrip", "median us", median(agent) * 1e6, median(raw) * 1e6, "us",  # type: ignore[arg-type]
+                "raw zenoh get"),
+            Row("roundtrip", "p90 us", p90(agent) * 1e6, p90(raw) * 1e6, "us",  # type: ignore[arg-type]
+                "raw zenoh get")]
+
+
+def report(res: dict[str, object], args: argparse.Namespace, before: str) -> None:
+    raw, agent = res["raw"], res["agent"]
+    print(f"load average before: {before}   after: {load()}")
+    print(f"payload: request {res['request_bytes']} B, reply {res['reply_bytes']} B "
+          f"(raw zenoh: the same sizes); {len(agent)} round trips each "  # type: ignore[arg-type]
+          f"interleaved in blocks of {args.block}; server "
+          f"{'in this process' if args.inprocess else 'in its own process'}; "
+          f"{'reply built per call' if args.build_reply else 'reply body built once'}; "
+          f"{'no MCAP log' if args.no_mcap else 'MCAP log on both ends'}")
+    print(f"raw zenoh get : median {median(raw) * 1e6:7.1f} us  p90 {p90(raw) * 1e6:7.1f} us")  # type: ignore[arg-type]
+    print(f"agent stack   : median {median(agent) * 1e6:7.1f} us  p90 {p90(agent) * 1e6:7.1f} us")  # type: ignore[arg-type]
+    print(f"ratio agent/raw (median): {median(agent) / median(raw):.2f}")  # type: ignore[arg-type]
+    print(f"ratio agent/raw (p90): {p90(agent) / p90(raw):.2f}")  # type: ignore[arg-type]
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=2000)
-    ap.add_argument("--bytes", type=int, default=1024, help="approximate payload size")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2000, help="round trips per side")
+    ap.add_argument("--bytes", type=int, default=1024, help="approximate message size")
+    ap.add_argument("--block", type=int, default=50, help="round trips per interleaved block")
+    ap.add_argument("--inprocess", action="store_true", help="server thread in this process")
+    ap.add_argument("--build-reply", action="store_true", help="build the CPM body per call")
+    ap.add_argument("--no-mcap", action="store_true",
+                    help="ledgers count but write no MCAP (to see what the log costs)")
+    ap.add_argument("--serve", metavar="HUB", help=argparse.SUPPRESS)
+    ap.add_argument("--floats", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    port = free_port()
-    with zenoh.open(hub_config(port)), tempfile.TemporaryDirectory() as tmp:
-        hub = endpoint(port)
-        # Size the agent message first, then give raw zenoh exactly the same number of bytes.
-        _, size = bus_roundtrips(hub, max(1, (args.bytes - 120) // 4), 5, tmp)
-        bus, size = bus_roundtrips(hub, max(1, (args.bytes - 120) // 4), args.n, tmp)
-        raw = raw_roundtrips(hub, b"\0" * size, args.n)
-    med_raw, med_bus = statistics.median(raw), statistics.median(bus)
-    p90 = lambda xs: float(np.percentile(xs, 90))  # noqa: E731
-    print(f"payload {size} B, {args.n} round trips each, loopback via the hub")
-    print(f"raw zenoh get : median {med_raw * 1e6:7.1f} us  p90 {p90(raw) * 1e6:7.1f} us")
-    print(f"agent stack   : median {med_bus * 1e6:7.1f} us  p90 {p90(bus) * 1e6:7.1f} us")
-    print(f"ratio agent/raw (median): {med_bus / med_raw:.2f}")
+    if args.serve:
+        server_main(args.serve, args.floats, args.build_reply, not args.no_mcap)
+        return
+    before = load()
+    res = measure(args.n, args.bytes, args.block, inprocess=args.inprocess,
+                  build_reply=args.build_reply, mcap=not args.no_mcap)
+    report(res, args, before)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ class RemoteError(ProtocolError):
     """The peer answered with a typed error."""
 
 
-@dataclass
+@dataclass(slots=True)
 class IncomingQuery:
     """A query waiting in the robot's inbox; `respond` sends the reply bytes exactly once."""
 
@@ -63,12 +63,25 @@ class Bus(ABC):
         self.stage = 0  # stage stamped on requests this robot sends
         self._seq = 0
         self._services: dict[str, _Service] = {}
-        self._inbox: queue.Queue[IncomingQuery] = queue.Queue()
+        # SimpleQueue (C, one lock) hands a query from the transport's thread to the robot's
+        # thread in about half the time of queue.Queue (a Python Condition); see
+        # docs/benchmarks.md, "Where the round trip goes".
+        self._inbox: queue.SimpleQueue[IncomingQuery] = queue.SimpleQueue()
 
     # --- transport primitives ----------------------------------------------------------------
     @abstractmethod
     def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
         """Send one query and return the reply payloads ([] when nobody answered)."""
+
+    def _start_get(self, key: str, payload: bytes,
+                   timeout: float) -> Callable[[], list[bytes]]:
+        """Send one query; the returned function waits for and returns its reply payloads.
+
+        Transports that send asynchronously override this so the caller can do its
+        bookkeeping while the query is in flight; the default is `_get`, synchronously.
+        """
+        replies = self._get(key, payload, timeout)
+        return lambda: replies
 
     @abstractmethod
     def _declare_queryable(self, key: str, endpoint: str) -> None:
@@ -102,10 +115,26 @@ class Bus(ABC):
         return payload, seq, t
 
     def _send(self, key: str, body: Body, dst: str, stage: int) -> bytes:
-        payload, seq, t = self._envelope(body, dst, stage)
-        self.ledger.on_send(key, payload, kind=KIND_OF[type(body)], dst=dst, seq=seq,
-                            stage=stage, t=t)
+        payload, record = self._outgoing(key, body, dst, stage)
+        record()
         return payload
+
+    def _outgoing(self, key: str, body: Body, dst: str,
+                  stage: int) -> tuple[bytes, Callable[[], None]]:
+        """Encode one message; the returned `record` counts and logs it (call it once).
+
+        The log time is taken now, before the message leaves, as when logging came first;
+        callers hand the bytes to the transport before calling `record`.
+        """
+        payload, seq, t = self._envelope(body, dst, stage)
+        kind = KIND_OF[type(body)]
+        log_time = time.time_ns()
+
+        def record() -> None:
+            self.ledger.on_send(key, payload, kind=kind, dst=dst, seq=seq, stage=stage, t=t,
+                                log_time=log_time)
+
+        return payload, record
 
     def request(self, robot: str, endpoint: str, body: Body, *, timeout: float,
                 accept: Iterable[str] | None = None, link: LinkSession | None = None,
@@ -119,16 +148,19 @@ class Bus(ABC):
         """
         key = keys.key(self.run, robot, endpoint)
         if link is None:
-            payload = self._send(key, body, robot, self.stage)
-            return self._reply(key, payload, robot, timeout, accept)
+            payload, record = self._outgoing(key, body, robot, self.stage)
+            return self._decode_reply(self._exchange(key, payload, timeout, record), robot,
+                                      key, accept)
         for attempt in range(link.spec.retries + 1):
             if attempt:
                 link.backoff(attempt)
-            payload = self._send(key, body, robot, self.stage)
+            payload, record = self._outgoing(key, body, robot, self.stage)
             if not link.transfer(len(payload)):
+                record()
                 self.ledger.on_lost(payload)  # lost on the way: the peer never hears it
                 continue
             if duplicate:  # the same bytes again: logged and counted as a second message
+                record()
                 env0, _ = decode(payload, max_bytes=len(payload))
                 self.ledger.on_send(key, payload, kind=env0.kind, dst=env0.dst, seq=env0.seq,
                                     stage=env0.stage, t=env0.t)
@@ -136,7 +168,9 @@ class Bus(ABC):
                 first = self._get_one(key, payload, timeout)
                 self.ledger.on_lost(first)  # the duplicate's answer is discarded unread
                 link.transfer(len(first))
-            raw = self._get_one(key, payload, timeout)
+                raw = self._get_one(key, payload, timeout)
+            else:
+                raw = self._exchange(key, payload, timeout, record)
             if not link.transfer(len(raw)):
                 self.ledger.on_lost(raw)  # the answer was sent, but lost on the way back
                 continue
@@ -149,9 +183,14 @@ class Bus(ABC):
         env, body = decode(payload, run=self.run, max_bytes=self.max_bytes)
         if run != self.run or env.src != self.robot or env.dst != robot:
             raise ValueError(f"recorded message {env.src}->{env.dst} does not fit key {key}")
-        self.ledger.on_send(key, payload, kind=env.kind, dst=env.dst, seq=env.seq,
-                            stage=env.stage, t=env.t)
-        return self._reply(key, payload, robot, timeout, None)
+        log_time = time.time_ns()
+
+        def record() -> None:
+            self.ledger.on_send(key, payload, kind=env.kind, dst=env.dst, seq=env.seq,
+                                stage=env.stage, t=env.t, log_time=log_time)
+
+        return self._decode_reply(self._exchange(key, payload, timeout, record), robot, key,
+                                  None)
 
     def _reply(self, key: str, payload: bytes, robot: str, timeout: float,
                accept: Iterable[str] | None) -> tuple[Envelope, Body]:
@@ -159,6 +198,19 @@ class Bus(ABC):
 
     def _get_one(self, key: str, payload: bytes, timeout: float) -> bytes:
         replies = self._get(key, payload, timeout)
+        if not replies:
+            raise BusUnavailable(f"no reply from {key} within {timeout:g} s")
+        return replies[0]
+
+    def _exchange(self, key: str, payload: bytes, timeout: float,
+                  record: Callable[[], None]) -> bytes:
+        """Send one query and return its reply; `record` counts and logs the request while
+        the query is in flight, so the ledger's MCAP write is off the round trip's path."""
+        try:
+            collect = self._start_get(key, payload, timeout)
+        finally:
+            record()  # counted whether or not the transport took it, as before
+        replies = collect()
         if not replies:
             raise BusUnavailable(f"no reply from {key} within {timeout:g} s")
         return replies[0]
@@ -212,7 +264,11 @@ class Bus(ABC):
                               detail=e.detail[:2000])
             except Exception as e:  # noqa: BLE001 - a failing handler answers, never dies
                 reply = Error(code="internal", detail=f"{type(e).__name__}: {e}"[:2000])
-        q.respond(self._send(q.key, reply, src, stage))
+        payload, record = self._outgoing(q.key, reply, src, stage)
+        try:
+            q.respond(payload)  # the reply leaves first; the ledger logs it after
+        finally:
+            record()
 
 
 def _best_effort_origin(payload: bytes) -> tuple[str, int]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import zenoh
 
@@ -30,30 +31,29 @@ class ZenohBus(Bus):
         self._closed = False
 
     def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
-        out: list[bytes] = []
+        return self._start_get(key, payload, timeout)()
+
+    def _start_get(self, key: str, payload: bytes,
+                   timeout: float) -> Callable[[], list[bytes]]:
+        # session.get sends at once and returns a channel of replies: the caller logs the
+        # request while it travels, then collects.
         replies = self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout,
                                    congestion_control=zenoh.CongestionControl.BLOCK)
-        for reply in replies:
-            if reply.ok is not None:
-                out.append(reply.ok.payload.to_bytes())
+
+        def collect() -> list[bytes]:
             # An error reply from zenoh itself (e.g. "Timeout") means no answer from the robot.
-        return out
+            return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+
+        return collect
 
     def _declare_queryable(self, key: str, endpoint: str) -> None:
-        inbox = self._inbox
+        put = self._inbox.put
 
         def on_query(query: zenoh.Query) -> None:
-            # Runs on a zenoh thread: only enqueue; the robot's own thread replies.
+            # Runs on a zenoh thread: only enqueue (little work, so the zenoh thread is free
+            # again at once); the robot's own thread decodes, answers and replies.
             payload = query.payload.to_bytes() if query.payload is not None else b""
-
-            def respond(data: bytes, _q: zenoh.Query = query) -> None:
-                try:
-                    _q.reply(key, data, encoding=ENCODING)
-                finally:
-                    _q.drop()  # a Query kept alive makes the caller wait for its timeout
-
-            inbox.put(IncomingQuery(key=key, endpoint=endpoint, payload=payload,
-                                    respond=respond, discard=query.drop))
+            put(IncomingQuery(key, endpoint, payload, partial(_respond, query, key), query.drop))
 
         self._entities.append(self.session.declare_queryable(key, on_query))
 
@@ -88,3 +88,12 @@ class ZenohBus(Bus):
             self.session.close()
         finally:
             self.ledger.close()
+
+
+def _respond(query: zenoh.Query, key: str, data: bytes) -> None:
+    """Reply with the concrete key, then release the query: a Query kept alive makes the
+    caller wait for its timeout."""
+    try:
+        query.reply(key, data, encoding=ENCODING)
+    finally:
+        query.drop()

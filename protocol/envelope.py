@@ -35,6 +35,11 @@ class ProtocolError(Exception):
 
 
 _encoder = msgspec.msgpack.Encoder()
+# Robot ids already found valid: a fleet has a handful, and checking them again with the
+# regular expression on every message costs more than the rest of the envelope's checks.
+# Bounded, so that a stream of distinct (fuzzed) ids cannot grow it without end.
+_valid_ids: set[str] = set()
+_MAX_CACHED_IDS = 4096
 _env_decoder = msgspec.msgpack.Decoder(Envelope)
 _body_decoders: dict[type[Body], msgspec.msgpack.Decoder] = {}
 
@@ -67,10 +72,14 @@ def decode(
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
         raise ProtocolError("malformed", f"not a protocol envelope: {e}") from None
     for what, rid in (("sender", env.src), ("receiver", env.dst)):
+        if rid in _valid_ids:
+            continue
         try:
             keys.check_id(rid, what)  # ids end up in keys, ledgers and dedup tables
         except ValueError as e:
             raise ProtocolError("malformed", str(e)[:200]) from None
+        if len(_valid_ids) < _MAX_CACHED_IDS:
+            _valid_ids.add(rid)
     if env.v != PROTOCOL_VERSION:
         raise ProtocolError("bad_version", f"version {env.v}, expected {PROTOCOL_VERSION}")
     if run is not None and env.run != run:

@@ -43,7 +43,8 @@ class Ledger:
             self._log.metadata("robot", {"id": robot, "run": run, "pid": str(os.getpid())})
 
     def on_send(self, key: str, payload: bytes, *, kind: str, dst: str, seq: int, stage: int,
-                t: int) -> None:
+                t: int, log_time: int | None = None) -> None:
+        """Count a sent payload and log it; `log_time` (ns) defaults to now."""
         n = len(payload)
         self.sent["messages"] += 1
         self.sent["bytes"] += n
@@ -56,7 +57,8 @@ class Ledger:
         link["messages"] += 1
         link["bytes"] += n
         if self._log is not None:
-            self._log.write(key, payload, log_time=time.time_ns(), publish_time=t, seq=seq)
+            self._log.write(key, payload, log_time=time.time_ns() if log_time is None else log_time,
+                            publish_time=t, seq=seq)
 
     def on_receive(self, payload: bytes, *, stage: int | None) -> None:
         """Count a received payload; stage None means it could not be decoded."""
