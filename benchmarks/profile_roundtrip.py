@@ -34,6 +34,7 @@ import bus_sim.bus as bus_mod  # noqa: E402
 import bus_sim.zenoh_bus as zbus_mod  # noqa: E402
 from benchmarks import bench_roundtrip as br  # noqa: E402
 from benchmarks.common import load, python  # noqa: E402
+from bus_sim.bus import Bus  # noqa: E402
 from bus_sim.zenoh_bus import ZenohBus  # noqa: E402
 from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config  # noqa: E402
 from protocol import ccl, keys, pseudo  # noqa: E402
@@ -262,6 +263,67 @@ def steps(client_ev: list[tuple[str, int]], server_ev: list[tuple[str, int]],
     return agent, raw
 
 
+class _Wired(Bus):
+    """A Bus whose queries go straight to a peer's `_handle` on the caller's thread."""
+
+    peer: Bus
+
+    def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
+        out: list[bytes] = []
+        endpoint = key.rsplit("/", 1)[-1]
+        self.peer._handle(bus_mod.IncomingQuery(key, endpoint, payload, out.append,
+                                                lambda: None))
+        return out
+
+    def _declare_queryable(self, key: str, endpoint: str) -> None:
+        pass
+
+    def declare_alive(self) -> None:
+        pass
+
+    def watch_alive(self, on_change: Callable[[str, bool], None]) -> None:
+        pass
+
+    def close(self) -> None:
+        self.ledger.close()
+
+
+def stack_cpu(floats: int, n: int = 5000, repeats: int = 5) -> dict[str, float]:
+    """CPU time of the whole stack per round trip (both ends, one thread, no network):
+    best of `repeats` runs of n (thread CPU time, so that other processes on the machine
+    count less), with and without the MCAP log, and the old benchmark's
+    per-call reply building (pseudo.encode_cpms + from_plain) alone."""
+    q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
+                              x_enc="f32")
+    body = ccl.CpmQuery(queries=ccl.from_plain(ccl.QueryBlock, q), p_enc="f32")
+    fixed = br.cpm_reply(floats)
+    out: dict[str, float] = {}
+    for label, mcap in (("stack, MCAP log on", True), ("stack, MCAP log off", False)):
+        with tempfile.TemporaryDirectory() as tmp:
+            d = tmp if mcap else None
+            a = _Wired(br.RUN, br.STUDENT, Ledger(br.STUDENT, br.RUN, d))
+            b = _Wired(br.RUN, br.TEACHER, Ledger(br.TEACHER, br.RUN, d))
+            a.peer = b
+            b.serve(keys.CPM, lambda env, body: fixed, {ccl.CPM_QUERY})
+            best = float("inf")
+            for _ in range(repeats):
+                t0 = time.thread_time()
+                for _ in range(n):
+                    a.request(br.TEACHER, keys.CPM, body, timeout=5)
+                best = min(best, (time.thread_time() - t0) / n)
+            a.close()
+            b.close()
+            out[label] = best * 1e6
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.thread_time()
+        for _ in range(n // 5):
+            br.cpm_reply(floats)
+        best = min(best, (time.thread_time() - t0) / (n // 5))
+    out["building the CPM reply per call (old benchmark's handler)"] = best * 1e6
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1000)
@@ -277,6 +339,9 @@ def main() -> None:
         return
     before = load()
     floats = br.n_floats(args.bytes)
+    print("CPU per round trip, in one thread without network (best of 5 x 5000, us):")
+    for label, us in stack_cpu(floats).items():
+        print(f"  {label:58s} {us:8.1f}")
     port = free_port()
     hub = endpoint(port)
     with zenoh.open(hub_config(port)):

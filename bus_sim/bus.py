@@ -63,6 +63,7 @@ class Bus(ABC):
         self.stage = 0  # stage stamped on requests this robot sends
         self._seq = 0
         self._services: dict[str, _Service] = {}
+        self._keys: dict[tuple[str, str], str] = {}  # (robot, endpoint) -> checked key
         # SimpleQueue (C, one lock) hands a query from the transport's thread to the robot's
         # thread in about half the time of queue.Queue (a Python Condition); see
         # docs/benchmarks.md, "Where the round trip goes".
@@ -146,7 +147,9 @@ class Bus(ABC):
         WindowClosed / Lost end the exchange. `duplicate` sends every request twice (a
         fault): the receiver must answer both identically; the second answer is dropped.
         """
-        key = keys.key(self.run, robot, endpoint)
+        key = self._keys.get((robot, endpoint))
+        if key is None:  # checked once per peer endpoint, not on every request
+            key = self._keys[(robot, endpoint)] = keys.key(self.run, robot, endpoint)
         if link is None:
             payload, record = self._outgoing(key, body, robot, self.stage)
             return self._decode_reply(self._exchange(key, payload, timeout, record), robot,
