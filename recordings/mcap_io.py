@@ -59,6 +59,14 @@ _MESSAGE_FIELDS = _MESSAGE_HEAD.size - 9  # bytes of the record after its opcode
 AddMessage = Callable[[int, int, bytes, int, int], None]
 
 
+def _chunk_fill(writer: Writer) -> Callable[[], int] | None:
+    """Bytes in the writer's open chunk (what a SIGKILL would lose), or None if unknown."""
+    chunk = getattr(writer, "_Writer__chunk_builder", None)
+    if chunk is None or not hasattr(getattr(chunk, "record_writer", None), "count"):
+        return None
+    return lambda: chunk.record_writer.count
+
+
 def _fast_add_message(writer: Writer) -> AddMessage | None:
     """`writer.add_message` for a chunked writer, without its per-message Python layers.
 
@@ -119,7 +127,15 @@ def _fast_add_message(writer: Writer) -> AddMessage | None:
 
 
 class McapLog:
-    """Appends messages to an MCAP file, one channel per key expression."""
+    """Appends messages to an MCAP file, one channel per key expression.
+
+    Messages are batched: `write` only appends to a list until the batch would complete the
+    open chunk, and then the whole batch goes through the writer at once, which finishes the
+    chunk and hands it to the OS. So the messages held in memory (the batch plus the open
+    chunk) never exceed one chunk, the same bound as writing each message at once, and the
+    file is byte for byte the same (tests/test_mcap_fast.py); the per-message Python cost
+    leaves the robots' round trips, except the one in a chunk's worth that writes the batch.
+    """
 
     def __init__(self, path: str | Path, *, chunk_size: int = ROBOT_CHUNK_BYTES) -> None:
         self.path = Path(path)
@@ -129,6 +145,10 @@ class McapLog:
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE)
         self._add = _fast_add_message(self._writer) or self._writer.add_message
+        self._fill = _chunk_fill(self._writer)  # None: write every message at once
+        self._chunk_size = chunk_size
+        self._batch: list[tuple[int, int, bytes, int, int]] = []
+        self._batch_bytes = 0
         self._channels: dict[str, int] = {}
         self._closed = False
 
@@ -138,15 +158,31 @@ class McapLog:
     def write(self, topic: str, data: bytes, *, log_time: int, publish_time: int, seq: int) -> None:
         cid = self._channels.get(topic)
         if cid is None:
+            self._write_batch()  # the channel record follows the messages logged before it
             cid = self._writer.register_channel(topic, MESSAGE_ENCODING, 0)
             self._channels[topic] = cid
-        self._add(cid, log_time, data, publish_time, seq)
+        if self._fill is None:
+            self._add(cid, log_time, data, publish_time, seq)
+            return
+        self._batch.append((cid, log_time, data, publish_time, seq))
+        self._batch_bytes += _MESSAGE_HEAD.size + len(data)
+        # The writer finishes a chunk once it holds more than chunk_size bytes: write the
+        # batch exactly when it would, so chunks and file match writing one by one.
+        if self._fill() + self._batch_bytes > self._chunk_size:
+            self._write_batch()
+
+    def _write_batch(self) -> None:
+        batch, self._batch, self._batch_bytes = self._batch, [], 0
+        add = self._add
+        for cid, log_time, data, publish_time, seq in batch:
+            add(cid, log_time, data, publish_time, seq)
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         try:
+            self._write_batch()
             self._writer.finish()
         finally:
             self._fh.close()

@@ -1,4 +1,5 @@
-"""McapLog's fast message path writes exactly the bytes of mcap's own Writer.add_message."""
+"""McapLog's batched fast message path writes exactly the bytes of mcap's own
+Writer.add_message called once per message, and never holds more than a chunk in memory."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from recordings.mcap_io import McapLog, read_messages
 def _write(path, messages, *, fast: bool, chunk_size: int) -> None:
     log = McapLog(path, chunk_size=chunk_size)
     if not fast:
-        log._add = log._writer.add_message  # the library's public path
+        log._add = log._writer.add_message  # the library's public path, one message at a time
+        log._fill = None
     log.metadata("robot", {"id": "r1", "run": "x"})
     for topic, data, log_time, publish_time, seq in messages:
         log.write(topic, data, log_time=log_time, publish_time=publish_time, seq=seq)
@@ -24,7 +26,7 @@ def test_fast_path_is_in_use():
 
     with tempfile.TemporaryDirectory() as tmp:
         log = McapLog(f"{tmp}/a.mcap")
-        assert log._add != log._writer.add_message
+        assert log._add != log._writer.add_message and log._fill is not None
         log.close()
 
 
@@ -50,3 +52,17 @@ def test_fast_path_writes_the_same_file_byte_for_byte(tmp_path):
         with open(a, "rb") as fh:
             summary = make_reader(fh).get_summary()
             assert summary.statistics.message_count == len(messages)
+
+
+def test_never_more_than_one_chunk_in_memory(tmp_path):
+    rng = random.Random(3)
+    log = McapLog(tmp_path / "b.mcap", chunk_size=4096)
+    on_disk = 0
+    for seq in range(500):
+        data = rng.randbytes(rng.choice([10, 300, 1000, 5000]))
+        log.write("fleet/run/a/cpm", data, log_time=seq, publish_time=seq, seq=seq)
+        assert log._fill() + log._batch_bytes <= 4096 + 31 + len(data)
+        size = (tmp_path / "b.mcap").stat().st_size
+        assert size >= on_disk
+        on_disk = size
+    log.close()
