@@ -8,7 +8,8 @@ holding a raw zenoh session and a student's ZenohBus. Every query goes client ->
 server -> hub -> client, as between two robots of a fleet. Raw and agent queries alternate in
 blocks (ABBA order) after a warm-up, so load changes hit both alike, and raw zenoh carries
 exactly the agent's request and reply sizes (measured from the agent's ledgers), with the
-same encoding and congestion control the bus uses.
+same get options the bus uses (encoding, congestion control BLOCK, no consolidation, the
+first answer taken as it arrives).
 
 The agent side is the whole stack on both ends: envelope encoding, msgpack validation of the
 envelope and the typed body, the ledger's counters and its MCAP log of every message sent,
@@ -45,6 +46,15 @@ RUN, STUDENT, TEACHER = "bench", "student0", "teacher1"
 RAW_KEY, RAW_CONFIG = "bench/raw/cpm", "bench/raw/config"
 ENCODING = zenoh.Encoding("application/msgpack")
 BLOCK = zenoh.CongestionControl.BLOCK
+NO_CONSOLIDATION = zenoh.ConsolidationMode.NONE  # the bus's get options, on the raw side too
+
+
+def first_reply(replies: zenoh.Handler[zenoh.Reply]) -> list[bytes]:
+    """What ZenohBus does with a get's replies: the first answer, as soon as it arrives."""
+    for r in replies:
+        if r.ok is not None:
+            return [r.ok.payload.to_bytes()]
+    return []
 
 
 def n_floats(nbytes: int) -> int:
@@ -169,9 +179,9 @@ def _client(hub: str, floats: int, n: int, block: int, warmup: int,
             def raw_block(k: int, out: list[float] | None) -> None:
                 for _ in range(k):
                     t0 = time.perf_counter()
-                    replies = raw.get(RAW_KEY, payload=request, encoding=ENCODING,
-                                      timeout=5, congestion_control=BLOCK)
-                    got = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+                    got = first_reply(raw.get(RAW_KEY, payload=request, encoding=ENCODING,
+                                              timeout=5, congestion_control=BLOCK,
+                                              consolidation=NO_CONSOLIDATION))
                     if out is not None:
                         out.append(time.perf_counter() - t0)
                     if len(got) != 1 or len(got[0]) != rep_size:
@@ -211,6 +221,12 @@ def report(res: dict[str, object], args: argparse.Namespace, before: str) -> Non
     print(f"agent stack   : median {median(agent) * 1e6:7.1f} us  p90 {p90(agent) * 1e6:7.1f} us")  # type: ignore[arg-type]
     print(f"ratio agent/raw (median): {median(agent) / median(raw):.2f}")  # type: ignore[arg-type]
     print(f"ratio agent/raw (p90): {p90(agent) / p90(raw):.2f}")  # type: ignore[arg-type]
+    # The tail and the mean too: MCAP batching moves the log's cost into the round trip that
+    # completes a chunk (about 1 in 30 at 1 KB), which the median and p90 do not show.
+    for label, xs in (("raw zenoh get", raw), ("agent stack", agent)):
+        q = np.percentile(np.asarray(xs) * 1e6, [75, 95, 99])  # type: ignore[arg-type]
+        print(f"{label:14s}: mean {np.mean(xs) * 1e6:7.1f} us  p75 {q[0]:7.1f}  "  # type: ignore[arg-type]
+              f"p95 {q[1]:7.1f}  p99 {q[2]:7.1f} us")
 
 
 def main() -> None:

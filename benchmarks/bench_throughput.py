@@ -35,6 +35,7 @@ import zenoh
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.bench_roundtrip import first_reply  # noqa: E402
 from benchmarks.common import Row, load, median, p90, python  # noqa: E402
 from bus_sim.zenoh_bus import ZenohBus  # noqa: E402
 from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config  # noqa: E402
@@ -156,9 +157,10 @@ def student_main(hub: str, index: int, n: int, strategy: str) -> None:
                 if t0 >= end:
                     break
                 if cmd["phase"] == "raw":
-                    got = [r.ok.payload.to_bytes() for r in raw.get(
+                    got = first_reply(raw.get(
                         RAW_KEY, payload=request, encoding=ENCODING, timeout=30,
-                        congestion_control=zenoh.CongestionControl.BLOCK) if r.ok is not None]
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                        consolidation=zenoh.ConsolidationMode.NONE))
                     ok = len(got) == 1 and len(got[0]) == cmd["reply_bytes"]
                     got_samples = cmd["samples_per_reply"] if ok else 0
                 else:

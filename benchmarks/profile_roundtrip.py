@@ -169,9 +169,9 @@ def client(hub: str, floats: int, n: int, block: int, warmup: int, mcap: bool) -
         def raw_once() -> None:
             mark("r0")
             replies = raw.get(br.RAW_KEY, payload=request, encoding=br.ENCODING, timeout=5,
-                              congestion_control=br.BLOCK)
+                              congestion_control=br.BLOCK, consolidation=br.NO_CONSOLIDATION)
             mark("r_sent")
-            [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+            br.first_reply(replies)
             mark("r1")
 
         for _ in range(warmup):

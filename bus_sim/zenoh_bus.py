@@ -13,6 +13,7 @@ from protocol import keys
 from recordings.ledger import Ledger
 
 ENCODING = zenoh.Encoding("application/msgpack")
+NO_CONSOLIDATION = zenoh.ConsolidationMode.NONE
 
 
 class ZenohBus(Bus):
@@ -36,13 +37,19 @@ class ZenohBus(Bus):
     def _start_get(self, key: str, payload: bytes,
                    timeout: float) -> Callable[[], list[bytes]]:
         # session.get sends at once and returns a channel of replies: the caller logs the
-        # request while it travels, then collects.
+        # request while it travels, then collects. No consolidation: a robot answers once,
+        # and zenoh's default (latest) would hold the reply back until the queryable's final
+        # message, which leaves after the reply; the first answer is returned as it arrives.
         replies = self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout,
-                                   congestion_control=zenoh.CongestionControl.BLOCK)
+                                   congestion_control=zenoh.CongestionControl.BLOCK,
+                                   consolidation=NO_CONSOLIDATION)
 
         def collect() -> list[bytes]:
             # An error reply from zenoh itself (e.g. "Timeout") means no answer from the robot.
-            return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+            for reply in replies:
+                if reply.ok is not None:
+                    return [reply.ok.payload.to_bytes()]
+            return []
 
         return collect
 
