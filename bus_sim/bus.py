@@ -12,8 +12,15 @@ import msgspec
 
 from bus_sim.link import LinkSession, Lost
 from protocol import keys
-from protocol.envelope import DEFAULT_MAX_BYTES, Envelope, ProtocolError, decode, encode
-from protocol.messages import KIND_OF, Body, Error
+from protocol.envelope import (
+    DEFAULT_MAX_BYTES,
+    Envelope,
+    ProtocolError,
+    decode,
+    encode,
+    encode_with_kind,
+)
+from protocol.messages import Body, Error
 from recordings.ledger import Ledger
 
 Handler = Callable[[Envelope, Body], Body]
@@ -127,8 +134,9 @@ class Bus(ABC):
         The log time is taken now, before the message leaves, as when logging came first;
         callers hand the bytes to the transport before calling `record`.
         """
-        payload, seq, t = self._envelope(body, dst, stage)
-        kind = KIND_OF[type(body)]
+        seq, self._seq = self._seq, self._seq + 1
+        t = time.time_ns()
+        payload, kind = encode_with_kind(body, self.run, self.robot, dst, seq, stage, t)
         log_time = time.time_ns()
 
         def record() -> None:

@@ -48,12 +48,21 @@ def encode(
     body: Body, *, run: str, src: str, dst: str, seq: int, stage: int, t: int
 ) -> bytes:
     """Serialise one message; the kind follows from the body's type."""
+    return encode_with_kind(body, run, src, dst, seq, stage, t)[0]
+
+
+def encode_with_kind(body: Body, run: str, src: str, dst: str, seq: int, stage: int,
+                     t: int) -> tuple[bytes, str]:
+    """`encode`, positional, also returning the kind (the bus's per-message path).
+
+    One msgpack pass over `[v, kind, run, src, dst, seq, stage, t, body]`: the same bytes as
+    the Envelope struct with the body encoded separately and embedded (tests/test_protocol.py
+    and the golden recordings pin them).
+    """
     kind = KIND_OF.get(type(body))
     if kind is None:
         raise TypeError(f"{type(body).__name__} is not a registered message body")
-    raw = msgspec.Raw(_encoder.encode(body))
-    env = Envelope(PROTOCOL_VERSION, kind, run, src, dst, seq, stage, t, raw)
-    return _encoder.encode(env)
+    return _encoder.encode([PROTOCOL_VERSION, kind, run, src, dst, seq, stage, t, body]), kind
 
 
 def decode(

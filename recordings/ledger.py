@@ -35,6 +35,7 @@ class Ledger:
         )
         self.by_kind: dict[str, dict[str, int]] = defaultdict(_zero)
         self.links: dict[str, dict[str, int]] = defaultdict(_zero)  # "src->dst", sends only
+        self._link_of: dict[str, dict[str, int]] = {}  # dst -> its entry in links
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self._log: McapLog | None = None
         if self.out_dir is not None:
@@ -53,7 +54,9 @@ class Ledger:
         st["sent_bytes"] += n
         self.by_kind[kind]["messages"] += 1
         self.by_kind[kind]["bytes"] += n
-        link = self.links[f"{self.robot}->{dst}"]
+        link = self._link_of.get(dst)
+        if link is None:  # the "src->dst" entry, looked up once per peer
+            link = self._link_of[dst] = self.links[f"{self.robot}->{dst}"]
         link["messages"] += 1
         link["bytes"] += n
         if self._log is not None:

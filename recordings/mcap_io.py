@@ -149,6 +149,7 @@ class McapLog:
         self._chunk_size = chunk_size
         self._batch: list[tuple[int, int, bytes, int, int]] = []
         self._batch_bytes = 0
+        self._open = self._fill() if self._fill is not None else 0  # bytes in the open chunk
         self._channels: dict[str, int] = {}
         self._closed = False
 
@@ -161,6 +162,8 @@ class McapLog:
             self._write_batch()  # the channel record follows the messages logged before it
             cid = self._writer.register_channel(topic, MESSAGE_ENCODING, 0)
             self._channels[topic] = cid
+            if self._fill is not None:
+                self._open = self._fill()
         if self._fill is None:
             self._add(cid, log_time, data, publish_time, seq)
             return
@@ -168,7 +171,7 @@ class McapLog:
         self._batch_bytes += _MESSAGE_HEAD.size + len(data)
         # The writer finishes a chunk once it holds more than chunk_size bytes: write the
         # batch exactly when it would, so chunks and file match writing one by one.
-        if self._fill() + self._batch_bytes > self._chunk_size:
+        if self._open + self._batch_bytes > self._chunk_size:
             self._write_batch()
 
     def _write_batch(self) -> None:
@@ -176,6 +179,8 @@ class McapLog:
         add = self._add
         for cid, log_time, data, publish_time, seq in batch:
             add(cid, log_time, data, publish_time, seq)
+        if self._fill is not None:
+            self._open = self._fill()  # only the writer changes the open chunk
 
     def close(self) -> None:
         if self._closed:

@@ -119,3 +119,24 @@ def test_id_cache_keeps_refusing_invalid_ids_and_stays_bounded(monkeypatch):
             decode(bad)
         assert ei.value.code == "malformed"
     assert "a/b" not in envelope._valid_ids
+
+
+def test_one_pass_encoding_is_byte_identical_to_the_embedded_body_encoding():
+    import msgspec
+    import numpy as np
+
+    from protocol import PROTOCOL_VERSION, ccl, pseudo
+    from protocol.envelope import Envelope
+
+    enc = msgspec.msgpack.Encoder()
+    q = pseudo.encode_queries(np.eye(3, 8, dtype=np.float32), num_classes=8, x_enc="f16")
+    bodies = [m.Ack(), m.ClassesQuery(), m.ClassesReply(classes=[1, 5], num_classes=9),
+              m.Error(code="internal", detail="x" * 300),
+              ccl.CpmQuery(queries=ccl.from_plain(ccl.QueryBlock, q), p_enc="f32", p_k=3)]
+    for body in bodies:
+        for seq, t in ((0, 0), (127, 1), (128, 2**63 - 1), (70_000, 1_734_000_000_000_000_000)):
+            kind = type(body).__name__
+            old = enc.encode(Envelope(PROTOCOL_VERSION, m.KIND_OF[type(body)], "run-1", "a",
+                                      "b_2", seq, 7, t, msgspec.Raw(enc.encode(body))))
+            new = encode(body, run="run-1", src="a", dst="b_2", seq=seq, stage=7, t=t)
+            assert new == old, kind
