@@ -263,6 +263,124 @@ def steps(client_ev: list[tuple[str, int]], server_ev: list[tuple[str, int]],
     return agent, raw
 
 
+# ------------------------------------------------------------------------------ ablations
+ABLATIONS = {
+    "raw": "raw zenoh get (callback replies)",
+    "raw+handoff": "raw, but a Python thread replies (the bus's hand-off alone)",
+    "agent": "agent stack (as bench_roundtrip)",
+    "agent, inline": "agent stack, handled in the zenoh callback (no hand-off)",
+    "agent client only": "agent client; raw server returns a prepared valid reply",
+}
+THREAD_KEY = "bench/raw/thread"
+
+
+def serve_ablations(hub: str, floats: int) -> None:
+    """Server of --ablations: one queryable or bus per variant, until stdin closes."""
+    from functools import partial
+
+    from protocol.envelope import encode
+
+    fixed = br.cpm_reply(floats)
+    reply = [b""]
+    box: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()
+
+    def on_raw(q: zenoh.Query, key: str) -> None:
+        q.payload.to_bytes()
+        q.reply(key, reply[0], encoding=br.ENCODING)
+        q.drop()
+
+    def worker() -> None:
+        while True:
+            on_raw(box.get(), THREAD_KEY)
+
+    def on_config(q: zenoh.Query) -> None:
+        reply[0] = b"\x01" * int(q.payload.to_bytes())
+        q.reply(br.RAW_CONFIG, b"ok")
+        q.drop()
+
+    prepared_key = keys.key(br.RUN, "teacher3", keys.CPM)
+    prepared = encode(fixed, run=br.RUN, src="teacher3", dst=br.STUDENT, seq=0, stage=0, t=0)
+
+    def on_prepared(q: zenoh.Query) -> None:
+        q.payload.to_bytes()
+        q.reply(prepared_key, prepared, encoding=br.ENCODING)
+        q.drop()
+
+    class InlineBus(ZenohBus):
+        """Handles each query in the zenoh callback itself: no hand-off (unsafe for robots
+        whose handlers query other robots; an ablation only)."""
+
+        def _declare_queryable(self, key: str, endpoint: str) -> None:
+            def on_query(query: zenoh.Query) -> None:
+                self._handle(bus_mod.IncomingQuery(key, endpoint, query.payload.to_bytes(),
+                                                   partial(zbus_mod._respond, query, key),
+                                                   query.drop))
+
+            self._entities.append(self.session.declare_queryable(key, on_query))
+
+    threading.Thread(target=worker, daemon=True).start()
+    stop = threading.Event()
+    threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
+    with tempfile.TemporaryDirectory() as tmp, zenoh.open(robot_config(hub)) as raw:
+        ents = [raw.declare_queryable(br.RAW_KEY, partial(on_raw, key=br.RAW_KEY)),
+                raw.declare_queryable(THREAD_KEY, box.put),
+                raw.declare_queryable(br.RAW_CONFIG, on_config),
+                raw.declare_queryable(prepared_key, on_prepared)]
+        bus = ZenohBus(br.RUN, br.TEACHER, Ledger(br.TEACHER, br.RUN, tmp), hub=hub)
+        inline = InlineBus(br.RUN, "teacher2", Ledger("teacher2", br.RUN, tmp), hub=hub)
+        for b in (bus, inline):
+            b.serve(keys.CPM, lambda env, body: fixed, {ccl.CPM_QUERY})
+        print("ready", flush=True)
+        while not stop.is_set():
+            bus.spin_once(0.05)
+        inline.close()
+        bus.close()
+        for e in ents:
+            e.undeclare()
+
+
+def ablations(hub: str, floats: int, n: int, block: int, warmup: int) -> dict[str, list[float]]:
+    q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
+                              x_enc="f32")
+    body = ccl.CpmQuery(queries=ccl.from_plain(ccl.QueryBlock, q), p_enc="f32")
+    out: dict[str, list[float]] = {k: [] for k in ABLATIONS}
+    with tempfile.TemporaryDirectory() as tmp, zenoh.open(robot_config(hub)) as raw:
+        bus = ZenohBus(br.RUN, br.STUDENT, Ledger(br.STUDENT, br.RUN, tmp), hub=hub)
+        time.sleep(0.3)
+        for _ in range(warmup):
+            bus.request(br.TEACHER, keys.CPM, body, timeout=5)
+        led = bus.ledger
+        rep = round(led.received["bytes"] / led.received["messages"])
+        request = b"\x01" * round(led.sent["bytes"] / led.sent["messages"])
+        list(raw.get(br.RAW_CONFIG, payload=str(rep).encode(), timeout=5))
+
+        def once(side: str) -> None:
+            if side in ("raw", "raw+handoff"):
+                got = br.first_reply(raw.get(
+                    br.RAW_KEY if side == "raw" else THREAD_KEY, payload=request,
+                    encoding=br.ENCODING, timeout=5, congestion_control=br.BLOCK,
+                    consolidation=br.NO_CONSOLIDATION))
+                if len(got) != 1:
+                    raise RuntimeError(f"{side}: no reply")
+            else:
+                robot = {"agent": br.TEACHER, "agent, inline": "teacher2",
+                         "agent client only": "teacher3"}[side]
+                bus.request(robot, keys.CPM, body, timeout=5)
+
+        sides = list(ABLATIONS)
+        for side in sides:
+            for _ in range(warmup // 2):
+                once(side)
+        for i in range(max(1, n // block)):
+            for side in sides if i % 2 == 0 else sides[::-1]:
+                for _ in range(block):
+                    t0 = time.perf_counter()
+                    once(side)
+                    out[side].append(time.perf_counter() - t0)
+        bus.close()
+    return out
+
+
 class _Wired(Bus):
     """A Bus whose queries go straight to a peer's `_handle` on the caller's thread."""
 
@@ -331,14 +449,39 @@ def main() -> None:
     ap.add_argument("--block", type=int, default=50)
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--no-mcap", action="store_true")
+    ap.add_argument("--ablations", action="store_true",
+                    help="interleave raw, raw + hand-off, agent, agent inline, agent client only")
     ap.add_argument("--serve", metavar="HUB", help=argparse.SUPPRESS)
+    ap.add_argument("--serve-ablations", metavar="HUB", help=argparse.SUPPRESS)
     ap.add_argument("--floats", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve:
         serve(args.serve, args.floats, not args.no_mcap)
         return
+    if args.serve_ablations:
+        serve_ablations(args.serve_ablations, args.floats)
+        return
     before = load()
     floats = br.n_floats(args.bytes)
+    if args.ablations:
+        port = free_port()
+        hub = endpoint(port)
+        with zenoh.open(hub_config(port)):
+            proc = python([str(Path(__file__).resolve()), "--serve-ablations", hub, "--floats",
+                           str(floats)], stdin=-1, stdout=-1)
+            if proc.stdout.readline().strip() != "ready":  # type: ignore[union-attr]
+                raise RuntimeError("server did not start")
+            try:
+                res = ablations(hub, floats, args.n, args.block, args.warmup)
+            finally:
+                proc.communicate("", timeout=60)
+        print(f"load average before: {before}   after: {load()}")
+        base = statistics.median(res["raw"])
+        print(f"{args.n} queries per variant, interleaved in blocks of {args.block}")
+        for side, label in ABLATIONS.items():
+            med = statistics.median(res[side])
+            print(f"  {label:58s} median {med * 1e6:7.1f} us  ratio to raw {med / base:.2f}")
+        return
     print("CPU per round trip, in one thread without network (best of 5 x 5000, us):")
     for label, us in stack_cpu(floats).items():
         print(f"  {label:58s} {us:8.1f}")
