@@ -116,7 +116,7 @@ class Bench:
 
 BENCHES = [
     Bench("roundtrip", ["benchmarks/bench_roundtrip.py", "--n", "1000"], rows_roundtrip),
-    Bench("throughput", ["benchmarks/bench_throughput.py", "--seconds", "3", "--rounds", "1"],
+    Bench("throughput", ["benchmarks/bench_throughput.py", "--seconds", "3", "--rounds", "2"],
           rows_throughput),
     Bench("encodings", ["benchmarks/bench_encodings.py", "--classes", "64", "--n", "500"],
           rows_encodings),
