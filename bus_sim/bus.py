@@ -123,13 +123,13 @@ class Bus(ABC):
         return payload, seq, t
 
     def _send(self, key: str, body: Body, dst: str, stage: int) -> bytes:
-        payload, record = self._outgoing(key, body, dst, stage)
+        payload, _, record = self._outgoing(key, body, dst, stage)
         record()
         return payload
 
     def _outgoing(self, key: str, body: Body, dst: str,
-                  stage: int) -> tuple[bytes, Callable[[], None]]:
-        """Encode one message; the returned `record` counts and logs it (call it once).
+                  stage: int) -> tuple[bytes, int, Callable[[], None]]:
+        """Encode one message: (payload, seq, record); `record` counts and logs it (once).
 
         The log time is taken now, before the message leaves, as when logging came first;
         callers hand the bytes to the transport before calling `record`.
@@ -143,7 +143,7 @@ class Bus(ABC):
             self.ledger.on_send(key, payload, kind=kind, dst=dst, seq=seq, stage=stage, t=t,
                                 log_time=log_time)
 
-        return payload, record
+        return payload, seq, record
 
     def request(self, robot: str, endpoint: str, body: Body, *, timeout: float,
                 accept: Iterable[str] | None = None, link: LinkSession | None = None,
@@ -159,13 +159,14 @@ class Bus(ABC):
         if key is None:  # checked once per peer endpoint, not on every request
             key = self._keys[(robot, endpoint)] = keys.key(self.run, robot, endpoint)
         if link is None:
-            payload, record = self._outgoing(key, body, robot, self.stage)
-            return self._decode_reply(self._exchange(key, payload, timeout, record), robot,
-                                      key, accept)
+            payload, seq, record = self._outgoing(key, body, robot, self.stage)
+            return self._decode_reply(
+                self._exchange(key, payload, timeout, record, (self.robot, seq)), robot, key,
+                accept)
         for attempt in range(link.spec.retries + 1):
             if attempt:
                 link.backoff(attempt)
-            payload, record = self._outgoing(key, body, robot, self.stage)
+            payload, seq, record = self._outgoing(key, body, robot, self.stage)
             if not link.transfer(len(payload)):
                 record()
                 self.ledger.on_lost(payload)  # lost on the way: the peer never hears it
@@ -181,7 +182,7 @@ class Bus(ABC):
                 link.transfer(len(first))
                 raw = self._get_one(key, payload, timeout)
             else:
-                raw = self._exchange(key, payload, timeout, record)
+                raw = self._exchange(key, payload, timeout, record, (self.robot, seq))
             if not link.transfer(len(raw)):
                 self.ledger.on_lost(raw)  # the answer was sent, but lost on the way back
                 continue
@@ -200,8 +201,8 @@ class Bus(ABC):
             self.ledger.on_send(key, payload, kind=env.kind, dst=env.dst, seq=env.seq,
                                 stage=env.stage, t=env.t, log_time=log_time)
 
-        return self._decode_reply(self._exchange(key, payload, timeout, record), robot, key,
-                                  None)
+        return self._decode_reply(self._exchange(key, payload, timeout, record,
+                                                 (env.src, env.seq)), robot, key, None)
 
     def _reply(self, key: str, payload: bytes, robot: str, timeout: float,
                accept: Iterable[str] | None) -> tuple[Envelope, Body]:
@@ -209,19 +210,24 @@ class Bus(ABC):
 
     def _get_one(self, key: str, payload: bytes, timeout: float) -> bytes:
         replies = self._get(key, payload, timeout)
+        # Which message answered which request: a replay feeds each robot exactly these.
+        self.ledger.on_exchange(envelope_origin(payload),
+                                envelope_origin(replies[0]) if replies else None)
         if not replies:
             raise BusUnavailable(f"no reply from {key} within {timeout:g} s")
         return replies[0]
 
-    def _exchange(self, key: str, payload: bytes, timeout: float,
-                  record: Callable[[], None]) -> bytes:
-        """Send one query and return its reply; `record` counts and logs the request while
-        the query is in flight, so the ledger's MCAP write is off the round trip's path."""
+    def _exchange(self, key: str, payload: bytes, timeout: float, record: Callable[[], None],
+                  origin: tuple[str, int]) -> bytes:
+        """Send one query (ours: `origin` = (sender, seq)) and return its reply; `record`
+        counts and logs the request while it is in flight, off the round trip's path."""
         try:
             collect = self._start_get(key, payload, timeout)
         finally:
             record()  # counted whether or not the transport took it, as before
         replies = collect()
+        # Which message answered which request: a replay feeds each robot exactly these.
+        self.ledger.on_exchange(origin, envelope_origin(replies[0]) if replies else None)
         if not replies:
             raise BusUnavailable(f"no reply from {key} within {timeout:g} s")
         return replies[0]
@@ -275,11 +281,23 @@ class Bus(ABC):
                               detail=e.detail[:2000])
             except Exception as e:  # noqa: BLE001 - a failing handler answers, never dies
                 reply = Error(code="internal", detail=f"{type(e).__name__}: {e}"[:2000])
-        payload, record = self._outgoing(q.key, reply, src, stage)
+        payload, _, record = self._outgoing(q.key, reply, src, stage)
         try:
             q.respond(payload)  # the reply leaves first; the ledger logs it after
         finally:
             record()
+
+
+_header = msgspec.msgpack.Decoder(Envelope)
+
+
+def envelope_origin(payload: bytes) -> tuple[str, int] | None:
+    """(sender, seq) of a message, read from its envelope header (None if unreadable)."""
+    try:
+        env = _header.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    return env.src, env.seq
 
 
 def _best_effort_origin(payload: bytes) -> tuple[str, int]:

@@ -27,6 +27,12 @@ def _parser() -> argparse.ArgumentParser:
     view = sub.add_parser("view", help="convert a recording to a Rerun .rrd file")
     view.add_argument("mcap", help="a run's fleet.mcap")
     view.add_argument("-o", "--output", required=True, help="the .rrd file to write")
+    view.add_argument("--force", action="store_true", help="overwrite an existing output")
+    exp = sub.add_parser("export", help="re-encode a recording (JSON + JSON Schema: Foxglove)")
+    exp.add_argument("mcap", help="a run's fleet.mcap")
+    exp.add_argument("--json", action="store_true", help="JSON messages, a JSON Schema per kind")
+    exp.add_argument("-o", "--output", required=True, help="the .mcap file to write")
+    exp.add_argument("--force", action="store_true", help="overwrite an existing output")
     world = sub.add_parser("world", help="build the world, write world.json and a map PNG")
     world.add_argument("scenario", nargs="?", help="scenario TOML file")
     world.add_argument("--out", required=True, help="output folder")
@@ -37,6 +43,11 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("mcap", help="a run's fleet.mcap")
     rp.add_argument("--out", help="folder for the replay run (default: a temporary folder)")
     rp.add_argument("--quiet", action="store_true", help="no progress display")
+    rp.add_argument("--exact", action="store_true",
+                    help="demand byte-identical messages (default: equivalent passes)")
+    rp.add_argument("--live", action="store_true",
+                    help="replay the whole fleet as processes over Zenoh, re-sending the "
+                    "supervisor's requests (default: each robot alone on its recorded inputs)")
     check = sub.add_parser("check", help="validate a scenario file and exit")
     check.add_argument("scenario", nargs="?", help="scenario TOML file")
     return p
@@ -48,21 +59,17 @@ def main(argv: list[str] | None = None) -> int:
         from fleet.world_cmd import world_command
 
         return world_command(args.scenario, args.out)
-    if args.command == "view":
-        from recordings.rerun_view import mcap_to_rrd
+    if args.command in ("view", "export"):
+        from fleet.view_cmd import export_command, view_command
 
-        try:
-            info = mcap_to_rrd(args.mcap, args.output)
-        except (OSError, ValueError, RuntimeError) as e:
-            print(f"fleet view: {e}", file=sys.stderr)
-            return 1
-        print(f"{args.output}: {info['messages']} messages, {info['robots']} robots, "
-              f"{info['stages']} stage reports", file=sys.stderr)
-        return 0
+        if args.command == "view":
+            return view_command(args.mcap, args.output, args.force)
+        return export_command(args.mcap, args.output, args.json, args.force)
     if args.command == "replay":
         from fleet.replay_cmd import replay_command
 
-        return replay_command(args.mcap, args.out, args.quiet)
+        return replay_command(args.mcap, args.out, args.quiet, exact=args.exact,
+                              live=args.live)
     if args.command == "report":
         from fleet.report_cmd import report_command
 
@@ -75,26 +82,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "check":
         print(f"{args.scenario or 'embedded default'}: valid scenario {sc.name!r}")
         return 0
-    if sc.mode == "dsi":
-        from fleet.dsi_run import up_dsi
-
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{stamp}"
-        code = up_dsi(sc, text, out, run_id=args.run_id, quiet=args.quiet)
-        print(f"run folder: {out}", file=sys.stderr)
-        return code
-    from fleet.supervisor import up
+    from fleet.up import up
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{stamp}"
-    if args.run_id:
-        from protocol.keys import check_id
-
-        try:
-            check_id(args.run_id, "run id")
-        except ValueError as e:
-            print(f"fleet: {e}", file=sys.stderr)
-            return EXIT_INVALID
     only = None
     if args.only:
         try:

@@ -5,15 +5,18 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
 
+from fleet.view_meta import records as view_records
 from protocol import PROTOCOL_VERSION
+from recordings.fingerprint import fingerprint_id, numeric_fingerprint
 from recordings.mcap_io import merge
 
 if TYPE_CHECKING:
+    from fleet.run_types import RunState
     from fleet.scenario import Scenario
-    from fleet.supervisor import RunState
 
 
 def package_version() -> str:
@@ -23,7 +26,10 @@ def package_version() -> str:
         return "0+unknown"
 
 
-def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]:
+def write_results(sc: Scenario, text: str, state: RunState,
+                  sections: Callable[[], dict[str, object]] | None = None) -> dict[str, object]:
+    """Merge the robots' logs into fleet.mcap, then write results.json; `sections` adds the
+    mode's own parts (computed after the merge, so they may read fleet.mcap)."""
     robots_dir = state.out_dir / "robots"
     ledgers = {}
     for path in sorted(robots_dir.glob("*.ledger.json")):
@@ -33,9 +39,11 @@ def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]
         except (OSError, ValueError, KeyError) as e:
             state.failures.append({"robot": path.stem, "error": f"unreadable ledger: {e}"})
     parts = sorted(robots_dir.glob("*.mcap"))
+    fp = numeric_fingerprint()
     meta = {"fleet": {"scenario": text, "seed": str(sc.seed), "version": package_version(),
                       "protocol_version": str(PROTOCOL_VERSION), "run_id": state.run_id,
-                      "name": sc.name}}
+                      "name": sc.name, "fingerprint": json.dumps(fp, sort_keys=True)}}
+    meta.update(view_records(sc, state))  # plan, campus, outcome: the recording explains itself
     merged = merge(parts, state.out_dir / "fleet.mcap", meta)
     ledger = _ledger_totals(ledgers)
     exits = {p.id: p.exit_code() for p in state.robots}
@@ -48,6 +56,8 @@ def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]
         "seed": sc.seed,
         "version": package_version(),
         "protocol_version": PROTOCOL_VERSION,
+        "fingerprint": fp,
+        "fingerprint_id": fingerprint_id(fp),
         "status": state.status,
         "wall_seconds": round(time.monotonic() - state.started, 3),
         "robots": [{"id": p.id, "role": p.cfg.role, "pid": p.pid, "session": p.cfg.session,
@@ -59,6 +69,7 @@ def write_results(sc: Scenario, text: str, state: RunState) -> dict[str, object]
                  "bytes": merged["bytes"], "incomplete_parts": merged["incomplete_parts"]},
         "failures": state.failures,
         "faults": state.faults,
+        **(sections() if sections is not None else {}),
         "encounters": [{"student": r.get("student"), "teacher": r["teacher"],
                         "stage": r["stage"], "strategy": r.get("strategy"), "n": r.get("n"),
                         "n_used": r.get("n_used"), "p_enc_used": r.get("p_enc_used"),
