@@ -37,9 +37,10 @@ class ZenohBus(Bus):
     def _start_get(self, key: str, payload: bytes,
                    timeout: float) -> Callable[[], list[bytes]]:
         # session.get sends at once and returns a channel of replies: the caller logs the
-        # request while it travels, then collects. No consolidation: a robot answers once,
-        # and zenoh's default (latest) would hold the reply back until the queryable's final
-        # message, which leaves after the reply; the first answer is returned as it arrives.
+        # request while it travels, then collects. A robot answers once, so: no consolidation
+        # (zenoh's default may hold replies back until the query ends) and the first answer
+        # is returned as it arrives, without waiting for the queryable's final message, which
+        # the robot's thread sends after the reply.
         replies = self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout,
                                    congestion_control=zenoh.CongestionControl.BLOCK,
                                    consolidation=NO_CONSOLIDATION)

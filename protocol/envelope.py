@@ -56,8 +56,8 @@ def encode_with_kind(body: Body, run: str, src: str, dst: str, seq: int, stage: 
     """`encode`, positional, also returning the kind (the bus's per-message path).
 
     One msgpack pass over `[v, kind, run, src, dst, seq, stage, t, body]`: the same bytes as
-    the Envelope struct with the body encoded separately and embedded (tests/test_protocol.py
-    and the golden recordings pin them).
+    the Envelope struct with the body encoded separately and embedded
+    (tests/test_bus_hotpath.py and the golden recordings pin them).
     """
     kind = KIND_OF.get(type(body))
     if kind is None:
