@@ -35,6 +35,7 @@ class Ledger:
         )
         self.by_kind: dict[str, dict[str, int]] = defaultdict(_zero)
         self.links: dict[str, dict[str, int]] = defaultdict(_zero)  # "src->dst", sends only
+        self._link_of: dict[str, dict[str, int]] = {}  # dst -> its entry in links
         # (request seq, (replier, reply seq) or None): what answered each request sent.
         self.exchanges: list[tuple[int, tuple[str, int] | None]] = []
         self.out_dir = Path(out_dir) if out_dir is not None else None
@@ -45,7 +46,8 @@ class Ledger:
             self._log.metadata("robot", {"id": robot, "run": run, "pid": str(os.getpid())})
 
     def on_send(self, key: str, payload: bytes, *, kind: str, dst: str, seq: int, stage: int,
-                t: int) -> None:
+                t: int, log_time: int | None = None) -> None:
+        """Count a sent payload and log it; `log_time` (ns) defaults to now."""
         n = len(payload)
         self.sent["messages"] += 1
         self.sent["bytes"] += n
@@ -54,11 +56,14 @@ class Ledger:
         st["sent_bytes"] += n
         self.by_kind[kind]["messages"] += 1
         self.by_kind[kind]["bytes"] += n
-        link = self.links[f"{self.robot}->{dst}"]
+        link = self._link_of.get(dst)
+        if link is None:  # the "src->dst" entry, looked up once per peer
+            link = self._link_of[dst] = self.links[f"{self.robot}->{dst}"]
         link["messages"] += 1
         link["bytes"] += n
         if self._log is not None:
-            self._log.write(key, payload, log_time=time.time_ns(), publish_time=t, seq=seq)
+            self._log.write(key, payload, log_time=time.time_ns() if log_time is None else log_time,
+                            publish_time=t, seq=seq)
 
     def on_receive(self, payload: bytes, *, stage: int | None) -> None:
         """Count a received payload; stage None means it could not be decoded."""

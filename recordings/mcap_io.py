@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Iterator
+import struct
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from mcap.opcode import Opcode
 from mcap.reader import McapError, NonSeekingReader, make_reader
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 MESSAGE_ENCODING = "msgpack"
@@ -71,8 +74,90 @@ class _FlushingFile:
         self._f.close()
 
 
+# A Message record: opcode, record length, channel id, sequence, log time, publish time, data.
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIELDS = _MESSAGE_HEAD.size - 9  # bytes of the record after its opcode and length
+
+AddMessage = Callable[[int, int, bytes, int, int], None]
+
+
+def _chunk_fill(writer: Writer) -> Callable[[], int] | None:
+    """Bytes in the writer's open chunk (what a SIGKILL would lose), or None if unknown."""
+    chunk = getattr(writer, "_Writer__chunk_builder", None)
+    if chunk is None or not hasattr(getattr(chunk, "record_writer", None), "count"):
+        return None
+    return lambda: chunk.record_writer.count
+
+
+def _fast_add_message(writer: Writer) -> AddMessage | None:
+    """`writer.add_message` for a chunked writer, without its per-message Python layers.
+
+    mcap's add_message builds a Message object and writes it field by field through a
+    seeking record builder: about 20 us a message here, on the robots' round trip. This does
+    the same bookkeeping on the same Writer state (statistics, the chunk's message index,
+    the chunk's records, finishing a full chunk) with one struct pack, so the file is byte
+    for byte what add_message writes (tests/test_mcap_fast.py checks it). It relies on the
+    Writer's private attributes of mcap 1.x: where they are missing it returns None and the
+    caller uses the public add_message.
+    """
+    try:
+        stats = writer._Writer__statistics  # type: ignore[attr-defined]
+        chunk = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
+        finish_if_full = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        chunk.record_writer._buffer  # noqa: B018 - present in every mcap 1.x
+        stats.channel_message_counts  # noqa: B018
+    except AttributeError:
+        return None
+    if chunk is None:
+        return None
+    pack = _MESSAGE_HEAD.pack
+    opcode = int(Opcode.MESSAGE)
+
+    def add(channel_id: int, log_time: int, data: bytes, publish_time: int,
+            sequence: int) -> None:
+        # Writer.add_message: file statistics.
+        if stats.message_count == 0:
+            stats.message_start_time = log_time
+        elif log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        # ChunkBuilder.add_message: chunk times, message index, the record itself.
+        if chunk.num_messages == 0:
+            chunk.message_start_time = log_time
+        elif log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        buf = chunk.record_writer._buffer  # replaced by a new one after every chunk
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                     records=[])
+        index.records.append((log_time, buf.tell()))
+        chunk.num_messages += 1
+        buf.write(pack(opcode, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
+                       publish_time))
+        buf.write(data)
+        if buf.tell() > chunk_size:
+            finish_if_full()
+
+    return add
+
+
 class McapLog:
-    """Appends messages to an MCAP file, one channel per key expression."""
+    """Appends messages to an MCAP file, one channel per key expression.
+
+    Messages are batched: `write` only appends to a list until the batch would complete the
+    open chunk, and then the whole batch goes through the writer at once, which finishes the
+    chunk and hands it to the OS. So the messages held in memory (the batch plus the open
+    chunk) never exceed one chunk, the same bound as writing each message at once, and the
+    file is byte for byte the same (tests/test_mcap_fast.py); the per-message Python cost
+    leaves the robots' round trips, except the one in a chunk's worth that writes the batch.
+    """
 
     def __init__(self, path: str | Path, *, chunk_size: int = ROBOT_CHUNK_BYTES) -> None:
         self.path = Path(path)
@@ -81,6 +166,12 @@ class McapLog:
         self._fh = _FlushingFile(self.path)
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE)
+        self._add = _fast_add_message(self._writer) or self._writer.add_message
+        self._fill = _chunk_fill(self._writer)  # None: write every message at once
+        self._chunk_size = chunk_size
+        self._batch: list[tuple[int, int, bytes, int, int]] = []
+        self._batch_bytes = 0
+        self._open = self._fill() if self._fill is not None else 0  # bytes in the open chunk
         self._channels: dict[str, int] = {}
         self._closed = False
 
@@ -90,15 +181,35 @@ class McapLog:
     def write(self, topic: str, data: bytes, *, log_time: int, publish_time: int, seq: int) -> None:
         cid = self._channels.get(topic)
         if cid is None:
+            self._write_batch()  # the channel record follows the messages logged before it
             cid = self._writer.register_channel(topic, MESSAGE_ENCODING, 0)
             self._channels[topic] = cid
-        self._writer.add_message(cid, log_time, data, publish_time, seq)
+            if self._fill is not None:
+                self._open = self._fill()
+        if self._fill is None:
+            self._add(cid, log_time, data, publish_time, seq)
+            return
+        self._batch.append((cid, log_time, data, publish_time, seq))
+        self._batch_bytes += _MESSAGE_HEAD.size + len(data)
+        # The writer finishes a chunk once it holds more than chunk_size bytes: write the
+        # batch exactly when it would, so chunks and file match writing one by one.
+        if self._open + self._batch_bytes > self._chunk_size:
+            self._write_batch()
+
+    def _write_batch(self) -> None:
+        batch, self._batch, self._batch_bytes = self._batch, [], 0
+        add = self._add
+        for cid, log_time, data, publish_time, seq in batch:
+            add(cid, log_time, data, publish_time, seq)
+        if self._fill is not None:
+            self._open = self._fill()  # only the writer changes the open chunk
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         try:
+            self._write_batch()
             self._writer.finish()
         finally:
             self._fh.close()
