@@ -48,9 +48,28 @@ class IncomingQuery:
     discard: Callable[[], None]
 
 
+@dataclass(slots=True)
+class IncomingSample:
+    """A publication waiting in the robot's inbox (`subscription` names who asked for it)."""
+
+    key: str
+    subscription: str
+    payload: bytes
+
+
+SampleHandler = Callable[[Envelope, Body], None]
+
+
 @dataclass
 class _Service:
     handler: Handler
+    accept: frozenset[str]
+
+
+@dataclass
+class _Subscription:
+    pattern: str  # key expression: fleet/<run>/<robot or *>/<endpoint>
+    handler: SampleHandler
     accept: frozenset[str]
 
 
@@ -74,7 +93,8 @@ class Bus(ABC):
         # SimpleQueue (C, one lock) hands a query from the transport's thread to the robot's
         # thread in about half the time of queue.Queue (a Python Condition); see
         # docs/benchmarks.md, "Where the round trip goes".
-        self._inbox: queue.SimpleQueue[IncomingQuery] = queue.SimpleQueue()
+        self._inbox: queue.SimpleQueue[IncomingQuery | IncomingSample] = queue.SimpleQueue()
+        self._subscriptions: dict[str, _Subscription] = {}
 
     # --- transport primitives ----------------------------------------------------------------
     @abstractmethod
@@ -95,6 +115,14 @@ class Bus(ABC):
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         """Start delivering queries on `key` to `self._inbox`."""
 
+    def _put(self, key: str, payload: bytes) -> None:
+        """Publish one message on `key`, reliably (a transport that publishes overrides it)."""
+        raise NotImplementedError(f"{type(self).__name__} does not publish")
+
+    def _declare_subscriber(self, pattern: str, name: str) -> None:
+        """Start delivering publications matching `pattern` to `self._inbox` as `name`."""
+        raise NotImplementedError(f"{type(self).__name__} does not subscribe")
+
     @abstractmethod
     def declare_alive(self) -> None:
         """Announce presence (liveliness token on `fleet/<run>/<robot>/alive`)."""
@@ -111,9 +139,11 @@ class Bus(ABC):
         """Release queries nobody will answer, so their callers do not wait for a timeout."""
         while True:
             try:
-                self._inbox.get_nowait().discard()
+                item = self._inbox.get_nowait()
             except queue.Empty:
                 return
+            if isinstance(item, IncomingQuery):
+                item.discard()
 
     # --- messages ------------------------------------------------------------------------------
     def _envelope(self, body: Body, dst: str, stage: int) -> tuple[bytes, int, int]:
@@ -251,18 +281,71 @@ class Bus(ABC):
         self._services[endpoint] = _Service(handler, frozenset(accept))
         self._declare_queryable(keys.key(self.run, self.robot, endpoint), endpoint)
 
+    def publish(self, endpoint: str, body: Body) -> int:
+        """Publish `body` on this robot's `endpoint` to every subscriber; return its seq.
+
+        Sent reliably and logged by the sender like every message (receiver `everyone`);
+        each subscriber counts what it receives.
+        """
+        key = self._keys.get((self.robot, endpoint))
+        if key is None:
+            key = self._keys[(self.robot, endpoint)] = keys.key(self.run, self.robot, endpoint)
+        payload, seq, record = self._outgoing(key, body, keys.EVERYONE, self.stage)
+        try:
+            self._put(key, payload)
+        finally:
+            record()
+        return seq
+
+    def subscribe(self, endpoint: str, handler: SampleHandler, accept: Iterable[str], *,
+                  robot: str = "*") -> None:
+        """Hand publications on `robot`'s `endpoint` (every robot's by default; never our own)
+        to `handler`, on this robot's thread, in the order they arrive."""
+        pattern = keys.pattern(self.run, robot, endpoint)
+        name = f"{robot}/{endpoint}"
+        self._subscriptions[name] = _Subscription(pattern, handler, frozenset(accept))
+        self._declare_subscriber(pattern, name)
+
+    def subscription_for(self, key: str) -> str | None:
+        """The name of our subscription that `key` falls under (None: none)."""
+        return next((n for n, s in self._subscriptions.items() if keys.matches(s.pattern, key)),
+                    None)
+
     def served_endpoints(self) -> list[str]:
         """The endpoints this robot serves."""
         return sorted(self._services)
 
     def spin_once(self, timeout: float | None = 0.1) -> bool:
-        """Handle at most one incoming query; return whether one was handled."""
+        """Handle at most one incoming query or publication; return whether one was handled."""
         try:
-            q = self._inbox.get(timeout=timeout)
+            item = self._inbox.get(timeout=timeout)
         except queue.Empty:
             return False
-        self._handle(q)
+        if isinstance(item, IncomingSample):
+            self._deliver(item)
+        else:
+            self._handle(item)
         return True
+
+    def _deliver(self, s: IncomingSample) -> None:
+        """One publication to its subscription's handler; refused ones are only counted."""
+        sub = self._subscriptions.get(s.subscription)
+        if sub is None:
+            return
+        try:
+            env, body = decode(s.payload, run=self.run, accept=sub.accept,
+                               max_bytes=self.max_bytes)
+        except ProtocolError:
+            self.ledger.on_receive(s.payload, stage=None)
+            return
+        if env.src == self.robot:
+            return  # our own publication, looped back by the transport: not received
+        if env.dst not in (keys.EVERYONE, self.robot):
+            self.ledger.on_receive(s.payload, stage=None)
+            return
+        self.ledger.on_receive(s.payload, stage=env.stage)
+        self.ledger.on_input(env.src, env.seq)
+        sub.handler(env, body)
 
     def _handle(self, q: IncomingQuery) -> None:
         service = self._services[q.endpoint]
@@ -277,6 +360,7 @@ class Bus(ABC):
             reply: Body = Error(code=e.code, detail=e.detail[:2000])
         else:
             self.ledger.on_receive(q.payload, stage=env.stage)
+            self.ledger.on_input(env.src, env.seq)
             src, stage = env.src, env.stage
             try:
                 reply = service.handler(env, body)

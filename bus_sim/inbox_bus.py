@@ -14,7 +14,7 @@ import queue
 import threading
 from collections.abc import Callable
 
-from bus_sim.bus import Bus, IncomingQuery
+from bus_sim.bus import Bus, IncomingQuery, IncomingSample
 from protocol import keys
 from recordings.ledger import Ledger
 
@@ -30,6 +30,7 @@ class InboxNetwork:
         self._served: dict[str, InboxBus] = {}
         self._alive: set[str] = set()
         self._watchers: list[AliveCallback] = []
+        self._subscribers: list[tuple[str, str, InboxBus]] = []  # (pattern, name, bus)
 
     def attach(self, bus: InboxBus) -> None:
         with self._lock:
@@ -42,7 +43,19 @@ class InboxNetwork:
             self._robots.pop(bus.robot, None)
             for key in [k for k, b in self._served.items() if b is bus]:
                 del self._served[key]
+            self._subscribers = [s for s in self._subscribers if s[2] is not bus]
         self.set_alive(bus.robot, False)
+
+    def subscribe(self, pattern: str, name: str, bus: InboxBus) -> None:
+        with self._lock:
+            self._subscribers.append((pattern, name, bus))
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Every matching subscription gets the sample in its robot's inbox, in order."""
+        with self._lock:
+            targets = [(n, b) for p, n, b in self._subscribers if keys.matches(p, key)]
+        for name, bus in targets:
+            bus.enqueue(IncomingSample(key, name, payload))
 
     def serve(self, key: str, bus: InboxBus) -> None:
         with self._lock:
@@ -94,9 +107,15 @@ class InboxBus(Bus):
             return []  # too slow: the caller sees no reply (a late answer is dropped)
         return [] if reply is None else [reply]
 
-    def enqueue(self, query: IncomingQuery) -> None:
-        """A query for this robot: its own thread handles it (`spin_once`)."""
-        self._inbox.put(query)
+    def enqueue(self, item: IncomingQuery | IncomingSample) -> None:
+        """A query or publication for this robot: its own thread handles it (`spin_once`)."""
+        self._inbox.put(item)
+
+    def _put(self, key: str, payload: bytes) -> None:
+        self.network.publish(key, payload)
+
+    def _declare_subscriber(self, pattern: str, name: str) -> None:
+        self.network.subscribe(pattern, name, self)
 
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         self.network.serve(key, self)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from bus_sim.bus import Bus, IncomingQuery, envelope_origin
+from bus_sim.bus import Bus, IncomingQuery, IncomingSample, envelope_origin
 from protocol import keys
 from recordings.ledger import Ledger
 from recordings.replay_script import Script
@@ -45,12 +45,25 @@ class ReplayBus(Bus):
         r = self.script.inputs[self._next]
         self._next += 1
         _, robot, endpoint = keys.parse(r.topic)
-        if robot != self.robot or endpoint not in self._services:
+        if robot != self.robot:  # a publication it received
+            name = self.subscription_for(r.topic)
+            if name is None:
+                raise RuntimeError(f"{self.robot} does not subscribe to {r.topic}, where the "
+                                   "recording has an input")
+            self._deliver(IncomingSample(r.topic, name, r.data))
+            return True
+        if endpoint not in self._services:
             raise RuntimeError(f"{self.robot} does not serve {endpoint!r}, where the recording "
                                f"has input {r.topic}")
         self._handle(IncomingQuery(r.topic, endpoint, r.data, respond=lambda _b: None,
                                    discard=lambda: None))
         return True
+
+    def _put(self, key: str, payload: bytes) -> None:
+        pass  # a publication is logged by the ledger; nobody else is here to receive it
+
+    def _declare_subscriber(self, pattern: str, name: str) -> None:
+        pass  # publications come from the script
 
     def declare_alive(self) -> None:
         pass

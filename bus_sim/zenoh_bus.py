@@ -7,7 +7,7 @@ from functools import partial
 
 import zenoh
 
-from bus_sim.bus import Bus, IncomingQuery
+from bus_sim.bus import Bus, IncomingQuery, IncomingSample
 from bus_sim.zenoh_config import Credentials, robot_config
 from protocol import keys
 from recordings.ledger import Ledger
@@ -64,6 +64,22 @@ class ZenohBus(Bus):
             put(IncomingQuery(key, endpoint, payload, partial(_respond, query, key), query.drop))
 
         self._entities.append(self.session.declare_queryable(key, on_query))
+
+    def _put(self, key: str, payload: bytes) -> None:
+        # Blocking: the default DROP congestion control loses bursts silently, and every
+        # published byte is in the ledger (DESIGN.md, Zenoh facts); puts are reliable by
+        # default over the hub's TCP links.
+        self.session.put(key, payload, encoding=ENCODING,
+                         congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def _declare_subscriber(self, pattern: str, name: str) -> None:
+        put = self._inbox.put
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            # A zenoh thread: only enqueue; the robot's own thread decodes and handles it.
+            put(IncomingSample(str(sample.key_expr), name, sample.payload.to_bytes()))
+
+        self._entities.append(self.session.declare_subscriber(pattern, on_sample))
 
     def declare_alive(self) -> None:
         token = self.session.liveliness().declare_token(

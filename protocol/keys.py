@@ -19,6 +19,9 @@ ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL)
 
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 
+# The receiver of a publication: every subscriber (not a robot id any robot may take).
+EVERYONE = "everyone"
+
 
 def check_id(value: str, what: str = "id") -> str:
     """Return `value` if it is a valid run or robot id (no key-expression wildcards or slashes)."""
@@ -37,6 +40,22 @@ def key(run: str, robot: str, endpoint: str) -> str:
     if endpoint not in ENDPOINTS:
         raise ValueError(f"unknown endpoint {endpoint!r}; known: {', '.join(ENDPOINTS)}")
     return f"{ROOT}/{run}/{robot}/{endpoint}"
+
+
+def pattern(run: str, robot: str, endpoint: str) -> str:
+    """Key expression of one endpoint of one robot, or of every robot with `robot = "*"`."""
+    check_id(run, "run id")
+    if robot != "*":
+        check_id(robot, "robot id")
+    if endpoint not in ENDPOINTS:
+        raise ValueError(f"unknown endpoint {endpoint!r}; known: {', '.join(ENDPOINTS)}")
+    return f"{ROOT}/{run}/{robot}/{endpoint}"
+
+
+def matches(expr: str, k: str) -> bool:
+    """Whether concrete key `k` matches a key expression of `pattern` (single `*` chunks)."""
+    a, b = expr.split("/"), str(k).split("/")
+    return len(a) == len(b) and all(x in ("*", y) for x, y in zip(a, b, strict=True))
 
 
 def alive_pattern(run: str) -> str:

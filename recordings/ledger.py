@@ -8,7 +8,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from recordings.mcap_io import EXCHANGES, McapLog, exchanges_record
+from recordings.mcap_io import EXCHANGES, INPUTS, McapLog, exchanges_record, inputs_record
 
 
 def _zero() -> dict[str, int]:
@@ -38,6 +38,8 @@ class Ledger:
         self._link_of: dict[str, dict[str, int]] = {}  # dst -> its entry in links
         # (request seq, (replier, reply seq) or None): what answered each request sent.
         self.exchanges: list[tuple[int, tuple[str, int] | None]] = []
+        # (sender, seq) of every message handled, in the order handled: a replay feeds these.
+        self.inputs: list[tuple[str, int]] = []
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self._log: McapLog | None = None
         if self.out_dir is not None:
@@ -89,6 +91,10 @@ class Ledger:
         if request is not None and request[0] == self.robot:
             self.exchanges.append((request[1], reply))
 
+    def on_input(self, src: str, seq: int) -> None:
+        """A received query or publication was handed to its handler (in this order)."""
+        self.inputs.append((src, seq))
+
     def summary(self) -> dict[str, object]:
         return {
             "robot": self.robot,
@@ -106,6 +112,7 @@ class Ledger:
         """Finish the MCAP file and write `<robot>.ledger.json` (atomically)."""
         if self._log is not None:
             self._log.metadata(EXCHANGES, exchanges_record(self.exchanges))
+            self._log.metadata(INPUTS, inputs_record(self.inputs))
             self._log.close()
         if self.out_dir is not None:
             path = self.out_dir / f"{self.robot}.ledger.json"

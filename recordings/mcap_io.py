@@ -31,6 +31,22 @@ def exchanges_record(exchanges: list[tuple[int, tuple[str, int] | None]]) -> dic
     return {"requests": json.dumps(rows)}
 
 
+INPUTS = "inputs"  # metadata record of a process: the messages it handled, in order
+
+
+def inputs_record(inputs: list[tuple[str, int]]) -> dict[str, str]:
+    """The `inputs` metadata record: [sender, seq] of every message handled, in order."""
+    return {"handled": json.dumps([list(i) for i in inputs])}
+
+
+def parse_inputs(record: dict[str, str]) -> list[tuple[str, int]]:
+    """Inverse of `inputs_record` (ValueError if it is not one)."""
+    try:
+        return [(str(src), int(seq)) for src, seq in json.loads(record["handled"])]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"not an inputs record: {e}") from None
+
+
 def parse_exchanges(record: dict[str, str]) -> dict[int, list[tuple[str, int] | None]]:
     """Inverse of `exchanges_record`: request seq -> what answered it, per time it was sent."""
     out: dict[int, list[tuple[str, int] | None]] = {}
@@ -263,8 +279,9 @@ def merge(parts: list[Path], out: Path, metadata: dict[str, dict[str, str]]) -> 
             incomplete.append(p.stem)
         robot = meta.get("robot", {}).get("id", p.stem)
         everything.extend((m.log_time, robot, m.sequence, m) for m in msgs)
-        if EXCHANGES in meta:
-            metadata = {**metadata, f"{EXCHANGES}/{robot}": meta[EXCHANGES]}
+        for name in (EXCHANGES, INPUTS):
+            if name in meta:
+                metadata = {**metadata, f"{name}/{robot}": meta[name]}
     everything.sort(key=lambda r: r[:3])
     log = McapLog(out, chunk_size=FLEET_CHUNK_BYTES)
     try:

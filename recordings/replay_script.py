@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import msgpack
 
 from protocol import keys
-from recordings.mcap_io import EXCHANGES, Recorded, parse_exchanges
+from recordings.mcap_io import EXCHANGES, INPUTS, Recorded, parse_exchanges, parse_inputs
 
 
 @dataclass(frozen=True)
@@ -72,6 +72,8 @@ class Scripts:
             name.split("/", 1)[1]: parse_exchanges(rec)
             for name, rec in metadata.items() if name.startswith(EXCHANGES + "/")}
         self._order = self._pair_by_order() if not self.exchanges else {}
+        self.handled = {name.split("/", 1)[1]: parse_inputs(rec)
+                        for name, rec in metadata.items() if name.startswith(INPUTS + "/")}
 
     def robots(self) -> list[str]:
         return sorted({s.src for s in self.sent})
@@ -85,6 +87,13 @@ class Scripts:
 
     def script(self, robot: str) -> Script:
         sc = Script(robot, paired_by_order=robot not in self.exchanges)
+        if robot in self.handled:  # it wrote down what it handled: queries and publications
+            sc.inputs = [self._message(robot, src, seq) for src, seq in self.handled[robot]]
+            for s in self.by_id.values():
+                if s.src == robot and _owner(s.msg.topic) not in (robot,):
+                    sc.answers[s.seq] = [r.msg if r is not None else None
+                                         for r in self.answers_to(robot, s.seq)]
+            return sc
         asked: dict[tuple[str, int], Sent] = {}  # (replier, reply seq) -> what it answered
         for (src, seq), s in self.by_id.items():
             if src == robot or _owner(s.msg.topic) != robot:
@@ -104,6 +113,12 @@ class Scripts:
                 sc.answers[s.seq] = [r.msg if r is not None else None
                                      for r in self.answers_to(robot, s.seq)]
         return sc
+
+    def _message(self, robot: str, src: str, seq: int) -> Recorded:
+        s = self.by_id.get((src, seq))
+        if s is None:
+            raise ValueError(f"{robot} handled {src}#{seq}, which the recording does not hold")
+        return s.msg
 
     def _pair_by_order(self) -> dict[tuple[str, int], list[Sent | None]]:
         """(requester, seq) -> reply, pairing per (requester, key) in sequence order."""
