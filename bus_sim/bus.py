@@ -95,6 +95,8 @@ class Bus(ABC):
         # docs/benchmarks.md, "Where the round trip goes".
         self._inbox: queue.SimpleQueue[IncomingQuery | IncomingSample] = queue.SimpleQueue()
         self._subscriptions: dict[str, _Subscription] = {}
+        self._caches: dict[str, int] = {}  # key -> cache size of its advanced publisher
+        self.missed: dict[str, int] = {}  # subscription -> samples lost beyond recovery
 
     # --- transport primitives ----------------------------------------------------------------
     @abstractmethod
@@ -116,12 +118,26 @@ class Bus(ABC):
         """Start delivering queries on `key` to `self._inbox`."""
 
     def _put(self, key: str, payload: bytes) -> None:
-        """Publish one message on `key`, reliably (a transport that publishes overrides it)."""
+        """Publish one message on `key`, reliably (a transport that publishes overrides it);
+        through the advanced publisher of `key` if one was declared."""
         raise NotImplementedError(f"{type(self).__name__} does not publish")
 
-    def _declare_subscriber(self, pattern: str, name: str) -> None:
-        """Start delivering publications matching `pattern` to `self._inbox` as `name`."""
+    def _declare_publisher(self, key: str, cache: int) -> None:
+        """An advanced publisher on `key`: it keeps its last `cache` samples for subscribers
+        that join late or miss one, announces itself and numbers its samples."""
+        raise NotImplementedError(f"{type(self).__name__} has no advanced publications")
+
+    def _declare_subscriber(self, pattern: str, name: str, *, history: bool = False,
+                            recovery: bool = False) -> None:
+        """Start delivering publications matching `pattern` to `self._inbox` as `name`; with
+        `history`, first those the advanced publishers still cache (also of publishers that
+        appear later); with `recovery`, also samples it missed, from their caches."""
         raise NotImplementedError(f"{type(self).__name__} does not subscribe")
+
+    def _on_miss(self, name: str, count: int) -> None:
+        """The transport saw `count` samples of subscription `name` that it could not recover
+        (transport threads call it; an int add under the GIL)."""
+        self.missed[name] = self.missed.get(name, 0) + count
 
     @abstractmethod
     def declare_alive(self) -> None:
@@ -281,15 +297,27 @@ class Bus(ABC):
         self._services[endpoint] = _Service(handler, frozenset(accept))
         self._declare_queryable(keys.key(self.run, self.robot, endpoint), endpoint)
 
-    def publish(self, endpoint: str, body: Body) -> int:
+    def publish(self, endpoint: str, body: Body, *, cache: int = 0) -> int:
         """Publish `body` on this robot's `endpoint` to every subscriber; return its seq.
 
         Sent reliably and logged by the sender like every message (receiver `everyone`);
-        each subscriber counts what it receives.
+        each subscriber counts what it receives. `cache` > 0 makes the endpoint an advanced
+        publication (Zenoh's AdvancedPublisher): its last `cache` samples stay available to
+        subscribers that join late (`subscribe(history=True)`) or miss one
+        (`recovery=True`); the first publication on an endpoint fixes its cache.
         """
         key = self._keys.get((self.robot, endpoint))
         if key is None:
             key = self._keys[(self.robot, endpoint)] = keys.key(self.run, self.robot, endpoint)
+        if cache:
+            if isinstance(cache, bool) or not isinstance(cache, int) or cache < 0:
+                raise ValueError(f"cache must be a sample count >= 0, got {cache!r}")
+            if key not in self._caches:
+                self._declare_publisher(key, cache)
+                self._caches[key] = cache
+            elif self._caches[key] != cache:
+                raise ValueError(f"{key} already publishes with a cache of "
+                                 f"{self._caches[key]} samples, not {cache}")
         payload, seq, record = self._outgoing(key, body, keys.EVERYONE, self.stage)
         try:
             self._put(key, payload)
@@ -298,13 +326,22 @@ class Bus(ABC):
         return seq
 
     def subscribe(self, endpoint: str, handler: SampleHandler, accept: Iterable[str], *,
-                  robot: str = "*") -> None:
+                  robot: str = "*", history: bool = False, recovery: bool = False) -> None:
         """Hand publications on `robot`'s `endpoint` (every robot's by default; never our own)
-        to `handler`, on this robot's thread, in the order they arrive."""
+        to `handler`, on this robot's thread, in the order they arrive.
+
+        `history`: also the samples advanced publishers still cache (a late joiner catches
+        up, also with publishers that appear after it); `recovery`: a sample missed on the
+        way is fetched again from its publisher's cache (Zenoh's AdvancedSubscriber). What
+        could not be recovered is counted in `missed[<robot>/<endpoint>]`.
+        """
         pattern = keys.pattern(self.run, robot, endpoint)
         name = f"{robot}/{endpoint}"
         self._subscriptions[name] = _Subscription(pattern, handler, frozenset(accept))
-        self._declare_subscriber(pattern, name)
+        if history or recovery:
+            self._declare_subscriber(pattern, name, history=history, recovery=recovery)
+        else:
+            self._declare_subscriber(pattern, name)
 
     def subscription_for(self, key: str) -> str | None:
         """The name of our subscription that `key` falls under (None: none)."""
@@ -330,8 +367,8 @@ class Bus(ABC):
     def _deliver(self, s: IncomingSample) -> None:
         """One publication to its subscription's handler; refused ones are only counted."""
         sub = self._subscriptions.get(s.subscription)
-        if sub is None:
-            return
+        if sub is None or s.key.split("/", 3)[2:3] == [self.robot]:
+            return  # not ours to handle, or our own publication looped back: not received
         try:
             env, body = decode(s.payload, run=self.run, accept=sub.accept,
                                max_bytes=self.max_bytes)

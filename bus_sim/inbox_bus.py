@@ -6,19 +6,38 @@ own `InboxBus` on it, with its own ledger. Robots and their code are the real on
 fleet (supervisor, student, teachers) runs in-process behind the same `Bus` interface, for
 fast tests and benchmarks. Message bytes, sequence numbers and ledgers are those of a Zenoh
 run; only the transport (and its send times) differ.
+
+Advanced publications behave as Zenoh's: a publisher's cache keeps its last samples, a
+subscriber with history gets them when it subscribes (and from publishers that appear later,
+with their first sample), one with recovery gets a missed sample from the cache when a later
+sample, or `heartbeat()`, reveals the gap. `lose` drops chosen deliveries (tests).
 """
 
 from __future__ import annotations
 
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass, field
 
 from bus_sim.bus import Bus, IncomingQuery, IncomingSample
 from protocol import keys
 from recordings.ledger import Ledger
 
 AliveCallback = Callable[[str, bool], None]
+# (key, subscriber robot, the sample's number on its key): True drops this delivery.
+LossRule = Callable[[str, str, int], bool]
+
+
+@dataclass
+class _Sub:
+    pattern: str
+    name: str
+    bus: InboxBus
+    history: bool = False
+    recovery: bool = False
+    last: dict[str, int] = field(default_factory=dict)  # key -> newest sample number handed
 
 
 class InboxNetwork:
@@ -30,7 +49,10 @@ class InboxNetwork:
         self._served: dict[str, InboxBus] = {}
         self._alive: set[str] = set()
         self._watchers: list[AliveCallback] = []
-        self._subscribers: list[tuple[str, str, InboxBus]] = []  # (pattern, name, bus)
+        self._subscribers: list[_Sub] = []
+        self._caches: dict[str, deque[tuple[int, bytes]]] = {}  # advanced key -> samples
+        self._numbers: dict[str, int] = {}  # advanced key -> samples published so far
+        self.lose: LossRule | None = None
 
     def attach(self, bus: InboxBus) -> None:
         with self._lock:
@@ -43,19 +65,71 @@ class InboxNetwork:
             self._robots.pop(bus.robot, None)
             for key in [k for k, b in self._served.items() if b is bus]:
                 del self._served[key]
-            self._subscribers = [s for s in self._subscribers if s[2] is not bus]
+            self._subscribers = [s for s in self._subscribers if s.bus is not bus]
+            for key in [k for k in self._caches if keys.parse(k)[1] == bus.robot]:
+                del self._caches[key]  # its publishers' caches go with the robot
+                del self._numbers[key]
         self.set_alive(bus.robot, False)
 
-    def subscribe(self, pattern: str, name: str, bus: InboxBus) -> None:
+    def subscribe(self, pattern: str, name: str, bus: InboxBus, *, history: bool = False,
+                  recovery: bool = False) -> None:
+        sub = _Sub(pattern, name, bus, history, recovery)
         with self._lock:
-            self._subscribers.append((pattern, name, bus))
+            self._subscribers.append(sub)
+            if history:  # what the advanced publishers still cache, key by key
+                for key in sorted(k for k in self._caches if keys.matches(pattern, k)):
+                    for number, payload in self._caches[key]:
+                        bus.enqueue(IncomingSample(key, name, payload))
+                        sub.last[key] = number
+
+    def declare_publisher(self, key: str, cache: int) -> None:
+        with self._lock:
+            self._caches[key] = deque(maxlen=cache)
+            self._numbers[key] = 0
 
     def publish(self, key: str, payload: bytes) -> None:
         """Every matching subscription gets the sample in its robot's inbox, in order."""
         with self._lock:
-            targets = [(n, b) for p, n, b in self._subscribers if keys.matches(p, key)]
-        for name, bus in targets:
-            bus.enqueue(IncomingSample(key, name, payload))
+            number = None
+            if key in self._caches:
+                number = self._numbers[key]
+                self._numbers[key] = number + 1
+                self._caches[key].append((number, payload))
+            targets = [s for s in self._subscribers if keys.matches(s.pattern, key)]
+            for sub in targets:
+                if number is None:
+                    sub.bus.enqueue(IncomingSample(key, sub.name, payload))
+                    continue
+                if number > sub.last.get(key, -1) + 1 and (sub.recovery or sub.history):
+                    self._recover(sub, key, number)  # the gap this sample reveals
+                if self.lose is not None and self.lose(key, sub.bus.robot, number):
+                    continue
+                sub.bus.enqueue(IncomingSample(key, sub.name, payload))
+                sub.last[key] = number
+
+    def heartbeat(self) -> None:
+        """What a publisher's heartbeat does: subscribers with recovery learn the newest
+        sample number of every advanced key and fetch what they missed."""
+        with self._lock:
+            for sub in self._subscribers:
+                if not sub.recovery:
+                    continue
+                for key, n in self._numbers.items():
+                    if keys.matches(sub.pattern, key) and n - 1 > sub.last.get(key, -1):
+                        self._recover(sub, key, n)
+
+    def _recover(self, sub: _Sub, key: str, upto: int) -> None:
+        """Hand `sub` the cached samples of `key` it has not had, below number `upto`."""
+        start = sub.last.get(key, -1) + 1
+        if not sub.recovery and start > 0:
+            return  # history only: a sample lost later stays lost
+        have = {n: p for n, p in self._caches[key]}
+        for n in range(start, upto):
+            if n in have:
+                sub.bus.enqueue(IncomingSample(key, sub.name, have[n]))
+                sub.last[key] = n
+            else:
+                sub.bus._on_miss(sub.name, 1)  # fell out of the cache: lost for good
 
     def serve(self, key: str, bus: InboxBus) -> None:
         with self._lock:
@@ -114,8 +188,12 @@ class InboxBus(Bus):
     def _put(self, key: str, payload: bytes) -> None:
         self.network.publish(key, payload)
 
-    def _declare_subscriber(self, pattern: str, name: str) -> None:
-        self.network.subscribe(pattern, name, self)
+    def _declare_publisher(self, key: str, cache: int) -> None:
+        self.network.declare_publisher(key, cache)
+
+    def _declare_subscriber(self, pattern: str, name: str, *, history: bool = False,
+                            recovery: bool = False) -> None:
+        self.network.subscribe(pattern, name, self, history=history, recovery=recovery)
 
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         self.network.serve(key, self)

@@ -62,8 +62,12 @@ class ReplayBus(Bus):
     def _put(self, key: str, payload: bytes) -> None:
         pass  # a publication is logged by the ledger; nobody else is here to receive it
 
-    def _declare_subscriber(self, pattern: str, name: str) -> None:
-        pass  # publications come from the script
+    def _declare_publisher(self, key: str, cache: int) -> None:
+        pass  # nobody joins late in a replay: there is no cache to keep
+
+    def _declare_subscriber(self, pattern: str, name: str, *, history: bool = False,
+                            recovery: bool = False) -> None:
+        pass  # publications come from the script, recovered ones where they were handled
 
     def declare_alive(self) -> None:
         pass

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from functools import partial
 
 import zenoh
+import zenoh.ext as zext
 
 from bus_sim.bus import Bus, IncomingQuery, IncomingSample
 from bus_sim.zenoh_config import Credentials, robot_config
@@ -14,6 +15,10 @@ from recordings.ledger import Ledger
 
 ENCODING = zenoh.Encoding("application/msgpack")
 NO_CONSOLIDATION = zenoh.ConsolidationMode.NONE
+# Advanced publications: a publisher sends its last sequence number this often when it has
+# changed (a "sporadic heartbeat"), so a subscriber also notices, and recovers from the
+# publisher's cache, a lost *last* sample, not only gaps that a later sample reveals.
+HEARTBEAT_S = 0.5
 
 
 class ZenohBus(Bus):
@@ -29,6 +34,7 @@ class ZenohBus(Bus):
             config = robot_config(hub, credentials)
         self.session = zenoh.open(config)
         self._entities: list[object] = []
+        self._publishers: dict[str, zext.AdvancedPublisher] = {}
         self._closed = False
 
     def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
@@ -69,17 +75,45 @@ class ZenohBus(Bus):
         # Blocking: the default DROP congestion control loses bursts silently, and every
         # published byte is in the ledger (DESIGN.md, Zenoh facts); puts are reliable by
         # default over the hub's TCP links.
-        self.session.put(key, payload, encoding=ENCODING,
-                         congestion_control=zenoh.CongestionControl.BLOCK)
+        pub = self._publishers.get(key)
+        if pub is not None:
+            pub.put(payload)  # encoding and congestion control were set at declaration
+        else:
+            self.session.put(key, payload, encoding=ENCODING,
+                             congestion_control=zenoh.CongestionControl.BLOCK)
 
-    def _declare_subscriber(self, pattern: str, name: str) -> None:
+    def _declare_publisher(self, key: str, cache: int) -> None:
+        # Cache: late or lossy subscribers fetch missed samples from here. Miss detection:
+        # samples are numbered, so a subscriber sees a gap. Publisher detection: a liveliness
+        # token, so a subscriber's history also reaches publishers that appear after it.
+        pub = zext.declare_advanced_publisher(
+            self.session, key, encoding=ENCODING,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            cache=zext.CacheConfig(max_samples=cache),
+            sample_miss_detection=zext.MissDetectionConfig(sporadic_heartbeat=HEARTBEAT_S),
+            publisher_detection=True)
+        self._publishers[key] = pub
+        self._entities.append(pub)
+
+    def _declare_subscriber(self, pattern: str, name: str, *, history: bool = False,
+                            recovery: bool = False) -> None:
         put = self._inbox.put
 
         def on_sample(sample: zenoh.Sample) -> None:
             # A zenoh thread: only enqueue; the robot's own thread decodes and handles it.
             put(IncomingSample(str(sample.key_expr), name, sample.payload.to_bytes()))
 
-        self._entities.append(self.session.declare_subscriber(pattern, on_sample))
+        if not (history or recovery):
+            self._entities.append(self.session.declare_subscriber(pattern, on_sample))
+            return
+        sub = zext.declare_advanced_subscriber(
+            self.session, pattern, on_sample,
+            history=zext.HistoryConfig(detect_late_publishers=True) if history else None,
+            recovery=zext.RecoveryConfig(heartbeat=True) if recovery else None,
+            subscriber_detection=True)
+        self._entities.append(sub)
+        self._entities.append(sub.sample_miss_listener(
+            lambda miss: self._on_miss(name, int(miss.nb))))
 
     def declare_alive(self) -> None:
         token = self.session.liveliness().declare_token(
