@@ -10,12 +10,18 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 class DsiConfig(BaseModel):
     """DSI nodes accumulate sufficient statistics; an aggregator (or every peer) sums, solves W.
 
-    Session i of the first `sessions` training sessions (date order) goes to node i mod nodes.
+    The work is cut into units: the first `sessions` training sessions (date order), each cut
+    into `shards` parts (unit u = session u // shards, part u % shards). Unit u goes to node
+    u mod nodes; with `late_join_after` = s > 0 the last node starts only after s sessions,
+    and the units before go round robin to the others.
     """
 
     model_config = ConfigDict(extra="forbid")
 
     nodes: int = Field(3, ge=1, le=64, description="DSI node processes sharing the sessions")
+    shards: int = Field(1, ge=1, le=64, description="parts each session's frames are cut into")
+    late_join_after: int = Field(
+        0, ge=0, le=24, description="the last node joins after this many sessions (0: never)")
     topology: Literal["star", "p2p"] = Field(
         "star", description="star: nodes send to an aggregator; p2p: nodes fetch each other's")
     sessions: int = Field(25, ge=1, le=25, description="first N training sessions, date order")
@@ -31,11 +37,15 @@ class DsiConfig(BaseModel):
     teacher_session: int = Field(
         0, ge=0, le=24, description="training session the teacher's ridge model is fit on")
     temperature: float = Field(0.05, gt=0, le=100, description="teacher softmax temperature")
-    allow_raw: bool = Field(True, description="send raw X, Y while smaller than dense sums")
+    allow_raw: bool = Field(
+        False, description="send raw X, Y while smaller than dense sums (features leave)")
+    min_class_count: int = Field(
+        2, ge=1, le=10_000, description="allow_raw = false: a class enters an update only "
+        "with this many pending samples (Q's column of a lone sample is that sample)")
     eval_every: int = Field(
         0, ge=0, le=25, description="also adopt W and evaluate after every k-th session")
     check_psd: bool = Field(True, description="aggregator: PSD test of every dense message")
-    w_rtol: float = Field(1e-9, gt=0, le=1e-3, description="fleet W vs centralised W bound")
+    w_rtol: float = Field(1e-12, gt=0, le=1e-3, description="fleet W vs centralised W bound")
     table: bool = Field(False, description="also compute the learners' table (in-process)")
     table_backbones: list[Literal["netvlad", "anyloc", "mixvpr"]] = Field(
         default_factory=lambda: ["netvlad", "anyloc", "mixvpr"], min_length=1)
@@ -44,15 +54,39 @@ class DsiConfig(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> DsiConfig:
-        if self.nodes > self.sessions:
-            raise ValueError(f"nodes ({self.nodes}) must not exceed sessions ({self.sessions}): "
-                             "every node needs at least one session")
+        if self.nodes > self.sessions * self.shards:
+            raise ValueError(f"nodes ({self.nodes}) must not exceed sessions x shards "
+                             f"({self.sessions} x {self.shards}): every node needs a unit "
+                             "of work (raise [dsi] shards to cut sessions into parts)")
+        if self.late_join_after:
+            if self.nodes < 2 or self.late_join_after >= self.sessions:
+                raise ValueError("late_join_after needs at least 2 nodes and must be below "
+                                 "sessions")
+            if set(self.assignment().values()) != set(range(self.nodes)):
+                raise ValueError(f"with late_join_after = {self.late_join_after} some node "
+                                 "gets no unit of work: lower nodes or raise sessions/shards")
         if self.tau is not None and self.labels != "teacher":
             raise ValueError("tau filters teacher labels: set labels = 'teacher'")
         if len(set(self.table_backbones)) != len(self.table_backbones):
             raise ValueError("table_backbones repeat")
         return self
 
+    @property
+    def units(self) -> int:
+        return self.sessions * self.shards
+
+    def unit(self, u: int) -> tuple[int, int]:
+        """(session index, shard) of unit u."""
+        return divmod(u, self.shards)
+
     def assignment(self) -> dict[int, int]:
-        """session index -> node index (round robin in date order)."""
-        return {i: i % self.nodes for i in range(self.sessions)}
+        """unit index -> node index (round robin; before the late node joins, over the others;
+        with one shard a unit is a session)."""
+        early = self.late_join_after * self.shards
+        return {u: u % (self.nodes - 1) if u < early else u % self.nodes
+                for u in range(self.units)}
+
+    @property
+    def late_node(self) -> int | None:
+        """Index of the node that joins late (None: all start together)."""
+        return self.nodes - 1 if self.late_join_after else None

@@ -1,45 +1,75 @@
-"""DSI node robot (Appendix A): observes its own sessions, sends sufficient statistics, adopts W.
+"""DSI node robot (Appendix A): observes its own sessions, publishes sufficient statistics.
 
-Each node builds only the sessions the supervisor hands it, from the seed (no data crosses the
-bus), accumulates R = sum x x^T and Q = sum x y^T with `DsiNode` and sends them: to the
-aggregator as one increment per session (`topology = "star"`, delta messages), or keeps its
-whole history for peers to fetch (`"p2p"`, cumulative messages). On `control.dsi_evaluate`
-it adopts the fleet's W = (R + lam I)^-1 Q (fetched from the aggregator, or solved locally
-from every peer's statistics) and reports accuracy on its own test frames.
+Each node builds only the units of work the supervisor hands it (a session, or a shard of
+one), from the seed (no data crosses the bus), accumulates R = sum x x^T and Q = sum x y^T
+of the released samples with `DsiNode`, and *publishes* one increment per unit on its own
+`stats` key (an advanced publication: a cache for late joiners and for samples missed on the
+way; a message larger than 1 MiB goes as numbered, checksummed chunks). In the star
+topology the aggregator subscribes and publishes a `stats.receipt` once the increment is
+durably in its total; the node waits for it (re-publishing on silence). In p2p every node
+subscribes to every peer and sums exactly once per (robot, seq) itself. On
+`control.dsi_evaluate` a node adopts the fleet's W = (R + lam I)^-1 Q and reports its
+accuracy. A journal of its units lets a restarted node rebuild its state exactly.
 """
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from agents.dsi_config import DsiConfig
-from agents.learning.analytic import Aggregator, DsiNode, Statistics
+from agents.durable import write_atomic
+from agents.learning.analytic import Aggregator, DsiNode
 from agents.learning.analytic.fleet_data import (  # no torch in robots
     RidgeTeacher,
     SessionData,
     evaluate,
+    min_class_count,
     session_data,
     w_bytes,
     w_digest,
 )
 from agents.robot import Robot
-from bus_sim.bus import BusUnavailable
 from bus_sim.world import World, WorldConfig
-from protocol import dsi, keys
+from protocol import chunks, dsi, keys
 from protocol import messages as m
 from protocol import stats as wire
 from protocol.envelope import Envelope, ProtocolError
 
-SEND_ATTEMPTS = 3  # a statistics message whose ack is lost is re-sent with the same seq
+SEND_ATTEMPTS = 3  # an unacknowledged statistics message is re-published with the same seq
+JOURNAL_VERSION = 1
+
+
+class Journal(msgspec.Struct, forbid_unknown_fields=True):
+    """What a node has observed, in order, and the last statistics seq acknowledged (star)."""
+
+    version: int
+    run: str
+    robot: str
+    units: list[tuple[int, int]]  # (session, shard) in the order observed
+    acked: int = -1
 
 
 def observe(node: DsiNode, data: SessionData, teacher: RidgeTeacher | None) -> int:
-    """Accumulate one session's training frames; return how many were admitted."""
+    """Accumulate one unit's training frames; return how many were admitted."""
     if teacher is None:
         return node.observe_labels(data.X_train, data.y_train)
     return node.observe_teacher(data.X_train, teacher.probs(data.X_train))  # H(P) < tau
+
+
+def publication_cache(d: DsiConfig, robot_index: int, dim: int, classes: int) -> int:
+    """Samples a node's stats publisher keeps: star, one message (the aggregator acknowledges
+    each before the next is sent); p2p, all of the node's messages (a late or restarted peer
+    sums every increment)."""
+    per = chunks.max_chunks(dim, classes)
+    if d.topology == "star":
+        return per + 1
+    mine = sum(1 for k in d.assignment().values() if k == robot_index)
+    return per * max(1, mine) + 1
 
 
 class DsiNodeRobot(Robot):
@@ -53,82 +83,168 @@ class DsiNodeRobot(Robot):
         self.world = World(WorldConfig.model_validate(c.world), seed=c.seed)
         self.dim = self.world.cfg.descriptor_dim
         self.classes = self.world.s2_num_classes(self.dsi.pattern)
-        mode = "delta" if self.dsi.topology == "star" else "cumulative"
-        self.node = DsiNode(c.robot, self.dim, self.classes, tau=self.dsi.tau, mode=mode,
-                            allow_raw=self.dsi.allow_raw)
+        self.node = DsiNode(c.robot, self.dim, self.classes, tau=self.dsi.tau,
+                            allow_raw=self.dsi.allow_raw,
+                            min_class_count=min_class_count(self.dsi), keep_history=False)
         self.teacher = (RidgeTeacher(self.world, self.dsi, c.seed) if self.dsi.labels == "teacher"
                         else None)
+        self.cache = publication_cache(self.dsi, self.peers.index(c.robot), self.dim,
+                                       self.classes)
         self.tests: list[tuple[np.ndarray, np.ndarray]] = []
-        self.latest: dsi.StatsBody | None = None  # p2p: the newest cumulative message
+        self.unacked: dict[int, dsi.StatsBody] = {}  # star: published, not yet acknowledged
+        self.receipts: dict[int, dsi.StatsReceipt] = {}
+        # p2p: every node is its own aggregator of every peer's increments.
+        self.fleet = Aggregator(self.dim, self.classes, check_psd=self.dsi.check_psd)
+        self.reassembler = chunks.Reassembler(self.dim, self.classes)
+        self.have: dict[str, set[int]] = {}  # p2p: robot -> statistics seqs summed
         self.W: np.ndarray | None = None
         self.W_meta = (0, 0)  # (count, messages) behind self.W
-        self.log(f"DSI node: D = {self.dim}, C = {self.classes}, topology {self.dsi.topology}")
+        self.journal_path = Path(c.out_dir) / f"{c.robot}.journal.msgpack"
+        self.journal = Journal(JOURNAL_VERSION, c.run, c.robot, [])
+        self._rebuilt: list[dsi.StatsBody] = []
+        if self.journal_path.exists():
+            self._restore()
+        self.log(f"DSI node: D = {self.dim}, C = {self.classes}, topology {self.dsi.topology}, "
+                 f"publication cache {self.cache} samples")
 
+    # ------------------------------------------------------------------ restart
+    def _restore(self) -> None:
+        """Rebuild the node from its journal: the same units observed in the same order give
+        the same messages, bit for bit (everything follows from the seed)."""
+        j = msgspec.msgpack.decode(self.journal_path.read_bytes(), type=Journal)
+        if (j.version, j.run, j.robot) != (JOURNAL_VERSION, self.cfg.run, self.cfg.robot):
+            raise ValueError(f"{self.journal_path} belongs to another run or robot")
+        for session, shard in j.units:
+            body = self._observe(session, shard)[1]
+            if body is not None and body.seq > j.acked:
+                self._rebuilt.append(body)
+        self.journal = j
+        self.log(f"restored {len(j.units)} units from the journal, statistics seq "
+                 f"{self.node.seq}, {len(self._rebuilt)} to publish again")
+
+    def _write_journal(self) -> None:
+        write_atomic(self.journal_path, msgspec.msgpack.encode(self.journal))
+
+    # ------------------------------------------------------------------ the bus
     def control_kinds(self) -> set[str]:
         return {m.SHUTDOWN, dsi.SESSION, dsi.EVALUATE}
 
     def endpoints(self) -> None:
-        if self.dsi.topology == "p2p":
-            self.bus.serve(keys.STATS, self.serve_stats, {dsi.STATS_QUERY})
+        if self.aggregator is not None:
+            self.bus.subscribe(keys.STATS, self.on_receipt, {dsi.STATS_RECEIPT},
+                               robot=self.aggregator, history=True, recovery=True)
+        else:
+            self.bus.subscribe(keys.STATS, self.on_peer, dsi.STATS_KINDS, history=True,
+                               recovery=True)
             self.bus.serve(keys.MODEL, self.serve_model, {dsi.MODEL_QUERY})
+        for body in self._rebuilt:  # a restarted node: what its peers may still lack
+            self._publish(body)
+        self._rebuilt = []
 
     def control(self, env: Envelope, body: m.Body) -> m.Body:
-        self.bus.stage = env.stage  # our own requests belong to the supervisor's stage
+        self.bus.stage = env.stage  # our own publications belong to the supervisor's stage
         if isinstance(body, dsi.DsiSession):
             return self.session(body)
         if isinstance(body, dsi.DsiEvaluate):
-            return self.evaluate()
+            return self.evaluate(body)
         return super().control(env, body)
 
-    # ------------------------------------------------------------------ sessions
+    def _publish(self, body: dsi.StatsBody) -> tuple[int, int]:
+        """Publish one statistics message (whole, or chunk by chunk); (bytes, samples)."""
+        if self.aggregator is None:
+            self.fleet.add(self.cfg.robot, body.seq, body)  # our own increment, summed once
+            self.have.setdefault(self.cfg.robot, set()).add(body.seq)
+        else:
+            self.unacked[body.seq] = body
+        before, n = self.bus.ledger.sent["bytes"], 0
+        for part in chunks.split(body):
+            self.bus.publish(keys.STATS, part, cache=self.cache)
+            n += 1
+        return self.bus.ledger.sent["bytes"] - before, n
+
+    def on_receipt(self, env: Envelope, body: m.Body) -> None:
+        if isinstance(body, dsi.StatsReceipt) and body.robot == self.cfg.robot:
+            self.receipts[body.seq] = body
+            if self.unacked.pop(body.seq, None) is not None and not body.error:
+                self.journal.acked = max(self.journal.acked, body.seq)
+                self._write_journal()
+
+    def on_peer(self, env: Envelope, body: m.Body) -> None:
+        """p2p: a peer's increment (or a chunk of it): summed once, whole or not at all."""
+        if env.src not in self.peers:
+            return  # not a node of this fleet
+        try:
+            if isinstance(body, dsi.DenseChunk | dsi.RawChunk):
+                body = self.reassembler.add(env.src, body).body
+                if body is None:
+                    return
+            if isinstance(body, dsi.StatsDense | dsi.StatsRaw):
+                if self.fleet.add(env.src, body.seq, body):
+                    self.have.setdefault(env.src, set()).add(body.seq)
+        except (wire.StatsValidationError, ValueError) as e:
+            self.log(f"refused statistics of {env.src}: {e}")
+
+    def _await_receipt(self, body: dsi.StatsBody) -> dsi.StatsReceipt:
+        """Spin the bus until the aggregator acknowledges `body`; re-publish on silence."""
+        for attempt in range(1, SEND_ATTEMPTS + 1):
+            deadline = time.monotonic() + self.cfg.timeouts.query_s
+            while body.seq not in self.receipts and time.monotonic() < deadline:
+                self.bus.spin_once(timeout=0.05)
+            if body.seq in self.receipts:
+                break
+            if attempt == SEND_ATTEMPTS:
+                raise ProtocolError("internal", f"no receipt for statistics #{body.seq} after "
+                                    f"{SEND_ATTEMPTS} publications")
+            self.log(f"no receipt for statistics #{body.seq}; publishing it again (same seq)")
+            self._publish(body)
+        r = self.receipts[body.seq]
+        if r.error:
+            code = r.error if r.error in m.ERROR_CODES else "rejected"
+            raise ProtocolError(code, f"the aggregator refused statistics #{body.seq}: "
+                                f"{r.detail}")
+        return r
+
+    # ------------------------------------------------------------------ units of work
+    def _observe(self, session: int, shard: int) -> tuple[SessionData, dsi.StatsBody | None,
+                                                          int]:
+        dates = self.world.training_dates
+        data = session_data(self.world, session, dates[session], self.dsi, self.cfg.seed, shard)
+        admitted = observe(self.node, data, self.teacher)
+        self.tests.append((data.X_test, data.y_test))
+        return data, self.node.flush(), admitted
+
     def session(self, body: dsi.DsiSession) -> dsi.DsiSessionReport:
         dates = self.world.training_dates
         if not 0 <= body.session < len(dates) or dates[body.session] != body.date:
             raise ProtocolError("rejected", f"session {body.session} is not {body.date!r}")
-        data = session_data(self.world, body.session, body.date, self.dsi, self.cfg.seed)
-        admitted = observe(self.node, data, self.teacher)
-        self.tests.append((data.X_test, data.y_test))
-        report = dict(session=body.session, date=body.date, samples=int(data.y_train.size),
-                      admitted=admitted, test_samples=int(data.y_test.size), seq=-1,
-                      encoding="", payload_bytes=0, message_bytes=0, accepted=True,
-                      total_count=-1)
-        stats = self.node.flush()
+        if not 0 <= body.shard < self.dsi.shards:
+            raise ProtocolError("rejected", f"shard {body.shard} of {self.dsi.shards}")
+        for old in list(self.unacked.values()):  # left from before a restart
+            self._await_receipt(old)
+        data, stats, admitted = self._observe(body.session, body.shard)
+        self.journal.units.append((body.session, body.shard))
+        self._write_journal()  # before anything leaves: a restart redoes exactly this
+        report: dict[str, Any] = dict(
+            session=body.session, date=body.date, samples=int(data.y_train.size),
+            admitted=admitted, test_samples=int(data.y_test.size), seq=-1, encoding="",
+            payload_bytes=0, message_bytes=0, accepted=True, total_count=-1,
+            withheld=self.node.withheld, chunks=0)
         if stats is not None:
+            sent, n = self._publish(stats)
             report.update(seq=stats.seq, encoding=dsi.encoding(stats),
-                          payload_bytes=wire.payload_nbytes(stats))
-            if self.aggregator is None:
-                self.latest = stats
-            else:
-                report.update(self._send(stats))
-        self.log(f"session {body.session} ({body.date}): {admitted}/{data.y_train.size} "
-                 f"admitted, sent {report['encoding'] or 'nothing'} "
-                 f"{report['message_bytes']} B")
+                          payload_bytes=wire.payload_nbytes(stats), message_bytes=sent,
+                          chunks=n)
+            if self.aggregator is not None:
+                receipt = self._await_receipt(stats)
+                report.update(accepted=receipt.accepted, total_count=receipt.count)
+        self.log(f"session {body.session} ({body.date}) shard {body.shard}: "
+                 f"{admitted}/{data.y_train.size} admitted, {self.node.withheld} held back, "
+                 f"published {report['encoding'] or 'nothing'} {report['message_bytes']} B "
+                 f"in {report['chunks']} samples")
         return dsi.DsiSessionReport(**report)
 
-    def _send(self, stats: dsi.StatsBody) -> dict[str, Any]:
-        """Send one statistics message to the aggregator until it acknowledges it."""
-        if self.aggregator is None:
-            raise ProtocolError("internal", "p2p node: statistics are fetched, not sent")
-        for attempt in range(1, SEND_ATTEMPTS + 1):
-            before = self.bus.ledger.sent["bytes"]
-            try:
-                _, ack = self.bus.request(self.aggregator, keys.STATS, stats,
-                                          timeout=self.cfg.timeouts.query_s,
-                                          accept={dsi.STATS_ACK})
-                break
-            except BusUnavailable:
-                if attempt == SEND_ATTEMPTS:
-                    raise
-                self.log(f"no ack for statistics #{stats.seq}; re-sending (same seq)")
-        if not isinstance(ack, dsi.StatsAck):  # accept= admits only stats.ack
-            raise ProtocolError("unexpected_kind", f"answer {type(ack).__name__} to stats")
-        if ack.seq != stats.seq:
-            raise ProtocolError("internal", f"ack for seq {ack.seq}, sent {stats.seq}")
-        return {"message_bytes": self.bus.ledger.sent["bytes"] - before,
-                "accepted": ack.accepted, "total_count": ack.count}
-
     # ------------------------------------------------------------------ the fleet's W
-    def evaluate(self) -> dsi.DsiEvalReport:
+    def evaluate(self, body: dsi.DsiEvaluate) -> dsi.DsiEvalReport:
         before = self.bus.ledger.received["bytes"]
         if self.aggregator is not None:
             _, reply = self.bus.request(self.aggregator, keys.MODEL, dsi.ModelQuery(),
@@ -140,40 +256,33 @@ class DsiNodeRobot(Robot):
                 raise ProtocolError("internal", "aggregator's W has the wrong shape")
             self.W = np.frombuffer(reply.W, dtype="<f8").reshape(self.dim, self.classes)
             self.W_meta = (reply.count, reply.messages)
+            fetched = self.bus.ledger.received["bytes"] - before
         else:
-            self.W, self.W_meta = self._p2p_solve()
+            self._await_peers(body.expect)
+            self.W = self.fleet.solve(self.dsi.lam)
+            self.W_meta = (self.fleet.count, self.fleet.accepted)
+            fetched = self.bus.received_on(keys.STATS)
         res = evaluate(self.W, self.tests)
-        fetched = self.bus.ledger.received["bytes"] - before
         self.log(f"adopted W ({self.W_meta[0]} samples): accuracy {res['accuracy']:.3f} "
                  f"on {res['test_samples']} own test frames")
         return dsi.DsiEvalReport(count=self.W_meta[0], messages=self.W_meta[1],
                                  w_digest=w_digest(self.W), fetched_bytes=fetched, **res)
 
-    def _p2p_solve(self) -> tuple[np.ndarray, tuple[int, int]]:
-        """Fetch every peer's newest (cumulative) statistics; sum in sorted robot order, so
-        every node adds the same messages in the same order and ends with the same W."""
-        agg = Aggregator(self.dim, self.classes, mode="cumulative", check_psd=self.dsi.check_psd)
-        for peer in sorted(self.peers):
-            if peer == self.cfg.robot:
-                stats = self._latest_or_empty()
-            else:
-                _, stats = self.bus.request(peer, keys.STATS, dsi.StatsQuery(),
-                                            timeout=self.cfg.timeouts.query_s,
-                                            accept={dsi.STATS_DENSE, dsi.STATS_RAW})
-            try:
-                agg.add(peer, stats.seq, stats)  # type: ignore[union-attr, arg-type]
-            except wire.StatsValidationError as e:
-                raise ProtocolError("internal", f"{peer}'s statistics refused: {e}") from None
-        return agg.solve(self.dsi.lam), (agg.count, len(self.peers))
+    def _await_peers(self, expect: dict[str, int]) -> None:
+        """p2p: until every peer's increments 0..expect[peer] are summed (they arrive as
+        publications, recovered from the peers' caches if missed)."""
+        deadline = time.monotonic() + self.cfg.timeouts.query_s
 
-    def _latest_or_empty(self) -> dsi.StatsBody:
-        if self.latest is not None:
-            return self.latest
-        return Statistics(self.dim, self.classes).to_message()
+        def missing() -> dict[str, int]:
+            return {r: s for r, s in expect.items()
+                    if not set(range(s + 1)) <= self.have.get(r, set())}
 
-    def serve_stats(self, env: Envelope, body: m.Body) -> m.Body:
-        """p2p: our newest cumulative statistics (all we have seen, exact)."""
-        return self._latest_or_empty()
+        while (lack := missing()) and time.monotonic() < deadline:
+            self.bus.spin_once(timeout=0.05)
+        if lack:
+            raise ProtocolError("internal", "statistics never arrived: " + ", ".join(
+                f"{r} up to #{s} (have {sorted(self.have.get(r, set()))})"
+                for r, s in sorted(lack.items())))
 
     def serve_model(self, env: Envelope, body: m.Body) -> m.Body:
         if self.W is None:

@@ -71,6 +71,7 @@ class _Subscription:
     pattern: str  # key expression: fleet/<run>/<robot or *>/<endpoint>
     handler: SampleHandler
     accept: frozenset[str]
+    received: int = 0  # bytes of the publications handed to the handler
 
 
 class Bus(ABC):
@@ -343,6 +344,11 @@ class Bus(ABC):
         else:
             self._declare_subscriber(pattern, name)
 
+    def received_on(self, endpoint: str, robot: str = "*") -> int:
+        """Bytes of the publications our subscription to `robot`'s `endpoint` handled."""
+        sub = self._subscriptions.get(f"{robot}/{endpoint}")
+        return sub.received if sub is not None else 0
+
     def subscription_for(self, key: str) -> str | None:
         """The name of our subscription that `key` falls under (None: none)."""
         return next((n for n, s in self._subscriptions.items() if keys.matches(s.pattern, key)),
@@ -382,6 +388,7 @@ class Bus(ABC):
             return
         self.ledger.on_receive(s.payload, stage=env.stage)
         self.ledger.on_input(env.src, env.seq)
+        sub.received += len(s.payload)
         sub.handler(env, body)
 
     def _handle(self, q: IncomingQuery) -> None:

@@ -49,3 +49,4 @@ class Group:
     robots: list[RobotConfig]
     plan: Any  # the mode's own plan of this group (conditions, session assignment, ...)
     procs: list[launcher.RobotProcess] = field(default_factory=list)
+    later: list[RobotConfig] = field(default_factory=list)  # robots the driver starts later

@@ -139,8 +139,9 @@ class Fault(BaseModel):
 
     @model_validator(mode="after")
     def _restart_is_dsi(self) -> Fault:
-        if self.kind == "restart" and self.robot not in (None, "aggregator"):
-            raise ValueError("restart applies to the DSI aggregator only")
+        if self.kind == "restart" and not (self.robot in (None, "aggregator")
+                                           or re.fullmatch(r"dsi\d{1,2}", self.robot)):
+            raise ValueError("restart applies to DSI robots: the aggregator or a node dsi<k>")
         return self
 
 
@@ -163,6 +164,13 @@ class Scenario(BaseModel):
             if (f.kind == "restart") != (self.mode == "dsi"):
                 raise ValueError(f"fault {f.kind!r} is not available in mode {self.mode!r} "
                                  "(DSI runs take restart; CCL runs the others)")
+            if f.kind == "restart" and (f.robot or "").startswith("dsi") and \
+                    int(f.robot[3:]) >= self.dsi.nodes:  # type: ignore[index]
+                raise ValueError(f"restart fault: {f.robot} is not one of the "
+                                 f"{self.dsi.nodes} DSI nodes")
+            if f.kind == "restart" and f.robot in (None, "aggregator") and \
+                    self.dsi.topology == "p2p":
+                raise ValueError("restart fault: a p2p fleet has no aggregator; name a node")
         return self
     learning: LearningConfig = Field(default_factory=LearningConfig)
     world: WorldConfig = Field(default_factory=WorldConfig)

@@ -28,7 +28,7 @@ def planned_configs(sc: Scenario, text: str, run_id: str, out_dir: Path) -> list
     """The robots `fleet up` would spawn for this scenario and run id, with their configs
     (nothing is started; the hub endpoint is empty): replays and views rebuild a run with it."""
     run = FleetRun(sc, text, out_dir, make_mode(sc), run_id=run_id, quiet=True)
-    return [c for g in run.mode.groups(run) for c in g.robots]
+    return [c for g in run.mode.groups(run) for c in [*g.robots, *g.later]]
 
 
 def invalid(sc: Scenario, run_id: str | None) -> list[str]:

@@ -5,28 +5,38 @@ which encoding was sent and its bytes: `stats.dense` (upper triangle of R, Q, yy
 and `stats.raw` (the samples X, Y). Their bodies are `protocol.stats.StatsDense` /
 `StatsRaw`, which carry the sender's statistics sequence number `seq`; their byte strings
 are checked by `protocol.stats.decode_stats` (length, finiteness, PSD), not on decode: a
-body that parses can still be refused.
+body that parses can still be refused. A message larger than one chunk travels as
+`stats.dense.chunk` / `stats.raw.chunk` (protocol.chunks), one kind per encoding again.
+Nodes publish their statistics on their own `stats` key; the aggregator publishes a
+`stats.receipt` on its `stats` key once a message is durably in its total.
 """
 
 from __future__ import annotations
 
 import math
 
+from protocol.chunks import DenseChunk, RawChunk
 from protocol.messages import Body, register
 from protocol.stats import StatsBody, StatsDense, StatsRaw, check_header, mode_of
 
-__all__ = ["StatsBody", "StatsDense", "StatsRaw"]  # re-exported: the statistics bodies
+# re-exported: the statistics bodies and their chunks
+__all__ = ["DenseChunk", "RawChunk", "StatsBody", "StatsDense", "StatsRaw"]
 
 STATS_DENSE = "stats.dense"
 STATS_RAW = "stats.raw"
 STATS_ACK = "stats.ack"
-STATS_QUERY = "stats.query"
+STATS_DENSE_CHUNK = "stats.dense.chunk"
+STATS_RAW_CHUNK = "stats.raw.chunk"
+STATS_RECEIPT = "stats.receipt"
 MODEL_QUERY = "model.query"
 MODEL_REPLY = "model.reply"
 SESSION = "control.dsi_session"
 SESSION_REPORT = "control.dsi_session_report"
 EVALUATE = "control.dsi_evaluate"
 EVAL_REPORT = "control.dsi_eval_report"
+# What a node publishes on its `stats` key: a whole message or one chunk of it.
+STATS_KINDS = frozenset({STATS_DENSE, STATS_RAW, STATS_DENSE_CHUNK, STATS_RAW_CHUNK})
+
 
 class StatsAck(Body):
     """Aggregator -> node: the message is durably in the total (or was already)."""
@@ -37,8 +47,22 @@ class StatsAck(Body):
     messages: int  # distinct (robot, seq) messages in the total
 
 
-class StatsQuery(Body):
-    """Peer -> node (p2p topology): send me your newest (cumulative) statistics message."""
+class StatsReceipt(Body):
+    """Aggregator -> everyone (a publication): `robot`'s statistics message `seq` is durably
+    in the total (`accepted`), was already (`accepted` false, no `error`), or was refused
+    whole (`error` = the refusal's code, `detail` why)."""
+
+    robot: str
+    seq: int
+    accepted: bool
+    count: int  # samples in the aggregator's total after this message
+    messages: int  # distinct (robot, seq) messages in the total
+    error: str = ""
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        if len(self.robot) > 64 or len(self.error) > 32 or len(self.detail) > 2000:
+            raise ValueError("robot, error or detail too long")
 
 
 class ModelQuery(Body):
@@ -64,14 +88,18 @@ class ModelReply(Body):
 
 
 class DsiSession(Body):
-    """Supervisor -> node: observe training session `session` (index in date order) now."""
+    """Supervisor -> node: observe training session `session` (index in date order) now, or
+    its part `shard` when the scenario cuts every session into shards."""
 
     session: int
     date: str
+    shard: int = 0
 
     def __post_init__(self) -> None:
         if not 0 <= self.session < 1000 or len(self.date) > 32:
             raise ValueError("session index out of range or date too long")
+        if not 0 <= self.shard < 1000:
+            raise ValueError("shard out of range")
 
 
 class DsiSessionReport(Body):
@@ -88,10 +116,17 @@ class DsiSessionReport(Body):
     message_bytes: int  # the whole statistics message as it crossed the bus (0 in p2p)
     accepted: bool  # the aggregator added it (False: duplicate; True in p2p)
     total_count: int  # samples in the aggregator's total after it (-1 in p2p)
+    withheld: int = 0  # admitted samples held back so far (a class below min_class_count)
+    chunks: int = 0  # samples published to carry the statistics (0: nothing sent)
 
 
 class DsiEvaluate(Body):
-    """Supervisor -> node: adopt the fleet's W now and report accuracy on your test data."""
+    """Supervisor -> node: adopt the fleet's W now and report accuracy on your test data.
+
+    `expect`: robot -> the last statistics seq it published; a p2p node first waits until it
+    holds every one of them (star nodes ignore it: the aggregator acknowledged each)."""
+
+    expect: dict[str, int] = {}
 
 
 class DsiEvalReport(Body):
@@ -117,7 +152,8 @@ def encoding(body: StatsBody) -> str:
 
 
 for _kind, _cls in ((STATS_DENSE, StatsDense), (STATS_RAW, StatsRaw), (STATS_ACK, StatsAck),
-                    (STATS_QUERY, StatsQuery), (MODEL_QUERY, ModelQuery),
+                    (STATS_DENSE_CHUNK, DenseChunk), (STATS_RAW_CHUNK, RawChunk),
+                    (STATS_RECEIPT, StatsReceipt), (MODEL_QUERY, ModelQuery),
                     (MODEL_REPLY, ModelReply), (SESSION, DsiSession),
                     (SESSION_REPORT, DsiSessionReport), (EVALUATE, DsiEvaluate),
                     (EVAL_REPORT, DsiEvalReport)):

@@ -315,6 +315,41 @@ def _buffer(b: bytes, key: str, dtype: np.dtype, n_items: int) -> np.ndarray:
     return np.frombuffer(b, dtype=dtype).copy()
 
 
+def diagonal_offsets(dim: int) -> np.ndarray:
+    """Positions of R's diagonal in its packed upper triangle (row by row)."""
+    i = np.arange(dim)
+    return i * dim - i * (i - 1) // 2
+
+
+def dense_arrays(body: StatsDense) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(packed triangle, Q [dim, classes], yy, count) of a dense body, read-only views of its
+    bytes, checked like `decode_stats` but for the PSD test (which needs the full R): the
+    lengths against the shapes, the count, finiteness, R's diagonal and yy >= 0."""
+    if not isinstance(body, StatsDense):
+        raise StatsValidationError("format", f"expected a dense body, got {type(body).__name__}")
+    dim, classes = body.dim, body.classes
+    validate_shapes(dim, classes)
+    count = validate_count(body.count)
+    f8 = np.dtype("<f8")
+    for name, n in (("R", triangle_len(dim)), ("Q", dim * classes), ("yy", classes)):
+        b = getattr(body, name)
+        if len(b) != n * 8:
+            raise StatsValidationError("shape", f"field {name!r} has {len(b)} bytes, "
+                                       f"expected {n * 8}")
+    tri = np.frombuffer(body.R, f8)
+    Q = np.frombuffer(body.Q, f8).reshape(dim, classes)
+    yy = np.frombuffer(body.yy, f8)
+    if not (np.isfinite(tri).all() and np.isfinite(Q).all() and np.isfinite(yy).all()):
+        raise StatsValidationError("non_finite", "R, Q or yy contains NaN or Inf")
+    if np.any(yy < 0):
+        raise StatsValidationError("not_psd", "yy = diag(Y^T Y) must be >= 0")
+    if count == 0 and (tri.any() or Q.any() or yy.any()):
+        raise StatsValidationError("count", "count is 0 but R, Q or yy is non-zero")
+    if np.any(tri[diagonal_offsets(dim)] < 0):
+        raise StatsValidationError("not_psd", "R has a negative diagonal entry")
+    return tri, Q, yy, count
+
+
 def decode_stats(body: StatsBody, *, check_psd: bool = True) -> DecodedStats:
     """Decode and validate a statistics body into numpy arrays (no Statistics object)."""
     if not isinstance(body, StatsDense | StatsRaw):

@@ -122,6 +122,14 @@ def float_fields(kind: str, body: Any) -> dict[str, Rule]:
             if dt in RTOL:
                 out[name] = FloatBlock(dt, RTOL[dt])
         return out
+    if kind == "stats.dense.chunk":  # a range of the float64 words R-triangle | Q | yy
+        return {"data": FloatBlock("<f8", STATS_RTOL), "crc": Digest(), "digest": Digest()}
+    if kind == "stats.raw.chunk":
+        out = {"crc": Digest(), "digest": Digest()}  # type: dict[str, Rule]
+        for name, dt in (("X", body.get("xdtype")), ("Y", body.get("ydtype"))):
+            if dt in RTOL:
+                out[name] = FloatBlock(dt, RTOL[dt])
+        return out
     if kind == "model.reply":
         return {"W": FloatBlock("<f8", W_RTOL)}
     if kind == "control.dsi_eval_report":

@@ -16,7 +16,13 @@ from agents.dsi_config import DsiConfig
 from agents.dsi_node import observe
 from agents.learning.analytic import Aggregator, DsiNode, Statistics
 from agents.learning.analytic.experiment import world_tasks
-from agents.learning.analytic.fleet_data import RidgeTeacher, centralised, rel_diff, session_data
+from agents.learning.analytic.fleet_data import (
+    RidgeTeacher,
+    centralised,
+    min_class_count,
+    rel_diff,
+    session_data,
+)
 from bus_sim.world import World, WorldConfig
 from fleet import scenario as scenario_mod
 from fleet.dsi.plan import size_check
@@ -147,7 +153,8 @@ def test_star_data_path_with_teacher_labels_equals_the_pooled_solution(world):
     d = sc.dsi
     C = world.s2_num_classes(d.pattern)
     teacher = RidgeTeacher(world, d, sc.seed)
-    nodes = [DsiNode(f"dsi{k}", 16, C, tau=d.tau) for k in range(d.nodes)]
+    nodes = [DsiNode(f"dsi{k}", 16, C, tau=d.tau, min_class_count=min_class_count(d))
+             for k in range(d.nodes)]
     agg = Aggregator(16, C)
     admitted = 0
     for i, k in d.assignment().items():
@@ -160,19 +167,21 @@ def test_star_data_path_with_teacher_labels_equals_the_pooled_solution(world):
             assert agg.add(nodes[k].robot, back.seq, back)
     assert 0 < admitted < 4 * 30  # the entropy filter admitted some, not all
     pooled, tests = centralised(World(sc.world, seed=sc.seed), sc.dsi, sc.seed, list(range(4)))
-    assert pooled.count == agg.count == admitted
-    assert rel_diff(agg.solve(d.lam), pooled.solve(d.lam)) < 1e-9
+    held = sum(n.withheld for n in nodes)  # classes still below min_class_count
+    assert pooled.count == agg.count == admitted - held and held > 0
+    assert rel_diff(agg.solve(d.lam), pooled.solve(d.lam)) < 1e-12
     assert len(tests) == 4
 
 
-def test_size_plan_refuses_what_the_receivers_would_refuse():
+def test_statistics_of_any_size_are_planned_in_chunks():
     paper, _ = scenario_mod.load(SCENARIOS / "paper_dsi.toml")
-    assert size_check(paper) == []  # 200-frame raw increments at 4,096-d fit 16 MiB
+    assert not paper.dsi.allow_raw  # the paper's privacy promise: dense sums only
     p2p = paper.model_copy(
         update={"dsi": paper.dsi.model_copy(update={"topology": "p2p", "nodes": 3})})
-    assert "cumulative" in size_check(p2p)[0]  # 9 sessions x 200 frames raw: 29.5 MB
-    dense = paper.model_copy(update={"dsi": paper.dsi.model_copy(update={"allow_raw": False})})
-    assert "dense" in size_check(dense)[0]
+    assert size_check(paper) == [] and size_check(p2p) == []  # 68 MB travel as 65 chunks
+    from protocol.chunks import max_chunks
+
+    assert max_chunks(4096, 23) == 65 and max_chunks(256, 23) == 1
     quick, _ = scenario_mod.load(SCENARIOS / "dsi_quick.toml")
     assert size_check(quick) == []
 

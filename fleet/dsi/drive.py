@@ -1,4 +1,4 @@
-"""Driving a DSI group: sessions in date order, then every node adopts W, then shut down."""
+"""Driving a DSI group: units in date order, then every node adopts W, then shut down."""
 
 from __future__ import annotations
 
@@ -18,34 +18,50 @@ from protocol import messages as m
 
 
 def drive(run: FleetRun, bus: ZenohBus, group: Group) -> None:
-    """Sessions in date order, one task each; then every node adopts W; then shut down."""
+    """Units in date order, one task each (the late node joins on time; restart faults after
+    their stage); then every node adopts W; then shut down."""
     p: DsiPlan = group.plan
     sc, t = run.sc, run.sc.timeouts
-    for i, date in enumerate(p.dates):
-        bus.stage = i + 1
-        node = p.assignment[i]
-        reply = run.request(bus, node, keys.CONTROL, dsi.DsiSession(session=i, date=date),
-                            t.stage_s)
+    units = p.units
+    for u, date, shard in units:
+        i = u // p.shards
+        if p.late is not None and shard == 0 and i == p.late_after:
+            join_late(run, group)
+        bus.stage = u + 1
+        node = p.assignment[u]
+        reply = run.request(bus, node, keys.CONTROL,
+                            dsi.DsiSession(session=i, date=date, shard=shard), t.stage_s)
         if not isinstance(reply, dsi.DsiSessionReport):
             raise RunFailed(f"{node} answered {type(reply).__name__} to a session")
         record(p, node, reply, run.progress)
         for f in sc.faults:
-            if f.kind == "restart" and f.stage == i + 1 and p.aggregator:
-                restart_aggregator(run, group, stage=i + 1)
+            if f.kind == "restart" and f.stage == u + 1:
+                restart(run, group, f.robot or p.aggregator or "", stage=u + 1)
         k = sc.dsi.eval_every
-        if k and (i + 1) % k == 0 and i + 1 < len(p.dates):  # the accuracy curve
-            for n in p.nodes:
-                record(p, n, run.request(bus, n, keys.CONTROL, dsi.DsiEvaluate(), t.stage_s),
-                       run.progress)
-    bus.stage = len(p.dates) + 1
-    for node in p.nodes:
-        record(p, node, run.request(bus, node, keys.CONTROL, dsi.DsiEvaluate(), t.stage_s),
-               run.progress)
+        if k and (u + 1) % (k * p.shards) == 0 and u + 1 < len(units):  # accuracy curve
+            evaluate_all(run, bus, p, live(group))
+    bus.stage = len(units) + 1
+    evaluate_all(run, bus, p, p.nodes)
     for robot in [p.aggregator] if p.aggregator else p.nodes:
         record(p, robot, run.request(bus, robot, keys.MODEL, dsi.ModelQuery(), t.query_s),
                run.progress)
-    bus.stage = len(p.dates) + 2
+    bus.stage = len(units) + 2
     run.shutdown(bus, group)
+
+
+def live(group: Group) -> list[str]:
+    """The nodes started so far (a late node is not asked before it joined)."""
+    p: DsiPlan = group.plan
+    started = {c.robot for c in group.robots}
+    return [n for n in p.nodes if n in started]
+
+
+def evaluate_all(run: FleetRun, bus: ZenohBus, p: DsiPlan, nodes: list[str]) -> None:
+    """Every node adopts W; p2p nodes first wait for every increment published so far."""
+    body = dsi.DsiEvaluate(expect=dict(sorted(p.last_seq.items())))
+    for n in nodes:
+        record(p, n, run.request(bus, n, keys.CONTROL, body, run.sc.timeouts.stage_s),
+               run.progress)
 
 
 def record(p: DsiPlan, robot: str, reply: m.Body, progress: Progress) -> None:
@@ -53,12 +69,15 @@ def record(p: DsiPlan, robot: str, reply: m.Body, progress: Progress) -> None:
     if isinstance(reply, dsi.DsiSessionReport):
         row = {"node": robot, **{f: getattr(reply, f) for f in reply.__struct_fields__}}
         p.sessions.append(row)
-        progress.advance()  # the bar counts sessions
-        sent = (f"sent {reply.encoding} {reply.message_bytes} B, aggregator total "
-                f"{reply.total_count}" if reply.message_bytes else
-                f"holds {reply.encoding or 'nothing'} {reply.payload_bytes} B for its peers")
+        if reply.seq >= 0:
+            p.last_seq[robot] = reply.seq
+        progress.advance()  # the bar counts units
+        total = (f", aggregator total {reply.total_count}" if reply.total_count >= 0 else "")
+        sent = (f"published {reply.encoding} {reply.message_bytes} B in {reply.chunks} "
+                f"samples{total}" if reply.message_bytes else "published nothing")
+        held = f", {reply.withheld} held back" if reply.withheld else ""
         progress.console.log(f"session {reply.session:2d} ({reply.date}) -> {robot}: "
-                             f"{reply.admitted} samples, {sent}")
+                             f"{reply.admitted} samples{held}, {sent}")
     elif isinstance(reply, dsi.DsiEvalReport):
         p.evals[robot] = {f: getattr(reply, f) for f in reply.__struct_fields__}
         p.rounds.append((robot, p.evals[robot]))
@@ -68,11 +87,24 @@ def record(p: DsiPlan, robot: str, reply: m.Body, progress: Progress) -> None:
         p.models[robot] = np.frombuffer(reply.W, "<f8").reshape(reply.dim, reply.classes)
 
 
-def restart_aggregator(run: FleetRun, group: Group, *, stage: int) -> None:
-    """Fault: SIGKILL the aggregator after session `stage` was acknowledged, start a new
-    one from the same config; it must reload its durable total and end with the same W."""
-    p: DsiPlan = group.plan
-    i = next(k for k, pr in enumerate(group.procs) if pr.id == p.aggregator)
+def join_late(run: FleetRun, group: Group) -> None:
+    """Start the late node now: it catches up from its peers' (or the aggregator's) caches."""
+    for cfg in group.later:
+        proc = run.spawn(cfg)
+        group.robots.append(cfg)
+        group.procs.append(proc)
+        run.wait_ready([proc])
+        run.progress.console.log(f"{cfg.robot} joined late")
+    group.later = []
+
+
+def restart(run: FleetRun, group: Group, robot: str, *, stage: int) -> None:
+    """Fault: SIGKILL `robot` after unit `stage` was reported (and acknowledged), start a new
+    one from the same config; it must rebuild its state from its durable file (the
+    aggregator's total, a node's journal) and the fleet end with the same W."""
+    i = next((k for k, pr in enumerate(group.procs) if pr.id == robot), None)
+    if i is None:
+        raise RunFailed(f"restart fault: no running robot {robot!r}")
     old = group.procs[i]
     old.stopped = True  # the fault, not a crash
     os.kill(old.pid, signal.SIGKILL)

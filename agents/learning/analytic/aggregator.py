@@ -8,7 +8,7 @@ import numpy as np
 
 from protocol import stats as wire
 
-from .statistics import Statistics
+from .statistics import PackedSums, Statistics, check_psd_packed
 
 DELTA = "delta"  # each (robot, seq) message is an increment; the total is their sum
 CUMULATIVE = "cumulative"  # each message is a robot's whole history; the newest seq wins
@@ -49,6 +49,10 @@ class Aggregator:
         self._pending: list[Statistics] = []
         self._pending_rows = 0
         self._latest: dict[str, tuple[int, Statistics]] = {}
+        # Dense delta *messages* are summed as they travel, as packed upper triangles: half
+        # the memory of a full R (68 MB instead of 134 MB at D = 4,096) and no unpacking per
+        # message. Elementwise, the sums are those of the full matrices' upper triangles.
+        self._packed: PackedSums | None = None
         self.accepted = 0
         self.duplicates = 0
 
@@ -79,6 +83,20 @@ class Aggregator:
             self._seen[key] = digest
             self.duplicates += 1
             return False
+        if self.mode == DELTA and isinstance(stats, wire.StatsDense):
+            arrays = wire.dense_arrays(stats)  # validated views of the message's bytes
+            if (stats.dim, stats.classes) != (self.dim, self.classes):
+                raise wire.StatsValidationError(
+                    "shape", f"statistics {(stats.dim, stats.classes)} != aggregator "
+                    f"{(self.dim, self.classes)}")
+            if self.check_psd:
+                check_psd_packed(arrays[0], self.dim)
+            self._seen[key] = digest
+            if self._packed is None:
+                self._packed = PackedSums(self.dim, self.classes)
+            self._packed.add(*arrays)
+            self.accepted += 1
+            return True
         s = Statistics.from_message(stats, check_psd=self.check_psd) if is_body else stats
         if not isinstance(s, Statistics):
             raise TypeError(f"expected Statistics or a statistics message, got {type(s).__name__}")
@@ -105,16 +123,33 @@ class Aggregator:
         """The fleet's summed statistics (a copy in delta mode)."""
         if self.mode == DELTA:
             self._flush()
-            return self._total.copy()
+            if self._packed is None:
+                return self._total.copy()
+            packed = self._packed.statistics()
+            return packed if self._total.count == 0 else self._total.copy() + packed
         out = Statistics(self.dim, self.classes, keep_raw=False)
         for robot in sorted(self._latest):  # fixed order: deterministic float sums
             out += self._latest[robot][1]
         return out
 
+    def total_message(self, seq: int = 0) -> wire.StatsDense:
+        """The total as one dense message (delta mode), straight from the packed sums when
+        every message was dense (bit for bit what `total.to_message` gives, without the
+        D x D round trip)."""
+        if self.mode != DELTA:
+            raise ValueError("total_message is for delta mode")
+        self._flush()
+        if self._packed is not None and self._total.count == 0:
+            return self._packed.message(seq)
+        msg = self.total.to_message(allow_raw=False, seq=seq)
+        assert isinstance(msg, wire.StatsDense)  # allow_raw=False always gives dense sums
+        return msg
+
     @property
     def count(self) -> int:
         if self.mode == DELTA:
-            return self._total.count + self._pending_rows
+            return self._total.count + self._pending_rows + (
+                self._packed.count if self._packed is not None else 0)
         return sum(s.count for _, s in self._latest.values())
 
     def robots(self) -> list[str]:

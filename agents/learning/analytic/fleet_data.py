@@ -16,6 +16,7 @@ import numpy as np
 from agents.dsi_config import DsiConfig
 from bus_sim.world import World
 
+from .holdback import HoldBack
 from .labels import entropy_filter, softmax
 from .splits import cut_session
 from .statistics import Statistics
@@ -31,16 +32,26 @@ class SessionData:
     y_test: np.ndarray
 
 
-def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig,
-                 seed: int) -> SessionData:
+def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig, seed: int,
+                 shard: int = 0) -> SessionData:
     """Session `index` cut exactly as `experiment.world_tasks` cuts it (splits.cut_session),
-    for one S2 Pattern."""
+    for one S2 Pattern; with `shards` > 1, every shards-th train and test frame from `shard`
+    on (the shards of a session are disjoint and together the whole cut)."""
+    if not 0 <= shard < dsi_cfg.shards:
+        raise ValueError(f"shard {shard} outside 0..{dsi_cfg.shards - 1}")
     X = world.descriptors(date, dsi_cfg.backbone)
     y = world.s2_labels(date, dsi_cfg.pattern).astype(np.int64)
     tr, te = cut_session(X.shape[0], index, seed=seed,
                          train_per_session=dsi_cfg.train_per_session,
                          test_per_session=dsi_cfg.test_per_session)
+    k = dsi_cfg.shards
+    tr, te = tr[shard::k], te[shard::k]
     return SessionData(X[tr].copy(), y[tr], X[te].copy(), y[te])
+
+
+def min_class_count(d: DsiConfig) -> int:
+    """The hold-back a node applies: only when no feature row may leave it (holdback.py)."""
+    return 1 if d.allow_raw else d.min_class_count
 
 
 class RidgeTeacher:
@@ -83,23 +94,56 @@ def evaluate(W: np.ndarray, tests: list[tuple[np.ndarray, np.ndarray]]) -> dict[
             "class_total": {int(c): int((y == c).sum()) for c in classes}}
 
 
-def centralised(world: World, d: DsiConfig, seed: int,
-                sessions: list[int]) -> tuple[Statistics, list[tuple[Any, Any]]]:
-    """One Statistics over every session's training frames pooled (the batch of App. A),
-    and every session's test frames; built in-process from the same seed."""
+@dataclass
+class Reference:
+    """The centralised batch of App. A: every released training frame pooled."""
+
+    pooled: Statistics  # what the fleet's W must equal: the released samples
+    admitted: Statistics  # every admitted sample, released or still held back
+    tests: list[tuple[Any, Any]]  # every unit's test frames
+    withheld: dict[int, int]  # node index -> samples it still holds back at the end
+
+
+def reference(world: World, d: DsiConfig, seed: int, units: list[int]) -> Reference:
+    """Rebuild, in-process and from the same seed, what the nodes observed: each node's
+    units in order through the same teacher, entropy filter and hold-back (holdback.py),
+    then one Statistics over the released samples (and one over all admitted ones)."""
     teacher = RidgeTeacher(world, d, seed) if d.labels == "teacher" else None
     dates = world.training_dates
-    data = [session_data(world, i, dates[i], d, seed) for i in sessions]
-    X = np.concatenate([s.X_train for s in data])
-    y = np.concatenate([s.y_train for s in data])
-    pooled = Statistics(X.shape[1], world.s2_num_classes(d.pattern), keep_raw=False)
-    if teacher is None:
-        pooled.update(X, y)
-    else:
-        P = teacher.probs(X)
-        keep = np.ones(len(P), bool) if d.tau is None else entropy_filter(P, d.tau)
-        pooled.update(X[keep], P[keep])
-    return pooled, [(s.X_test, s.y_test) for s in data]
+    C = world.s2_num_classes(d.pattern)
+    assignment = d.assignment()
+    holds = {k: HoldBack(min_class_count(d), C) for k in sorted(set(assignment.values()))}
+    released: list[tuple[np.ndarray, np.ndarray]] = []
+    admitted: list[tuple[np.ndarray, np.ndarray]] = []
+    tests = []
+    for u in sorted(units):
+        i, shard = d.unit(u)
+        data = session_data(world, i, dates[i], d, seed, shard)
+        tests.append((data.X_test, data.y_test))
+        X, Y = data.X_train, data.y_train
+        if teacher is not None:
+            P = teacher.probs(X)
+            keep = np.ones(len(P), bool) if d.tau is None else entropy_filter(P, d.tau)
+            X, Y = X[keep], P[keep]
+        admitted.append((X, Y))
+        released.append(holds[assignment[u]].step(X, Y))
+    dim = world.cfg.descriptor_dim
+    return Reference(_pool(dim, C, released), _pool(dim, C, admitted), tests,
+                     {k: h.held for k, h in holds.items()})
+
+
+def _pool(dim: int, classes: int, parts: list[tuple[np.ndarray, np.ndarray]]) -> Statistics:
+    out = Statistics(dim, classes, keep_raw=False)
+    if parts:
+        out.update(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
+    return out
+
+
+def centralised(world: World, d: DsiConfig, seed: int,
+                units: list[int]) -> tuple[Statistics, list[tuple[Any, Any]]]:
+    """(the pooled released samples, every unit's test frames): `reference` in short."""
+    ref = reference(world, d, seed, units)
+    return ref.pooled, ref.tests
 
 
 def rel_diff(A: np.ndarray, B: np.ndarray) -> float:

@@ -5,6 +5,10 @@ with the robot name; the aggregator feeds it to ``Aggregator.add(robot, msg.seq,
 ``"delta"`` mode each message carries the samples since the previous flush (the aggregator
 must get every seq once); in ``"cumulative"`` mode each carries the whole history (lossy
 links: the newest seq suffices).
+
+With ``allow_raw=False`` only dense sums leave the node; with ``min_class_count=k`` a sample
+enters an update only once its class is backed by k pending samples (holdback.py: Q's column
+of a class with one sample is that sample's feature row).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import numpy as np
 from protocol import stats as wire
 
 from .aggregator import CUMULATIVE, DELTA
+from .holdback import HoldBack
 from .labels import entropy_filter, one_hot
 from .statistics import Statistics, check_X, check_Y
 
@@ -31,7 +36,9 @@ class DsiNode:
         *,
         tau: float | None = None,
         mode: str = DELTA,
-        allow_raw: bool = True,
+        allow_raw: bool = False,
+        min_class_count: int = 1,
+        keep_history: bool = True,
     ) -> None:
         if not isinstance(robot, str) or not robot:
             raise ValueError(f"robot must be a non-empty str, got {robot!r}")
@@ -42,25 +49,41 @@ class DsiNode:
         self.robot, self.dim, self.classes = robot, int(dim), int(classes)
         self.tau, self.mode, self.allow_raw = tau, mode, allow_raw
         self.pending = Statistics(self.dim, self.classes)  # since the last flush (delta)
-        self.history = Statistics(self.dim, self.classes)  # everything (cumulative, local W)
+        # Everything released (cumulative messages, this robot's own W). A delta node that
+        # needs neither saves its D x D floats (134 MB at D = 4,096) with keep_history=False.
+        if mode == CUMULATIVE and not keep_history:
+            raise ValueError("a cumulative node sends its history: keep_history must be True")
+        self.history: Statistics | None = (Statistics(self.dim, self.classes) if keep_history
+                                           else None)
+        self.holdback = HoldBack(min_class_count, self.classes)
         self.seq = -1  # seq of the last emitted message
         self.last_message: wire.StatsBody | None = None  # for re-sends
         self.admitted = 0
         self.rejected = 0
 
+    @property
+    def withheld(self) -> int:
+        """Admitted samples not yet released (their class is below min_class_count)."""
+        return self.holdback.held
+
     def _add(self, X: np.ndarray, Y: np.ndarray) -> None:
-        # Validate the whole batch first, so that a bad one changes neither accumulator.
+        # Validate the whole batch first, so that a bad one changes no accumulator.
         check_Y(Y, check_X(X, self.dim).shape[0], self.classes)
+        X, Y = self.holdback.step(X, Y)
+        if Y.ndim == 1:
+            Y = one_hot(Y, self.classes)
         self.pending.update(X, Y)
-        self.history.update(X, Y)
+        if self.history is not None:
+            self.history.update(X, Y)
 
     def observe_labels(self, X: Any, labels: Any) -> int:
         """Ground-truth variant: one-hot targets for every sample."""
         X = np.asarray(X)
-        Y = one_hot(labels, self.classes)
-        if X.ndim != 2 or X.shape[0] != Y.shape[0]:
-            raise ValueError(f"X {X.shape} and labels ({Y.shape[0]}) must have equal rows")
-        self._add(X, Y)
+        labels = np.asarray(labels)
+        one_hot(labels, self.classes)  # validates the labels (range, dtype)
+        if X.ndim != 2 or X.shape[0] != labels.shape[0]:
+            raise ValueError(f"X {X.shape} and labels ({labels.shape[0]}) must have equal rows")
+        self._add(X, labels.astype(np.int64))
         self.admitted += X.shape[0]
         return X.shape[0]
 
@@ -82,6 +105,7 @@ class DsiNode:
         if self.pending.count == 0:
             return None
         src = self.pending if self.mode == DELTA else self.history
+        assert src is not None  # a cumulative node keeps its history (checked above)
         self.seq += 1
         msg = src.to_message(allow_raw=self.allow_raw, seq=self.seq)
         self.last_message = msg

@@ -384,3 +384,56 @@ class Statistics:
     def __repr__(self) -> str:
         mode = "raw" if self.is_raw else "dense"
         return f"Statistics(dim={self.dim}, classes={self.classes}, count={self._n}, {mode})"
+
+
+def _full_upper(tri: np.ndarray, dim: int) -> np.ndarray:
+    """A Fortran-ordered [dim, dim] array whose upper triangle is the packed `tri` (row by row
+    in C order is column by column in Fortran order: each row's slice lands contiguously)."""
+    A = np.zeros((dim, dim), order="F")
+    off = 0
+    for i in range(dim):
+        A[i, i:] = tri[off:off + dim - i]
+        off += dim - i
+    return A
+
+
+def check_psd_packed(tri: np.ndarray, dim: int) -> None:
+    """The wire format's PSD test (as Statistics.check_psd) of a packed triangle."""
+    A = _full_upper(tri, dim)
+    diag = np.diagonal(A).copy()
+    A[np.diag_indices(dim)] += wire.PSD_RTOL * max(1.0, float(diag.max()))
+    try:
+        sla.cho_factor(A, lower=False, overwrite_a=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        raise StatsValidationError(
+            "not_psd", f"R is not positive semi-definite within {wire.PSD_RTOL:g} relative"
+        ) from None
+
+
+class PackedSums:
+    """Dense statistics summed in their wire form: R's packed upper triangle, Q, yy, count."""
+
+    def __init__(self, dim: int, classes: int) -> None:
+        self.dim, self.classes = int(dim), int(classes)
+        self.tri = np.zeros(wire.triangle_len(dim))
+        self.Q = np.zeros((dim, classes))
+        self.yy = np.zeros(classes)
+        self.count = 0
+
+    def add(self, tri: np.ndarray, Q: np.ndarray, yy: np.ndarray, count: int) -> None:
+        self.tri += tri
+        self.Q += Q
+        self.yy += yy
+        self.count += int(count)
+
+    def statistics(self) -> Statistics:
+        out = Statistics(self.dim, self.classes, keep_raw=False)
+        out._Ru = _full_upper(self.tri, self.dim)
+        out._Q, out._yy, out._n = self.Q.copy(), self.yy.copy(), self.count
+        return out
+
+    def message(self, seq: int = 0) -> wire.StatsDense:
+        return wire.StatsDense(seq=int(seq), dim=self.dim, classes=self.classes,
+                               count=self.count, R=self.tri.astype("<f8").tobytes(),
+                               Q=np.ascontiguousarray(self.Q, "<f8").tobytes(),
+                               yy=self.yy.astype("<f8").tobytes())
