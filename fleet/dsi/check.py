@@ -84,6 +84,7 @@ def summary(sc: Scenario, out: DsiPlan, check: dict[str, Any], mcap: Path,
             "fleet_macro_accuracy": macro_accuracy(correct, total),
             "dense_bytes": wire.dense_nbytes(D, C), "naive_bytes": wire.naive_nbytes(D, C),
             "curve": curve, "sessions": out.sessions, "evals": out.evals,
+            "late_joined_after_units": out.joined,
             "messages": stats_messages(mcap) if mcap.exists() else []}
 
 

@@ -27,6 +27,7 @@ def drive(run: FleetRun, bus: ZenohBus, group: Group) -> None:
         i = u // p.shards
         if p.late is not None and shard == 0 and i == p.late_after:
             join_late(run, group)
+            p.joined[p.late] = u
         bus.stage = u + 1
         node = p.assignment[u]
         reply = run.request(bus, node, keys.CONTROL,

@@ -91,16 +91,22 @@ def print_summary(progress: Progress, s: dict[str, Any]) -> None:
     for r in s["messages"]:
         kinds.setdefault(r["kind"], []).append(r["message_bytes"])
     for kind, sizes in sorted(kinds.items()):
-        con.print(f"{kind}: {len(sizes)} messages, {sum(sizes)} B (max {max(sizes)} B; dense "
-                  f"would be {s['dense_bytes']} B, naive D²+DC floats {s['naive_bytes']} B)")
+        con.print(f"{kind}: {len(sizes)} messages published, {sum(sizes)} B (max {max(sizes)} "
+                  f"B; dense arrays {s['dense_bytes']} B, naive D²+DC floats "
+                  f"{s['naive_bytes']} B)")
     if "w_equal" not in s:
         con.print("[red]W not checked[/] (the fleet did not finish)")
         return
     verdict = "[green]EQUAL[/]" if s["w_equal"] else "[red]DIFFERENT[/]"
+    same = (f"same W on every robot: {s['same_w_everywhere']}" if s["topology"] == "star" else
+            "each p2p node checked on its own sum")
     con.print(f"fleet W vs centralised W (D = {s['dim']}, C = {s['classes']}, "
               f"{s['pooled_count']} samples): max relative difference "
-              f"{s['w_max_rel_diff']:.3g} (bound {s['w_rtol']:g}), same W on every robot: "
-              f"{s['same_w_everywhere']} -> {verdict}")
+              f"{s['w_max_rel_diff']:.3g} (bound {s['w_rtol']:g}), {same} -> {verdict}")
+    if s.get("withheld_at_end"):
+        con.print(f"{s['withheld_at_end']} of {s['admitted_count']} admitted samples never left "
+                  "their node: their class never reached min_class_count in one update (W over "
+                  f"all of them differs by {s['w_admitted_rel_diff']:.3g} relative)")
     if len(s["curve"]) > 1:
         con.print("fleet accuracy on the test frames of every session so far: " + ", ".join(
             f"{p['messages']} msgs {p['accuracy']:.3f}" for p in s["curve"]))

@@ -39,6 +39,7 @@ class DsiPlan:
     models: dict[str, np.ndarray] = field(default_factory=dict)  # robot -> the W it served
     rounds: list[tuple[str, dict[str, Any]]] = field(default_factory=list)  # every evaluation
     last_seq: dict[str, int] = field(default_factory=dict)  # node -> newest statistics seq
+    joined: dict[str, int] = field(default_factory=dict)  # late node -> units done before it
 
     @property
     def units(self) -> list[tuple[int, str, int]]:
