@@ -13,7 +13,7 @@ HINT = "use --rerun-save FILE to write the view to a file instead"
 
 
 def open_view(run_id: str, mode: str, file: Path | None,
-              warn: Callable[[str], None]) -> FleetView | None:
+              warn: Callable[[str], None], *, dsi: bool = False) -> FleetView | None:
     """A soft live view (its failures never fail the run), or None after one warning line."""
     try:
         from recordings.rerun_view import FleetView
@@ -23,9 +23,9 @@ def open_view(run_id: str, mode: str, file: Path | None,
         return None
     try:
         if mode == "save":
-            return FleetView(run_id, save=file, soft=True, warn=warn)
+            return FleetView(run_id, save=file, soft=True, warn=warn, dsi=dsi)
         viewer = start_viewer(headless=False)
-        return FleetView(run_id, url=viewer.url, soft=True, warn=warn)
+        return FleetView(run_id, url=viewer.url, soft=True, warn=warn, dsi=dsi)
     except ViewerError as e:
         warn(f"warning: {e}; the run goes on without a live view ({HINT})")
     except Exception as e:  # noqa: BLE001 - a view must never stop the run

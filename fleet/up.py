@@ -62,5 +62,6 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
     if rerun != "off":
         from fleet.rerun_live import open_view
 
-        progress.view = open_view(run.run_id, rerun, rerun_file, progress.warn)
+        progress.view = open_view(run.run_id, rerun, rerun_file, progress.warn,
+                                  dsi=sc.mode == "dsi")
     return run.execute()

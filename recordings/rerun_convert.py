@@ -111,6 +111,10 @@ def add_recording(view: FleetView, path: str | Path, *, live: bool = False) -> d
              "stages": 0, "robots": 0}
     t_end = max((e.t for _, e in envs), default=0)
     last_stage = max((e.stage for _, e in envs), default=0)
+    if live and view.dsi:
+        # The live DSI view gets no stage hooks as a run goes (the sessions are reported by
+        # the nodes): its sessions and evaluations come from the recording at the end.
+        stats["stages"] = add_events(view, envs)
     if not live:
         plan, campus, outcome = fleet_meta.from_records(rec.metadata)
         t0 = min((e.t for _, e in envs), default=0)

@@ -78,6 +78,7 @@ class FleetView:
         self.rec.set_log_time_enabled(False)  # bus_time and stage are the only clocks
         self.plan: Plan | None = None
         self._dsi, self._campus_panel = dsi, campus
+        self.dsi = dsi  # the DSI blueprint (node accuracy, the aggregator's total)
         if save is not None:
             self.rec.save(str(save), default_blueprint=L.blueprint(campus=campus, dsi=dsi))
         elif url is not None:
