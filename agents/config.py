@@ -11,13 +11,19 @@ from pydantic import BaseModel, ConfigDict, Field
 Role = Literal["student", "teacher", "dsi", "aggregator"]
 
 
+MAX_WAIT_S = 86_400.0  # a day: longer waits are typos (and overflow some timers)
+
+
 class Timeouts(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    ready_s: float = Field(300.0, gt=0, description="robots must be alive within this")
-    query_s: float = Field(60.0, gt=0, description="one robot-to-robot query")
-    stage_s: float = Field(900.0, gt=0, description="one supervisor -> student stage")
-    shutdown_s: float = Field(5.0, gt=0, description="grace period before SIGKILL")
+    ready_s: float = Field(300.0, gt=0, le=MAX_WAIT_S,
+                           description="robots must be alive within this")
+    query_s: float = Field(60.0, gt=0, le=MAX_WAIT_S, description="one robot-to-robot query")
+    stage_s: float = Field(900.0, gt=0, le=MAX_WAIT_S,
+                           description="one supervisor -> student stage")
+    shutdown_s: float = Field(5.0, gt=0, le=MAX_WAIT_S,
+                              description="grace period before SIGKILL")
 
 
 class LearningConfig(BaseModel):

@@ -10,6 +10,10 @@ import sys
 import traceback
 from types import FrameType
 
+import mcap
+
+import recordings.ledger
+import recordings.mcap_io
 from agents.config import RobotConfig
 from bus_sim.zenoh_bus import ZenohBus
 from bus_sim.zenoh_config import Credentials
@@ -18,12 +22,17 @@ from recordings.ledger import Ledger
 PR_SET_PDEATHSIG = 1
 
 
-class Terminated(Exception):
-    """Raised on SIGTERM/SIGINT so `finally` blocks close the bus and finish the logs."""
+class Terminated(BaseException):
+    """Raised on SIGTERM/SIGINT so `finally` blocks close the bus and finish the logs.
+
+    A BaseException, like KeyboardInterrupt: no `except Exception` on the way (a request
+    handler's, say, which answers errors instead of dying) can swallow a termination.
+    """
 
 
 def _die_with_parent(parent_pid: int) -> None:
-    # If the supervisor dies (even by SIGKILL) the kernel sends us SIGTERM: no orphans.
+    # If the supervisor dies (even by SIGKILL) the kernel sends us SIGTERM: no orphans. A
+    # SIGSTOPped robot cannot act on it; the run's watchdog (fleet/watchdog.py) continues it.
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
     except OSError:
@@ -32,8 +41,43 @@ def _die_with_parent(parent_pid: int) -> None:
         sys.exit(3)  # the parent is already gone
 
 
-def _on_signal(signum: int, frame: FrameType | None) -> None:
-    raise Terminated(signal.Signals(signum).name)
+# Code that must not be cut in the middle: an MCAP chunk or a ledger count half written
+# would leave a log that its own finish() cannot complete.
+_LOG_CODE = (os.path.dirname(mcap.__file__), recordings.ledger.__file__,
+             recordings.mcap_io.__file__)
+
+
+def _writing_log(frame: FrameType | None) -> bool:
+    while frame is not None:
+        if frame.f_code.co_filename.startswith(_LOG_CODE):
+            return True
+        frame = frame.f_back
+    return False
+
+
+class _Termination:
+    """The first SIGTERM/SIGINT raises Terminated (deferred by a few ms while a log is being
+    written); later ones are ignored, so the `finally` that finishes the logs is never cut."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+        self.raised = False
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        if self.raised:
+            return
+        if signum != signal.SIGALRM:
+            self.signal_name = self.signal_name or signal.Signals(signum).name
+        if self.signal_name is None:
+            return
+        if _writing_log(frame):
+            signal.setitimer(signal.ITIMER_REAL, 0.005)  # look again in 5 ms
+            return
+        self.raised = True
+        raise Terminated(self.signal_name)
+
+
+_on_signal = _Termination()
 
 
 ROLES = {"student": "agents.student:Student", "teacher": "agents.teacher:Teacher",
@@ -53,8 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cfg = RobotConfig.load(argv[0])
     _die_with_parent(cfg.parent_pid)
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGALRM):
+        signal.signal(sig, _on_signal)
     Role = role_class(cfg.role)
     bus = None
     ledger = Ledger(cfg.robot, cfg.run, cfg.out_dir)
@@ -70,8 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         traceback.print_exc()
         return 1
     finally:
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        _on_signal.raised = True  # from here on, signals are ignored: the logs get finished
+        signal.setitimer(signal.ITIMER_REAL, 0)
         if bus is not None:
             bus.close()  # also closes the ledger
         else:

@@ -17,6 +17,19 @@ from dataclasses import dataclass, field
 import zenoh
 
 LOOPBACK = "127.0.0.1"
+# Zenoh declares a peer dead when it hears nothing from it for a lease (default 10 s), and
+# closes a link whose send queue stays full for wait_before_close (default 5 s, with
+# CongestionControl.BLOCK). The supervisor hosts the hub: stopped by Ctrl-Z for 20 s, it used
+# to lose every robot (and the run). Measured here (hub process SIGSTOPped while a query is
+# pending): with the defaults a pause of 8 s already loses the query; a 60 s lease survives
+# 20 s and a 600 s lease 90 s with a small reply, but an 8 MB reply sent during a 20 s pause
+# is lost unless wait_before_close is raised too. Both are 600 s here. The cost: a hung
+# (SIGSTOPped) process keeps its liveliness token for up to 600 s and a sender to it may
+# block that long (queries still end at their own timeout); a dead process loses its token
+# at once (its TCP connection closes), and the fleet detects dead robots by their exit.
+LEASE_MS = 600_000
+KEEP_ALIVE = 4  # keep-alive messages per lease
+WAIT_BEFORE_CLOSE_US = LEASE_MS * 1000
 SECRET_ENV = "FLEET_SECRET"  # the fleet credential, handed to robots through the environment
 FLEET_USER = "fleet"
 
@@ -67,6 +80,10 @@ def _base(mode: str, listen: list[str], connect: list[str]) -> zenoh.Config:
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("listen/endpoints", json.dumps([check_loopback(e) for e in listen]))
     cfg.insert_json5("connect/endpoints", json.dumps([check_loopback(e) for e in connect]))
+    cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    cfg.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
+    cfg.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                     str(WAIT_BEFORE_CLOSE_US))
     return cfg
 
 

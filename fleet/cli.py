@@ -1,4 +1,4 @@
-"""The `fleet` command: `fleet up [SCENARIO]`, `fleet world [SCENARIO]`."""
+"""The `fleet` command: `fleet up [SCENARIO]`, `check`, `report`, `replay`, `merge`, `world`."""
 
 from __future__ import annotations
 
@@ -8,8 +8,7 @@ import time
 from pathlib import Path
 
 from fleet import scenario as scenario_mod
-
-EXIT_INVALID = 2
+from fleet.run_types import EXIT_INTERRUPTED, EXIT_INVALID
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -17,7 +16,10 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     up = sub.add_parser("up", help="launch a fleet on a scenario (default: embedded quickstart)")
     up.add_argument("scenario", nargs="?", help="scenario TOML file")
-    up.add_argument("--out", help="run folder (default runs/<scenario>-<timestamp>/)")
+    up.add_argument("--out", help="run folder, new or empty (default "
+                    "runs/<scenario>-<timestamp>/)")
+    up.add_argument("--force", action="store_true", help="run in a --out that holds files: "
+                    "they are moved (not deleted) to a sibling <out>.replaced-<time>/")
     up.add_argument("--run-id", help="run id used in every key expression (default: random)")
     up.add_argument("--quiet", action="store_true", help="no progress display")
     up.add_argument("--only", metavar="KEY=VALUE[,KEY=VALUE...]",
@@ -44,11 +46,28 @@ def _parser() -> argparse.ArgumentParser:
                     "supervisor's requests (default: each robot alone on its recorded inputs)")
     check = sub.add_parser("check", help="validate a scenario file and exit")
     check.add_argument("scenario", nargs="?", help="scenario TOML file")
+    merge = sub.add_parser("merge", help="assemble a run folder whose supervisor was killed: "
+                           "fleet.mcap and results.json from what its robots wrote")
+    merge.add_argument("run", help="the run folder")
     return p
+
+
+def _say(prefix: str, message: object) -> None:
+    """Every line of an error message, each prefixed with the command."""
+    for line in str(message).splitlines() or [""]:
+        print(f"{prefix}: {line}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    try:
+        return _main(args, argv)
+    except KeyboardInterrupt:  # Ctrl-C outside a fleet run (which handles its own)
+        print(f"fleet {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     if args.command == "world":
         from fleet.world_cmd import world_command
 
@@ -73,32 +92,44 @@ def main(argv: list[str] | None = None) -> int:
         from fleet.report_cmd import report_command
 
         return report_command(args.mcap, args.json)
+    if args.command == "merge":
+        from fleet.merge_cmd import merge_command
+
+        return merge_command(Path(args.run))
     try:
         sc, text = scenario_mod.load(args.scenario)
     except scenario_mod.ScenarioError as e:
-        print(f"fleet: {e}", file=sys.stderr)
+        _say("fleet", e)
         return EXIT_INVALID
+    from fleet.up import invalid, up
+
     if args.command == "check":
+        problems = invalid(sc, None)  # what `fleet up` would refuse too
+        for msg in problems:
+            _say("fleet", f"invalid run: {msg}")
+        if problems:
+            return EXIT_INVALID
         print(f"{args.scenario or 'embedded default'}: valid scenario {sc.name!r}")
         return 0
-    from fleet.up import up
-
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{stamp}"
     only = None
-    if args.only:
+    if args.only is not None:
         try:
             only = scenario_mod.select(scenario_mod.conditions(sc),
                                        scenario_mod.parse_only(args.only))
         except scenario_mod.ScenarioError as e:
-            print(f"fleet: {e}", file=sys.stderr)
+            _say("fleet", e)
             return EXIT_INVALID
+    if args.out is not None:
+        out = Path(args.out)
+    else:
+        from fleet.run_folder import unique_default
+
+        out = unique_default(Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     rerun = "save" if args.rerun_save else ("spawn" if args.rerun else "off")
     command = "fleet " + " ".join(argv if argv is not None else sys.argv[1:])
-    code = up(sc, text, out, run_id=args.run_id, quiet=args.quiet, rerun=rerun, only=only,
-              rerun_file=Path(args.rerun_save) if args.rerun_save else None, command=command)
-    print(f"run folder: {out}", file=sys.stderr)
-    return code
+    return up(sc, text, out, run_id=args.run_id, quiet=args.quiet, rerun=rerun, only=only,
+              rerun_file=Path(args.rerun_save) if args.rerun_save else None, command=command,
+              force=args.force)
 
 
 if __name__ == "__main__":

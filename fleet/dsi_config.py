@@ -22,12 +22,12 @@ class DsiConfig(BaseModel):
     backbone: Literal["netvlad", "anyloc", "mixvpr"] = Field(
         "netvlad", description="simulated descriptor the fleet uses")
     pattern: int = Field(1, ge=1, le=32, description="S2 Pattern whose classes are learned")
-    lam: float = Field(1.0, gt=0, description="ridge lambda, added once at solve time")
+    lam: float = Field(1.0, gt=0, le=1e6, description="ridge lambda, added once at solve time")
     train_per_session: int = Field(200, ge=1, le=100_000, description="train frames drawn")
     test_per_session: int = Field(80, ge=1, le=100_000, description="test frames drawn")
     labels: Literal["truth", "teacher"] = Field(
         "truth", description="truth: one-hot labels; teacher: a teacher's soft labels")
-    tau: float | None = Field(None, gt=0, description="entropy filter H(P) < tau (teacher)")
+    tau: float | None = Field(None, gt=0, le=1e3, description="entropy filter H(P) < tau (teacher)")
     teacher_session: int = Field(
         0, ge=0, le=24, description="training session the teacher's ridge model is fit on")
     temperature: float = Field(0.05, gt=0, le=100, description="teacher softmax temperature")

@@ -12,6 +12,10 @@ from bus_sim.zenoh_bus import ZenohBus
 from bus_sim.zenoh_config import SECRET_ENV, Credentials, endpoint, free_port, hub_config
 from recordings.ledger import Ledger
 
+# The supervisor sends few, small messages: each in its own MCAP chunk, so that its log (the
+# requests a replay re-sends) is readable up to the last message even after a SIGKILL.
+SUPERVISOR_CHUNK_BYTES = 1
+
 
 @dataclass
 class Hub:
@@ -25,8 +29,8 @@ class Hub:
 
     def client(self, run: str, robot: str, ledger_dir: Path) -> ZenohBus:
         """Another bus identity of the supervisor, as a client of this hub."""
-        return ZenohBus(run, robot, Ledger(robot, run, ledger_dir), hub=self.endpoint,
-                        credentials=self.credentials)
+        ledger = Ledger(robot, run, ledger_dir, chunk_size=SUPERVISOR_CHUNK_BYTES)
+        return ZenohBus(run, robot, ledger, hub=self.endpoint, credentials=self.credentials)
 
 
 def open_hub(run: str, robot: str, ledger_dir: Path) -> Hub:
@@ -42,7 +46,8 @@ def open_hub(run: str, robot: str, ledger_dir: Path) -> Hub:
         fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "w") as fh:
             fh.write(f"{creds.user}:{creds.password}\n")
-        bus = ZenohBus(run, robot, Ledger(robot, run, ledger_dir),
+        bus = ZenohBus(run, robot, Ledger(robot, run, ledger_dir,
+                                          chunk_size=SUPERVISOR_CHUNK_BYTES),
                        config=hub_config(port, creds, dictionary_file=str(users)))
     finally:
         shutil.rmtree(private, ignore_errors=True)

@@ -14,28 +14,41 @@ import tempfile
 from pathlib import Path
 
 from bus_sim.zenoh_bus import ZenohBus
+from fleet import run_folder
 from fleet import scenario as scenario_mod
 from fleet.results import package_version
 from fleet.run import FleetRun
-from fleet.run_types import Group
+from fleet.run_types import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_INVALID, Group
 from fleet.up import up
 from protocol import keys
 from recordings import replay
+from recordings.files import short
 from recordings.fingerprint import differences, fingerprint_id, numeric_fingerprint
 from recordings.mcap_io import Recorded, iter_fleet
 
 
+def _say(message: object) -> None:
+    for line in str(message).splitlines():
+        print(f"fleet replay: {line}", file=sys.stderr)
+
+
 def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
                    live: bool = False) -> int:
+    """Exit 0 identical/equivalent, 1 diverged or the replayed fleet failed, 2 when the
+    recording cannot be read or replayed (one line per problem, no traceback)."""
     try:
         rec = replay.load(path)
-        sc = scenario_mod.parse(rec.scenario_text, f"{path} (recorded scenario)")
-    except (OSError, ValueError) as e:
-        print(f"fleet replay: {e}", file=sys.stderr)
-        return 2
+        sc = scenario_mod.parse(rec.scenario_text, f"{short(path)} (recorded scenario)")
+        keys.check_id(rec.run_id, "recorded run id")
+    except OSError as e:
+        _say(f"{short(path)}: cannot read: {e.strerror}")
+        return EXIT_INVALID
+    except ValueError as e:  # not a recording, unreadable, or its scenario is invalid
+        _say(short(str(e), 2000))
+        return EXIT_INVALID
     if rec.metadata.get("version") != package_version():
-        print(f"fleet replay: note: recorded with version {rec.metadata.get('version')}, "
-              f"replaying with {package_version()}", file=sys.stderr)
+        _say(f"note: recorded with version {short(rec.metadata.get('version'), 40)}, "
+             f"replaying with {package_version()}")
     _say_fingerprints(rec)
     out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
     if not live:
@@ -44,7 +57,7 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
         why = unsupported(sc)
         if why is None:
             return _robots(rec, sc, out_dir, exact)
-        print(f"fleet replay: not robot by robot: {why}", file=sys.stderr)
+        _say(f"not robot by robot: {why}")
     return _live(rec, sc, out_dir, quiet, exact, path)
 
 
@@ -72,10 +85,20 @@ def _robots(rec: replay.Recording, sc: scenario_mod.Scenario, out_dir: Path,
     from fleet.replay_robots import replay_robots
 
     try:
+        folder = run_folder.claim(out_dir)
+    except run_folder.FolderError as e:
+        _say(e)
+        return EXIT_INVALID
+    try:
         res = replay_robots(rec, sc, out_dir)
     except ValueError as e:
-        print(f"fleet replay: cannot replay robot by robot: {e}", file=sys.stderr)
-        return 2
+        _say(f"cannot replay robot by robot: {short(str(e), 500)}")
+        return EXIT_INVALID
+    except OSError as e:
+        _say(f"replay run in {out_dir} failed: {e.strerror}")
+        return EXIT_FAILED
+    finally:
+        folder.release()
     mine = set(res.robots)
     recorded = [r for r in rec.messages if _src(r) in mine]
     verdict = replay.compare(recorded, res.fresh(), exact=exact)
@@ -99,7 +122,9 @@ def _live(rec: replay.Recording, sc: scenario_mod.Scenario, out_dir: Path, quiet
         run.wait_exit(group.procs)
 
     code = up(sc, rec.scenario_text, out_dir, run_id=rec.run_id, quiet=quiet, driver=resend,
-              command=f"fleet replay {path}")
+              command=f"fleet replay {short(path)}")
+    if code in (EXIT_INVALID, EXIT_INTERRUPTED) or not (out_dir / "fleet.mcap").is_file():
+        return code or EXIT_FAILED  # refused, interrupted, or no recording to judge
     verdict = replay.compare(rec.messages, list(iter_fleet(out_dir / "fleet.mcap")),
                              exact=exact)
     return _verdict(verdict, len(rec.messages), out_dir, failed=code != 0)

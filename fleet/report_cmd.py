@@ -8,15 +8,21 @@ import sys
 from rich.console import Console
 from rich.table import Table
 
+from fleet.run_types import EXIT_INVALID
+from recordings.files import InputFileError, short
 from recordings.report import report
 
 
 def report_command(path: str, as_json: bool) -> int:
+    """Exit 0 with the tables; 2 if the recording cannot be read (one line, no traceback)."""
     try:
         rep = report(path)
-    except (OSError, ValueError) as e:  # unreadable or not an MCAP file
-        print(f"fleet report: cannot read {path}: {e}", file=sys.stderr)
-        return 1
+    except InputFileError as e:  # not a regular file, too large, not (or not all) MCAP
+        print(f"fleet report: {e}", file=sys.stderr)
+        return EXIT_INVALID
+    except OSError as e:
+        print(f"fleet report: {short(path)}: cannot read: {e.strerror}", file=sys.stderr)
+        return EXIT_INVALID
     if as_json:
         print(json.dumps(rep, indent=1))
         return 0

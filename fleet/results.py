@@ -3,19 +3,30 @@
 from __future__ import annotations
 
 import json
+import signal
 import time
 from collections import defaultdict
 from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from protocol import PROTOCOL_VERSION
+from recordings.files import MiB, read_capped
 from recordings.fingerprint import fingerprint_id, numeric_fingerprint
-from recordings.mcap_io import merge
+from recordings.mcap_io import merge, replace_durably
 
 if TYPE_CHECKING:
     from fleet.run_types import RunState
     from fleet.scenario import Scenario
+
+
+class ResultsNotWritten(OSError):
+    """results.json could not be written (a full disk, say); `results` is what it would hold."""
+
+    def __init__(self, path: Path, error: OSError, results: dict[str, object]) -> None:
+        super().__init__(error.errno, f"{path}: results.json not written: {error.strerror}")
+        self.results = results
 
 
 def package_version() -> str:
@@ -33,21 +44,34 @@ def write_results(sc: Scenario, text: str, state: RunState,
     ledgers = {}
     for path in sorted(robots_dir.glob("*.ledger.json")):
         try:
-            data = json.loads(path.read_text())
-            ledgers[data["robot"]] = data
-        except (OSError, ValueError, KeyError) as e:
+            data = json.loads(read_capped(path, 16 * MiB, "ledger"))
+            _ledger_totals({"check": data})  # the shape every ledger has
+            ledgers[str(data["robot"])] = data
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             state.failures.append({"robot": path.stem, "error": f"unreadable ledger: {e}"})
     parts = sorted(robots_dir.glob("*.mcap"))
     fp = numeric_fingerprint()
     meta = {"fleet": {"scenario": text, "seed": str(sc.seed), "version": package_version(),
                       "protocol_version": str(PROTOCOL_VERSION), "run_id": state.run_id,
                       "name": sc.name, "fingerprint": json.dumps(fp, sort_keys=True)}}
-    merged = merge(parts, state.out_dir / "fleet.mcap", meta)
+    try:
+        merged = merge(parts, state.out_dir / "fleet.mcap", meta)
+    except OSError as e:  # a full disk: the previous fleet.mcap (if any) is left untouched
+        merged = {"messages": 0, "bytes": 0, "incomplete_parts": [], "error": e.strerror}
+        state.status = "failed" if state.status == "ok" else state.status
+        state.failures.append({"robot": None, "error": f"fleet.mcap not written: {e.strerror}; "
+                               "the robots' logs in robots/ are intact: `fleet merge "
+                               f"{state.out_dir}` assembles it once there is room"})
     ledger = _ledger_totals(ledgers)
     exits = {p.id: p.exit_code() for p in state.robots}
     for f in state.faults:
         if f.get("robot"):
             f["robot_exit_code"] = exits.get(f["robot"])
+    try:
+        extra = sections() if sections is not None and "error" not in merged else {}
+    except (OSError, ValueError) as e:  # they read fleet.mcap
+        extra = {}
+        state.failures.append({"robot": None, "error": f"results sections not computed: {e}"})
     results: dict[str, object] = {
         "scenario": sc.name,
         "run_id": state.run_id,
@@ -63,20 +87,53 @@ def write_results(sc: Scenario, text: str, state: RunState,
                    for p in state.robots],
         "stages": state.stages,
         "ledger": ledger,
-        "mcap": {"path": "fleet.mcap", "messages": merged["messages"],
-                 "bytes": merged["bytes"], "incomplete_parts": merged["incomplete_parts"]},
+        "mcap": {"path": "fleet.mcap" if "error" not in merged else None,
+                 "messages": merged["messages"], "bytes": merged["bytes"],
+                 "incomplete_parts": merged["incomplete_parts"]},
         "failures": state.failures,
         "faults": state.faults,
-        **(sections() if sections is not None else {}),
+        **extra,
         "encounters": [{"student": r.get("student"), "teacher": r["teacher"],
                         "stage": r["stage"], "strategy": r.get("strategy"), "n": r.get("n"),
                         "n_used": r.get("n_used"), "p_enc_used": r.get("p_enc_used"),
-                        "outcome": r.get("outcome"), **_link_fields(r.get("link") or {})}
+                        "outcome": r.get("outcome"), **_cause(r, exits),
+                        **_link_fields(r.get("link") or {})}
                        for r in state.stages if r["stage"] > 0],
     }
-    path = state.out_dir / "results.json"
-    path.write_text(json.dumps(results, indent=1))
+    write_json(state.out_dir / "results.json", results)
     return results
+
+
+def write_json(path: Path, results: dict[str, object]) -> None:
+    """Write beside `path`, sync, rename: a full disk never leaves a truncated results.json
+    (the previous one, if any, stays); ResultsNotWritten says so."""
+    tmp = path.with_name(path.name + ".partial")
+    try:
+        tmp.write_text(json.dumps(results, indent=1))
+        replace_durably(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise ResultsNotWritten(path, e, results) from None
+
+
+def exit_text(code: int | None) -> str:
+    """`-9` -> `-9 (SIGKILL)`: how a robot process ended."""
+    if code is None or code >= 0:
+        return str(code)
+    try:
+        return f"{code} ({signal.Signals(-code).name})"
+    except ValueError:
+        return str(code)
+
+
+def _cause(row: dict, exits: dict[str, int | None]) -> dict[str, str]:
+    """An encounter that got no answer from a teacher that died: say that it died (the
+    student only knows that no reply came within its query timeout)."""
+    teacher, outcome = row.get("teacher"), str(row.get("outcome") or "")
+    code = exits.get(teacher) if teacher else None
+    if outcome.startswith("BusUnavailable") and code not in (None, 0):
+        return {"cause": f"{teacher} exited with code {exit_text(code)}"}
+    return {}
 
 
 def _link_fields(link: dict) -> dict[str, object]:

@@ -12,24 +12,26 @@ from __future__ import annotations
 
 import os
 import secrets
-import signal
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from agents.config import RobotConfig
-from bus_sim.bus import BusUnavailable
 from bus_sim.zenoh_bus import ZenohBus
-from fleet import launcher
+from fleet import launcher, run_folder
 from fleet.hub import Hub, open_hub
 from fleet.progress import Progress
-from fleet.results import write_results
+from fleet.results import ResultsNotWritten, write_results
+from fleet.run_services import RequestServices
+from fleet.run_support import Ready, Signals, say_outcome
 from fleet.run_types import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_INVALID,
     EXIT_OK,
     SUPERVISOR,
     Driver,
@@ -40,66 +42,27 @@ from fleet.run_types import (
     RunState,
 )
 from fleet.scenario import Scenario
+from fleet.watchdog import Watchdog
 from protocol import keys
 from protocol import messages as m
-from protocol.envelope import ProtocolError
 
 
-def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
-    raise Interrupted(signal.Signals(signum).name)
-
-
-class _Signals:
-    """SIGINT/SIGTERM raise Interrupted while armed; ignored while the logs are finished."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self) -> None:
-        self.old = {s: signal.signal(s, _raise_interrupted) for s in self.SIGNALS}
-
-    def arm(self) -> None:
-        for s in self.SIGNALS:
-            signal.signal(s, _raise_interrupted)
-
-    def ignore(self) -> None:
-        for s in self.SIGNALS:
-            signal.signal(s, signal.SIG_IGN)  # finish the logs even on a second Ctrl-C
-
-    def restore(self) -> None:
-        for s, h in self.old.items():
-            signal.signal(s, h)
-
-
-class _Ready:
-    """Robots whose liveliness token is up, as the hub sees them."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.alive: set[str] = set()
-
-    def on_change(self, robot: str, alive: bool) -> None:
-        with self.lock:
-            (self.alive.add if alive else self.alive.discard)(robot)
-
-    def snapshot(self) -> set[str]:
-        with self.lock:
-            return set(self.alive)
-
-
-class FleetRun:
+class FleetRun(RequestServices):
     """One run of a scenario in one mode, from the hub's start to results.json."""
 
     def __init__(self, sc: Scenario, text: str, out_dir: Path, mode: Mode, *,
                  run_id: str | None = None, quiet: bool = False, driver: Driver | None = None,
-                 progress: Progress | None = None, command: str = "fleet up") -> None:
-        self.sc, self.text, self.mode, self.command = sc, text, mode, command
+                 progress: Progress | None = None, command: str = "fleet up",
+                 force: bool = False) -> None:
+        self.sc, self.text, self.mode, self.command, self.force = sc, text, mode, command, force
         self.state = RunState(run_id or f"{sc.name}-{secrets.token_hex(4)}", out_dir)
         self.progress = progress or Progress(quiet=quiet)
         self.driver = driver
         self.hub: Hub | None = None
-        self.ready = _Ready()
+        self.ready = Ready()
         self.groups: list[Group] = []
         self._buses: list[ZenohBus] = []
+        self.watchdog: Watchdog | None = None
 
     @property
     def run_id(self) -> str:
@@ -127,13 +90,28 @@ class FleetRun:
 
     # --- the lifecycle --------------------------------------------------------------------
     def execute(self) -> int:
-        """Run every group of the mode to the end; return the exit code."""
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        (self.out_dir / "scenario.toml").write_text(self.text)
-        signals = _Signals()
+        """Run every group of the mode to the end; return the exit code. The folder is claimed
+        first (fleet/run_folder.py): one that cannot be used is exit 2 and nothing starts."""
+        try:
+            folder = run_folder.claim(self.out_dir, force=self.force)
+        except run_folder.FolderError as e:
+            print(f"fleet: {e}", file=sys.stderr)
+            return EXIT_INVALID
+        if folder.moved_to is not None:
+            print(f"fleet: --force: moved the previous contents of {self.out_dir} to "
+                  f"{folder.moved_to}", file=sys.stderr)
+        try:
+            return self._execute()
+        finally:
+            folder.release()
+
+    def _execute(self) -> int:
+        signals = Signals()
         st = self.state
         code = EXIT_FAILED
         try:
+            (self.out_dir / "scenario.toml").write_text(self.text)
+            self.watchdog = Watchdog(self.sc.timeouts.shutdown_s, self.out_dir / "watchdog.log")
             self.hub = open_hub(self.run_id, SUPERVISOR, self.robots_dir)
             self.groups = self.mode.groups(self)
             self.progress.start(self.run_id, [r.robot for g in self.groups for r in g.robots],
@@ -145,9 +123,8 @@ class FleetRun:
             st.status, code = "ok", EXIT_OK
         except Interrupted:
             st.status, code = "interrupted", EXIT_INTERRUPTED
-        except RunFailed as e:
-            st.status, code = "failed", EXIT_FAILED
-            st.failures.append({"robot": None, "error": str(e)})
+        except Exception as e:  # noqa: BLE001 - RunFailed; or a bug, a full disk: say so
+            code = self._failed(e)
         finally:
             signals.ignore()
             self._teardown()
@@ -155,25 +132,44 @@ class FleetRun:
                 st.status, code = "failed", EXIT_FAILED
             if st.status == "ok":
                 code = self._guarded(signals, self.mode.check, code)
-            results = write_results(self.sc, self.text, st, lambda: self.mode.sections(self))
+            results = self._results()
+            code = EXIT_FAILED if code == EXIT_OK and st.status != "ok" else code
             if st.status == "ok":
                 code = self._guarded(signals, self.mode.outputs, code)
-            self.progress.finish({**results, "stages": self.mode.table_rows(self, results)},
-                                 self.out_dir / "fleet.mcap")
-            self.mode.report(self)
+            say_outcome(self, results, code)
             signals.restore()
         return code
 
-    def _guarded(self, signals: _Signals, step: Callable[[FleetRun], None], code: int) -> int:
+    def _failed(self, e: Exception) -> int:
+        """File why the run ended: RunFailed is "failed"; anything else "crashed", with its
+        traceback in results.json (never "running" there)."""
+        st = self.state
+        st.status = "failed" if isinstance(e, RunFailed) else "crashed"
+        entry: dict[str, object] = {"robot": None, "error": str(e)[:2000]}
+        if st.status == "crashed":
+            entry.update(error=f"{type(e).__name__}: {e}"[:2000],
+                         traceback=traceback.format_exc()[-4000:])
+        st.failures.append(entry)
+        return EXIT_FAILED
+
+    def _results(self) -> dict[str, Any]:
+        """Merge the logs and write results.json; if it cannot be written, a failure says so."""
+        try:
+            return write_results(self.sc, self.text, self.state, lambda: self.mode.sections(self))
+        except ResultsNotWritten as e:
+            self.state.status = "failed" if self.state.status == "ok" else self.state.status
+            self.state.failures.append({"robot": None, "error": str(e)})
+            return e.results
+
+    def _guarded(self, signals: Signals, step: Callable[[FleetRun], None], code: int) -> int:
         """Run a post-run step interruptibly; a failure or Ctrl-C there fails the run."""
         signals.arm()
         try:
             step(self)
         except Interrupted:
             self.state.status, code = "interrupted", EXIT_INTERRUPTED
-        except RunFailed as e:
-            self.state.status, code = "failed", EXIT_FAILED
-            self.state.failures.append({"robot": None, "error": str(e)})
+        except Exception as e:  # noqa: BLE001 - as in the run itself
+            code = self._failed(e)
         finally:
             signals.ignore()
         return code
@@ -214,11 +210,18 @@ class FleetRun:
             raise errors[0]
 
     def _teardown(self) -> None:
+        """Stop every robot, close the supervisor's buses (finishing its logs), dismiss the
+        watchdog; what fails here is a failure of the run, never a traceback."""
         launcher.stop_all(self.state.robots, self.sc.timeouts.shutdown_s)
-        for b in self._buses:
-            b.close()
-        if self.hub is not None:
-            self.hub.bus.close()
+        closing = [*self._buses, *([self.hub.bus] if self.hub is not None else [])]
+        for b in closing:
+            try:
+                b.close()
+            except Exception as e:  # noqa: BLE001 - a full disk while finishing its log
+                self.state.failures.append({"robot": b.robot, "error": f"its log could not "
+                                            f"be finished: {type(e).__name__}: {e}"})
+        if self.watchdog is not None:
+            self.watchdog.close()
         for p in self.state.robots:
             code = p.exit_code()
             if code not in (0, None) and not p.stopped:
@@ -231,6 +234,8 @@ class FleetRun:
         assert self.hub is not None
         proc = launcher.spawn(cfg, self.robots_dir, self.hub.robot_env())
         self.state.robots.append(proc)
+        if self.watchdog is not None:
+            self.watchdog.watch(proc.pid)
         return proc
 
     def wait_ready(self, procs: list[launcher.RobotProcess]) -> None:
@@ -261,29 +266,6 @@ class FleetRun:
         while robot in self.ready.snapshot() and time.monotonic() < deadline:
             time.sleep(0.02)
 
-    @staticmethod
-    def request(bus: ZenohBus, robot: str, endpoint: str, body: m.Body,
-                timeout: float) -> m.Body:
-        """Ask one robot; its validated reply, or RunFailed naming the robot."""
-        try:
-            _, reply = bus.request(robot, endpoint, body, timeout=timeout)
-        except BusUnavailable as e:
-            raise RunFailed(f"{robot} did not answer: {e.detail}") from None
-        except ProtocolError as e:
-            raise RunFailed(f"{robot}/{endpoint} refused {type(body).__name__}: {e}") from None
-        return reply
-
-    @staticmethod
-    def request_raw(bus: ZenohBus, key: str, payload: bytes, timeout: float) -> m.Body:
-        """Re-send recorded request bytes; the reply, or RunFailed."""
-        try:
-            _, reply = bus.request_raw(key, payload, timeout=timeout)
-        except BusUnavailable as e:
-            raise RunFailed(f"{key} did not answer: {e.detail}") from None
-        except ProtocolError as e:
-            raise RunFailed(f"{key} refused a recorded request: {e}") from None
-        return reply
-
     def shutdown(self, bus: ZenohBus, group: Group) -> None:
         """Ask every live robot of the group to shut down, then wait until all have exited."""
         for r, p in zip(group.robots, group.procs, strict=True):
@@ -291,8 +273,3 @@ class FleetRun:
                 self.request(bus, r.robot, keys.CONTROL, m.Shutdown(reason="run complete"),
                              timeout=10.0)
         self.wait_exit(group.procs)
-
-    def wait_exit(self, procs: list[launcher.RobotProcess]) -> None:
-        """After the shutdown messages: every robot must exit on its own."""
-        if not launcher.wait_all(procs, self.sc.timeouts.shutdown_s + 10.0):
-            raise RunFailed("robots did not exit after shutdown")

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-import re
+import datetime
+import json
+import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import (
     BaseModel,
@@ -21,9 +23,17 @@ from pydantic import (
 from agents.config import LearningConfig, Timeouts
 from bus_sim.world import WorldConfig
 from fleet.dsi_config import DsiConfig
+from fleet.scenario_checks import does_nothing
+from fleet.scenario_lines import error_lines
 from protocol import keys
+from recordings.files import SCENARIO_CAP, InputFileError, read_capped, short
 
 DEFAULT_SCENARIO = "quickstart.toml"
+RUN_ID_SUFFIX = 9  # a run id is `<name>-<8 hex digits>`
+MAX_NAME = 64 - RUN_ID_SUFFIX
+# Numbers in schemas: no infinities or NaNs anywhere (also checked on the raw TOML for the
+# tables other modules define); every magnitude bounded.
+STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class ScenarioError(ValueError):
@@ -33,7 +43,7 @@ class ScenarioError(ValueError):
 class CclConfig(BaseModel):
     """One student meets teachers in turn (paper Sec. V-A)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
     scenario: int = Field(0, ge=0, le=24, description="j: model i learns session (6i+j) mod 25")
     teachers: int = Field(3, ge=1, le=3, description="teachers met in sequence (paper: 3)")
@@ -56,14 +66,14 @@ class CclConfig(BaseModel):
 class SweepConfig(BaseModel):
     """Conditions strategy x N x scenario j; robots are spawned once per scenario j."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
     strategies: list[str] = Field(min_length=1)
     n: list[int] = Field(min_length=1, description="pseudo-samples per class")
     scenarios: list[int] = Field(default_factory=lambda: list(range(6)), min_length=1)
     parallel: int = Field(1, ge=1, le=8, description="scenario fleets run at the same time")
     upper_bound: bool = Field(True, description="also train the all-classes supervised model")
-    budgets_bytes: list[int] = Field(default_factory=list, description=(
+    budgets_bytes: list[int] = Field(default_factory=list, max_length=1000, description=(
         "per-encounter budgets: each is a link whose window (budget_window_s) at its bandwidth "
         "carries this many bytes; the student fits N and the encoding to it"))
     budget_window_s: float = Field(10.0, gt=0, le=3600)
@@ -93,16 +103,23 @@ class SweepConfig(BaseModel):
             raise ValueError("scenarios must be distinct and in 0..24")
         return v
 
+    @field_validator("budgets_bytes")
+    @classmethod
+    def _budgets(cls, v: list[int]) -> list[int]:
+        if any(not 1 <= x <= 10**12 for x in v) or len(set(v)) != len(v):
+            raise ValueError("budgets_bytes must be distinct and in 1..10^12")
+        return v
+
 
 class LinkConfig(BaseModel):
     """A wireless link in virtual time (bus_sim/link.py); 0 bandwidth or window = unlimited."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
-    bandwidth_bps: float = Field(0.0, ge=0, description="bit/s; 0 = unlimited")
+    bandwidth_bps: float = Field(0.0, ge=0, le=1e12, description="bit/s; 0 = unlimited")
     latency_s: float = Field(0.0, ge=0, le=60)
     loss: float = Field(0.0, ge=0, lt=1, description="probability a message is lost")
-    window_s: float = Field(0.0, ge=0, description="time in range; 0 = unlimited")
+    window_s: float = Field(0.0, ge=0, le=1e6, description="time in range; 0 = unlimited")
     retries: int = Field(3, ge=0, le=100, description="re-sends of a lost exchange")
     backoff_s: float = Field(0.5, ge=0, le=60, description="wait before retry k: b * 2^(k-1)")
     budget_aware: bool = Field(False, description="the student fits N and encoding to it")
@@ -115,7 +132,7 @@ class StageLink(LinkConfig):
 class Fault(BaseModel):
     """A fault injected into the first condition's encounter `stage`."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
     kind: Literal["kill", "stop", "partition", "drop", "duplicate", "restart"]
     stage: int = Field(ge=1, le=1000)
@@ -133,9 +150,9 @@ class Fault(BaseModel):
 
 
 class Scenario(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
-    name: str = Field(description="scenario name; also the run-folder prefix")
+    name: str = Field(description="scenario name; also the run-folder and run-id prefix")
     seed: int = Field(0, ge=0, le=2**31 - 1)
     mode: Literal["ccl", "dsi"] = "ccl"
     ccl: CclConfig = Field(default_factory=CclConfig)
@@ -159,6 +176,9 @@ class Scenario(BaseModel):
     @field_validator("name")
     @classmethod
     def _name_is_id(cls, v: str) -> str:
+        if len(v) > MAX_NAME:  # before check_id, which would echo it whole
+            raise ValueError(f"scenario name is {len(v)} characters; at most {MAX_NAME} (the "
+                             f"run id adds a {RUN_ID_SUFFIX}-character suffix)")
         keys.check_id(v, "scenario name")
         return v
 
@@ -186,11 +206,13 @@ def conditions(sc: Scenario) -> list[Condition]:
 def parse_only(spec: str) -> dict[str, set[str]]:
     """`strategy=rr,n=10,scenario=0` (a key may repeat: `n=5,n=10`) -> {key: values}."""
     out: dict[str, set[str]] = {}
-    for part in filter(None, (p.strip() for p in spec.split(","))):
+    for part in (p.strip() for p in spec.split(",")):
         key, sep, value = part.partition("=")
+        key, value = key.strip(), value.strip()
         if not sep or key not in ("strategy", "n", "scenario", "budget", "p_enc") or not value:
-            raise ScenarioError(f"--only: {part!r} is not KEY=VALUE with KEY in "
-                                "strategy, n, scenario, budget, p_enc")
+            what = "an empty item" if not part else repr(short(part, 60))
+            raise ScenarioError(f"--only: {what} is not KEY=VALUE with KEY in "
+                                "strategy, n, scenario, budget, p_enc (nothing may be empty)")
         out.setdefault(key, set()).add(value)
     return out
 
@@ -199,7 +221,13 @@ def select(conds: list[Condition], only: dict[str, set[str]]) -> list[Condition]
     picked = [c for c in conds
               if all(str(getattr(c, k)) in vals for k, vals in only.items())]
     if not picked:
-        raise ScenarioError(f"--only matches no condition of this scenario: {only}")
+        asked = ",".join(f"{k}={v}" for k, vals in only.items() for v in sorted(vals))
+        raise ScenarioError(f"--only {short(asked, 200)} matches no condition of this scenario")
+    for k, vals in only.items():  # a value that matches nothing would do nothing
+        unused = sorted(v for v in vals if not any(str(getattr(c, k)) == v for c in conds))
+        if unused:
+            raise ScenarioError(f"--only {k}={short(unused[0], 60)} matches no condition of "
+                                "this scenario")
     return picked
 
 
@@ -208,58 +236,60 @@ def default_text() -> str:
 
 
 def load(path: str | Path | None) -> tuple[Scenario, str]:
-    """Parse and validate a scenario file (None = the embedded default); return it and its text."""
+    """Parse and validate a scenario file (None = the embedded default); return it and its text.
+
+    The file must be a regular file of at most SCENARIO_CAP bytes (a FIFO, a device such as
+    /dev/zero or a huge file is refused before it is read)."""
     if path is None:
         text, where = default_text(), f"<embedded {DEFAULT_SCENARIO}>"
     else:
-        p = Path(path)
         try:
-            text = p.read_text()
-        except OSError as e:
-            raise ScenarioError(f"{path}: cannot read scenario: {e.strerror}") from None
+            raw = read_capped(path, SCENARIO_CAP, "scenario")
+        except InputFileError as e:
+            raise ScenarioError(str(e)) from None
+        try:
+            text = raw.decode("utf-8")
         except UnicodeDecodeError:
-            raise ScenarioError(f"{path}: scenario is not UTF-8 text") from None
-        where = str(path)
+            raise ScenarioError(f"{short(str(path))}: scenario is not UTF-8 text") from None
+        where = short(str(path))
     return parse(text, where), text
 
 
 def parse(text: str, where: str = "<scenario>") -> Scenario:
+    """Validate a scenario: TOML, then finite values only, then the schema with strict types
+    (no booleans or strings where numbers belong), then settings that would do nothing."""
     try:
         data = tomllib.loads(text)
+        errors = list(_not_plain_numbers(data, ()))
     except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{where}: not valid TOML: {e}") from None
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as e:
-        lines = []
-        for err in e.errors():
-            loc = ".".join(str(p) for p in err["loc"])
-            line = _line_of(text, err["loc"])
-            at = f" (line {line})" if line else ""
-            what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
-            lines.append(f"  {loc}{at}: {what}")
-        raise ScenarioError(f"{where}: invalid scenario:\n" + "\n".join(lines)) from None
+        raise ScenarioError(f"{where}: not valid TOML: {short(str(e), 300)}") from None
+    except RecursionError:
+        raise ScenarioError(f"{where}: not a scenario: arrays or tables nested too deeply") \
+            from None
+    if not errors:
+        try:
+            # JSON mode + strict: ints stay ints (a bool or "3" is refused), arrays may fill
+            # tuples; non-finite floats were refused above.
+            sc = Scenario.model_validate_json(json.dumps(data), strict=True)
+        except ValidationError as e:
+            errors = [(err["loc"], "unknown key" if err["type"] == "extra_forbidden"
+                       else err["msg"]) for err in e.errors(include_url=False)]
+        else:
+            errors = does_nothing(sc)
+    if errors:
+        raise ScenarioError(error_lines(where, errors, text))
+    return sc
 
 
-def _line_of(text: str, loc: tuple[int | str, ...]) -> int | None:
-    """Best-effort line number of a dotted key inside its [table] in the TOML text."""
-    names = [str(p) for p in loc if isinstance(p, str)]
-    if not names:
-        return None
-    *tables, leaf = names
-    table = ".".join(tables)
-    current = ""
-    key_re = re.compile(rf"^\s*{re.escape(leaf)}\s*=")
-    inline_re = re.compile(rf"^\s*{re.escape(table)}\s*=\s*\{{.*\b{re.escape(leaf)}\s*=")
-    for i, line in enumerate(text.splitlines(), start=1):
-        header = re.match(r"^\s*\[+\s*([^\]]+?)\s*\]+", line)
-        if header:
-            current = header.group(1)
-            if current == ".".join(names):
-                return i
-            continue
-        if current == table and key_re.match(line):
-            return i
-        if table and current == "" and inline_re.match(line):
-            return i
-    return None
+def _not_plain_numbers(value: Any, loc: tuple[int | str, ...]):
+    """(loc, why) for every infinity, NaN, date or time in the TOML data."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from _not_plain_numbers(v, (*loc, k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            yield from _not_plain_numbers(v, (*loc, i))
+    elif isinstance(value, float) and not math.isfinite(value):
+        yield loc, f"{value} is not a finite number"
+    elif isinstance(value, (datetime.date, datetime.time)):
+        yield loc, "a date or time is not a scenario value"

@@ -8,7 +8,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from recordings.mcap_io import EXCHANGES, McapLog, exchanges_record
+from recordings.mcap_io import EXCHANGES, ROBOT_CHUNK_BYTES, McapLog, exchanges_record
 
 
 def _zero() -> dict[str, int]:
@@ -22,7 +22,8 @@ class Ledger:
     the merged fleet log holds every message exactly once; receipts are only counted.
     """
 
-    def __init__(self, robot: str, run: str, out_dir: str | Path | None) -> None:
+    def __init__(self, robot: str, run: str, out_dir: str | Path | None, *,
+                 chunk_size: int = ROBOT_CHUNK_BYTES) -> None:
         self.robot = robot
         self.run = run
         self.sent = _zero()
@@ -41,7 +42,7 @@ class Ledger:
         self._log: McapLog | None = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self._log = McapLog(self.out_dir / f"{robot}.mcap")
+            self._log = McapLog(self.out_dir / f"{robot}.mcap", chunk_size=chunk_size)
             self._log.metadata("robot", {"id": robot, "run": run, "pid": str(os.getpid())})
 
     def on_send(self, key: str, payload: bytes, *, kind: str, dst: str, seq: int, stage: int,
@@ -105,5 +106,9 @@ class Ledger:
         if self.out_dir is not None:
             path = self.out_dir / f"{self.robot}.ledger.json"
             tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(self.summary(), indent=1))
-            os.replace(tmp, path)
+            try:
+                tmp.write_text(json.dumps(self.summary(), indent=1))
+                os.replace(tmp, path)
+            except OSError:
+                tmp.unlink(missing_ok=True)  # no 0-byte leftover when the disk is full
+                raise

@@ -4,18 +4,25 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.reader import McapError, NonSeekingReader, make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
+
+from recordings.files import RECORDING_CAP, InputFileError, open_regular, read_capped, short
 
 MESSAGE_ENCODING = "msgpack"
 PROFILE = "ccl-fleet"
 # Small chunks: a robot killed mid-run loses at most one chunk of its log.
 ROBOT_CHUNK_BYTES = 32 * 1024
 FLEET_CHUNK_BYTES = 1024 * 1024
+
+
+class RecordingError(InputFileError):
+    """A recording that cannot be read (not MCAP, truncated, garbage); one-line message."""
 
 
 EXCHANGES = "exchanges"  # metadata record of a process: what answered each of its requests
@@ -111,12 +118,12 @@ def read_messages(path: str | Path) -> tuple[list[Recorded], dict[str, dict[str,
     still returns every complete chunk, so a crashed robot's log is readable up to its last
     flushed chunk.
     """
-    raw = Path(path).read_bytes()
+    raw = read_capped(path, RECORDING_CAP, "recording")
     try:
         reader = make_reader(io.BytesIO(raw))
         reader.get_summary()
         complete = raw.endswith(b"\x89MCAP0\r\n") and len(raw) > 16
-    except (McapError, Exception):  # noqa: BLE001 - any parse failure means "incomplete"
+    except Exception:  # noqa: BLE001 - any parse failure (McapError or worse) = "incomplete"
         complete = False
     msgs: list[Recorded] = []
     meta: dict[str, dict[str, str]] = {}
@@ -135,19 +142,41 @@ def read_messages(path: str | Path) -> tuple[list[Recorded], dict[str, dict[str,
 
 
 def iter_fleet(path: str | Path) -> Iterator[Recorded]:
-    """Messages of a finished fleet.mcap in log-time order (official reader, seeking)."""
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        for _schema, channel, m in reader.iter_messages(log_time_order=True):
-            yield Recorded(channel.topic, m.log_time, m.publish_time, m.sequence, m.data)
+    """Messages of a finished fleet.mcap in log-time order (official reader, seeking).
+
+    Anything the reader trips on (McapError, a truncated or garbage file, a bad chunk) is a
+    RecordingError naming the file, never a reader traceback.
+    """
+    with open_regular(path, RECORDING_CAP, "recording") as fh:
+        try:
+            reader = make_reader(fh)
+            for _schema, channel, m in reader.iter_messages(log_time_order=True):
+                yield Recorded(channel.topic, m.log_time, m.publish_time, m.sequence, m.data)
+        except (OSError, MemoryError):
+            raise
+        except Exception as e:  # noqa: BLE001 - the mcap reader raises many kinds of error
+            raise RecordingError(f"{short(str(path))}: not a complete MCAP recording "
+                                 f"({type(e).__name__}: {short(str(e), 200)}); a run folder "
+                                 "whose supervisor was killed is assembled by `fleet merge "
+                                 "RUN`") from None
 
 
 def merge(parts: list[Path], out: Path, metadata: dict[str, dict[str, str]]) -> dict[str, object]:
-    """Merge per-robot logs into one file, every message once, ordered by log time."""
+    """Merge per-robot logs into one file, every message once, ordered by log time.
+
+    The file is written beside `out` and renamed over it only once complete and synced, so a
+    full disk (or a crash) never leaves a truncated `out` nor destroys the previous one; the
+    OSError is raised after the partial file is removed.
+    """
     everything: list[tuple[int, str, int, Recorded]] = []
     incomplete: list[str] = []
+    unreadable: dict[str, str] = {}
     for p in parts:
-        msgs, meta, complete = read_messages(p)
+        try:
+            msgs, meta, complete = read_messages(p)
+        except InputFileError as e:  # a part that is not a file we wrote: a gap, named
+            unreadable[p.stem] = str(e)
+            continue
         if not complete:
             incomplete.append(p.stem)
         robot = meta.get("robot", {}).get("id", p.stem)
@@ -155,21 +184,43 @@ def merge(parts: list[Path], out: Path, metadata: dict[str, dict[str, str]]) -> 
         if EXCHANGES in meta:
             metadata = {**metadata, f"{EXCHANGES}/{robot}": meta[EXCHANGES]}
     everything.sort(key=lambda r: r[:3])
-    log = McapLog(out, chunk_size=FLEET_CHUNK_BYTES)
+    gaps = {robot: "log ended early (process killed); complete chunks kept, messages of its "
+            "last chunk lost" for robot in incomplete}
+    gaps.update({robot: f"log unreadable: {why}" for robot, why in unreadable.items()})
+    tmp = out.with_name(out.name + ".partial")
     try:
-        for name, data in metadata.items():
-            log.metadata(name, data)
-        if incomplete:
-            # The merged log says where it has holes: these robots' logs ended early.
-            log.metadata("gaps", {robot: "log ended early (process killed); complete chunks "
-                                  "kept, messages of its last chunk lost" for robot in incomplete})
-        for _, _, _, m in everything:
-            log.write(m.topic, m.data, log_time=m.log_time, publish_time=m.publish_time,
-                      seq=m.sequence)
-    finally:
-        log.close()
+        log = McapLog(tmp, chunk_size=FLEET_CHUNK_BYTES)
+        try:
+            for name, data in metadata.items():
+                log.metadata(name, data)
+            if gaps:  # the merged log says where it has holes
+                log.metadata("gaps", gaps)
+            for _, _, _, m in everything:
+                log.write(m.topic, m.data, log_time=m.log_time, publish_time=m.publish_time,
+                          seq=m.sequence)
+        finally:
+            log.close()
+        replace_durably(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return {
         "messages": len(everything),
         "bytes": sum(len(r[3].data) for r in everything),
-        "incomplete_parts": incomplete,
+        "incomplete_parts": incomplete + sorted(unreadable),
     }
+
+
+def replace_durably(tmp: Path, out: Path) -> None:
+    """fsync `tmp` (a full disk may only show here), rename it over `out`, fsync the folder."""
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, out)
+    dfd = os.open(out.parent, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
