@@ -59,6 +59,13 @@ def _say(message: object) -> None:
 
 
 def merge_command(run: Path) -> int:
+    name = short(str(run))
+    if not run.is_dir() or not (run / "scenario.toml").is_file() \
+            or not (run / "robots").is_dir():
+        why = ("does not exist" if not run.exists() else "is a file, not a folder"
+               if not run.is_dir() else "is not a run folder (no scenario.toml and robots/)")
+        _say(f"{name} {why}")
+        return EXIT_INVALID
     try:
         folder = run_folder.lock(run, "run folder")
     except run_folder.FolderError as e:
@@ -84,9 +91,6 @@ def _assembled(run: Path) -> str | None:
 def _merge(run: Path) -> int:
     name = short(str(run))
     robots_dir = run / "robots"
-    if not (run / "scenario.toml").is_file() or not robots_dir.is_dir():
-        _say(f"{name} is not a run folder (no scenario.toml and robots/)")
-        return EXIT_INVALID
     done = _assembled(run)
     if done is not None:
         _say(f"{name} is assembled already (status {short(done, 40)}): nothing to merge")

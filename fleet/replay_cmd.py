@@ -46,11 +46,16 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
     except ValueError as e:  # not a recording, unreadable, or its scenario is invalid
         _say(short(str(e), 2000))
         return EXIT_INVALID
+    out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
+    try:  # refused before anything is said or run (a live replay claims it again)
+        run_folder.claim(out_dir).release()
+    except run_folder.FolderError as e:
+        _say(e)
+        return EXIT_INVALID
     if rec.metadata.get("version") != package_version():
         _say(f"note: recorded with version {short(rec.metadata.get('version'), 40)}, "
              f"replaying with {package_version()}")
     _say_fingerprints(rec)
-    out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
     if not live:
         from fleet.replay_robots import unsupported
 

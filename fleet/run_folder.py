@@ -49,7 +49,9 @@ def _holder(fd: int) -> str:
 def lock(path: Path, what: str = "run folder") -> RunFolder:
     """Lock an existing folder; FolderError if another fleet holds it or it is unusable."""
     name = short(str(path))
-    if path.exists() and not path.is_dir():
+    if not path.exists():
+        raise FolderError(f"{what} {name} does not exist")
+    if not path.is_dir():
         raise FolderError(f"{what} {name} is a file, not a folder")
     try:
         fd = os.open(path / LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
