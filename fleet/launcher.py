@@ -66,11 +66,15 @@ def spawn(cfg: RobotConfig, robots_dir: Path,
 
 
 def stop_all(procs: list[RobotProcess], grace_s: float) -> None:
-    """SIGTERM every live robot, wait up to `grace_s`, then SIGKILL what is left."""
+    """SIGTERM every live robot, wait up to `grace_s`, then SIGKILL what is left.
+
+    SIGCONT follows the SIGTERM: a SIGSTOPped robot (a `stop` fault) would otherwise keep its
+    SIGTERM pending until the SIGKILL, and lose its ledger and the end of its log."""
     for p in procs:
         if p.popen.poll() is None:
             p.stopped = True
             _signal(p, signal.SIGTERM)
+            _signal(p, signal.SIGCONT)
     deadline = time.monotonic() + grace_s
     for p in procs:
         remaining = deadline - time.monotonic()

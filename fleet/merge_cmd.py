@@ -214,9 +214,9 @@ def _read_back(fleet_run, robots: list[RecordedRobot]) -> list[str]:
             if r.id == part.stem and pid.isdigit():
                 r.pid = int(pid)
         replies += msgs
-    for r in robots:
-        if not (robots_dir / f"{r.id}.ledger.json").is_file():
-            gaps.append(f"{r.id}: no ledger (it did not finish its logs)")
+    for who in sorted({r.id for r in robots} | {p.stem for p in robots_dir.glob("*.mcap")}):
+        if not (robots_dir / f"{who}.ledger.json").is_file():
+            gaps.append(f"{who}: no ledger (it did not finish its logs)")
     for rec in sorted(replies, key=lambda x: x.log_time):
         try:
             env, body = decode(rec.data, max_bytes=max(len(rec.data), 1))

@@ -86,6 +86,8 @@ def test_supervisor_sigkill_stops_every_robot_even_a_stopped_one(tmp_path):
         log = (tmp_path / "watchdog.log").read_text()
         assert "SIGTERM + SIGCONT" in log and "SIGKILL" in log and took < 10
     finally:
+        sup.kill()
+        sup.wait()
         for p in robots:
             if pid_alive(p):
                 os.kill(p, signal.SIGKILL)
@@ -102,5 +104,7 @@ def test_an_orderly_supervisor_dismisses_its_watchdog(tmp_path):
         assert all(pid_alive(p) for p in robots)  # a dismissed watchdog touches nothing
         assert not (tmp_path / "watchdog.log").exists()
     finally:
+        sup.kill()
+        sup.wait()
         for p in robots:
             os.kill(p, signal.SIGKILL)
