@@ -63,6 +63,7 @@ class FleetRun(RequestServices):
         self.groups: list[Group] = []
         self._buses: list[ZenohBus] = []
         self.watchdog: Watchdog | None = None
+        self.on_start: Callable[[], None] | None = None  # once the folder is claimed
 
     @property
     def run_id(self) -> str:
@@ -111,6 +112,8 @@ class FleetRun(RequestServices):
         code = EXIT_FAILED
         try:
             (self.out_dir / "scenario.toml").write_text(self.text)
+            if self.on_start is not None:
+                self.on_start()
             self.watchdog = Watchdog(self.sc.timeouts.shutdown_s, self.out_dir / "watchdog.log")
             self.hub = open_hub(self.run_id, SUPERVISOR, self.robots_dir)
             self.groups = self.mode.groups(self)

@@ -12,7 +12,7 @@ from fleet.run import FleetRun
 from fleet.run_types import EXIT_INVALID, Driver, Mode
 from fleet.scenario import Condition, Scenario, conditions
 from protocol import keys
-from recordings.files import short
+from recordings.files import RECORDING_CAP, InputFileError, check_regular, short
 
 
 def make_mode(sc: Scenario, only: list[Condition] | None = None) -> Mode:
@@ -28,7 +28,9 @@ def make_mode(sc: Scenario, only: list[Condition] | None = None) -> Mode:
 
 def invalid(sc: Scenario, run_id: str | None) -> list[str]:
     """What makes this scenario unrunnable beyond its schema (checked before anything starts)."""
-    problems = []
+    problems = _world_files(sc)
+    if problems:
+        return problems  # the size check below would build the world from them
     try:
         creds = Credentials.from_env()
         if creds is not None:
@@ -47,6 +49,19 @@ def invalid(sc: Scenario, run_id: str | None) -> list[str]:
     return problems
 
 
+def _world_files(sc: Scenario) -> list[str]:
+    """The world's data files must be there before robots try to build it from them."""
+    w = sc.world
+    if w.source == "features" and w.features_path:
+        try:
+            check_regular(w.features_path, RECORDING_CAP, "[world] features_path")
+        except InputFileError as e:
+            return [str(e)]
+    if w.source == "nclt" and w.nclt_root and not Path(w.nclt_root).is_dir():
+        return [f"[world] nclt_root {short(w.nclt_root)} is not a folder"]
+    return []
+
+
 def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
        quiet: bool = False, only: list[Condition] | None = None,
        rerun: Literal["off", "spawn", "save"] = "off", rerun_file: Path | None = None,
@@ -54,6 +69,8 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
     """Run a scenario end to end (every condition, or `only` these); return the exit code."""
     progress = Progress(quiet=quiet)
     problems = invalid(sc, run_id)
+    if rerun == "save" and rerun_file is not None:
+        problems += _output_file_problems(rerun_file, "--rerun-save", force)
     if problems:
         for msg in problems:  # said even with --quiet: it is why nothing ran
             print(f"fleet: invalid run: {msg}", file=sys.stderr)
@@ -61,8 +78,22 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
     run = FleetRun(sc, text, out_dir, make_mode(sc, only), run_id=run_id, progress=progress,
                    driver=driver, command=command, force=force)
     if rerun != "off":
-        from recordings.rerun_view import FleetView
+        def view() -> None:  # once the run folder is claimed: a refused run writes nothing
+            from recordings.rerun_view import FleetView
 
-        progress.view = FleetView(run.run_id, save=rerun_file if rerun == "save" else None,
-                                  spawn=rerun == "spawn")
+            progress.view = FleetView(run.run_id, save=rerun_file if rerun == "save" else None,
+                                      spawn=rerun == "spawn")
+
+        run.on_start = view
     return run.execute()
+
+
+def _output_file_problems(path: Path, what: str, force: bool) -> list[str]:
+    """A file the run will write: its folder must exist, and it must not hold anything
+    already (unless `force`, for a regular file)."""
+    name = short(str(path))
+    if not path.parent.is_dir():
+        return [f"{what} {name}: folder {short(str(path.parent))} does not exist"]
+    if path.exists() and not (force and path.is_file()):
+        return [f"{what} {name} exists; choose a new file (or --force to overwrite a file)"]
+    return []

@@ -55,6 +55,12 @@ BAD_SCENARIOS = [
     ("fault-unknown-robot", QUICK + '\n[[faults]]\nkind = "kill"\nstage = 1\nrobot = "teacher9"\n'),
     ("fault-useless-field", QUICK + '\n[[faults]]\nkind = "duplicate"\nstage = 1\nloss = 0.2\n'),
     ("encounter-no-stage", QUICK + "\n[[encounters]]\nstage = 9\nbandwidth_bps = 1000\n"),
+    ("features-missing", _sub("grid_size = 10", 'grid_size = 10\nsource = "features"\n'
+                              'features_path = "/nonexistent/features.npz"')),
+    ("features-fifo-like", _sub("grid_size = 10", 'grid_size = 10\nsource = "features"\n'
+                                'features_path = "/dev/zero"')),
+    ("nclt-root-missing", _sub("grid_size = 10", 'grid_size = 10\nsource = "nclt"\n'
+                               'nclt_root = "/nonexistent"')),
 ]
 
 
@@ -138,6 +144,17 @@ def test_out_that_cannot_be_a_run_folder(tmp_path, capsys):
     finally:
         os.close(fd)
     assert (full / "results.json").read_text() == "{}"  # untouched
+
+
+def test_rerun_save_that_cannot_be_written_or_would_overwrite(tmp_path, capsys):
+    scenario = _toml(tmp_path, QUICK, "ok.toml")
+    (tmp_path / "old.rrd").write_text("a previous view")
+    for rrd, needle in ((Path("/proc/nope/live.rrd"), "does not exist"),
+                        (tmp_path / "old.rrd", "exists")):
+        assert needle in _refused(capsys, ["up", scenario, "--out", str(tmp_path / "r"),
+                                           "--rerun-save", str(rrd)])
+    assert (tmp_path / "old.rrd").read_text() == "a previous view"
+    assert not (tmp_path / "r").exists()
 
 
 def test_run_id_that_is_not_an_id(tmp_path, capsys):
