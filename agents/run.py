@@ -122,5 +122,18 @@ def main(argv: list[str] | None = None) -> int:
             ledger.close()
 
 
+def _leave(code: int) -> None:
+    """Exit at once once the logs are finished: the interpreter's own finalization, with
+    zenoh's runtime threads still around, was seen to hang past the supervisor's grace period
+    (1 Ctrl-C in 6 here), turning a clean exit into a SIGKILL."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        exit_code = main()
+    except SystemExit as e:  # _die_with_parent, usage
+        exit_code = e.code if isinstance(e.code, int) else 1
+    _leave(exit_code)

@@ -56,11 +56,22 @@ class Watchdog:
 
 
 def _pidfd(pid: int) -> int | None:
+    """A pidfd of robot `pid` (None if it is gone or not a robot of a fleet)."""
     try:
-        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
-        fd = os.pidfd_open(pid)
+        fd = os.pidfd_open(pid)  # pins the process: its pid cannot be reused from here on
     except OSError:
         return None
+    # Right after the supervisor's Popen returns, the robot may still be inside execve, its
+    # new command line not yet set (it reads empty): look again for a moment.
+    deadline = time.monotonic() + 2.0
+    cmdline = b""
+    while not cmdline and time.monotonic() < deadline and not _exited(fd):
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            break
+        if not cmdline:
+            time.sleep(0.005)
     if b"agents.run" not in cmdline:  # only ever a robot of a fleet
         os.close(fd)
         return None

@@ -108,3 +108,22 @@ def test_an_orderly_supervisor_dismisses_its_watchdog(tmp_path):
         sup.wait()
         for p in robots:
             os.kill(p, signal.SIGKILL)
+
+
+def test_a_robot_is_recognised_right_after_its_spawn():
+    # Popen returns while the child may still be inside execve, its command line empty for a
+    # moment: the watchdog must look again, not drop the robot (it missed 4 in 40 here, and
+    # then a stopped teacher outlived its SIGKILLed supervisor).
+    from fleet.watchdog import _pidfd
+
+    missed = 0
+    for _ in range(40):
+        p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)", "agents.run"],
+                             start_new_session=True, stdin=subprocess.DEVNULL)
+        fd = _pidfd(p.pid)
+        missed += fd is None
+        if fd is not None:
+            os.close(fd)
+        p.kill()
+        p.wait()
+    assert missed == 0
