@@ -136,4 +136,7 @@ if __name__ == "__main__":
         exit_code = main()
     except SystemExit as e:  # _die_with_parent, usage
         exit_code = e.code if isinstance(e.code, int) else 1
+    except BaseException:  # noqa: BLE001 - e.g. a full disk while finishing the logs
+        traceback.print_exc()
+        exit_code = 1
     _leave(exit_code)
