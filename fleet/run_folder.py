@@ -91,7 +91,7 @@ def claim(path: Path, *, force: bool = False, what: str = "--out") -> RunFolder:
             more = f" and {len(entries) - 4} more" if len(entries) > 4 else ""
             raise FolderError(f"{what} {name} is not empty ({shown}{more}): a run folder holds "
                               "one run; choose a new folder, or pass --force to move its "
-                              f"contents to {short(str(_aside(path)))}/")
+                              f"contents to {short(str(path))}.replaced-<time>/")
         if entries:
             folder.moved_to = _move_aside(path, entries)
     except BaseException:
