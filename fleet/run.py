@@ -148,11 +148,12 @@ class FleetRun(RequestServices):
         traceback in results.json (never "running" there)."""
         st = self.state
         st.status = "failed" if isinstance(e, RunFailed) else "crashed"
-        entry: dict[str, object] = {"robot": None, "error": str(e)[:2000]}
         if st.status == "crashed":
-            entry.update(error=f"{type(e).__name__}: {e}"[:2000],
-                         traceback=traceback.format_exc()[-4000:])
-        st.failures.append(entry)
+            st.traceback = traceback.format_exc()[-8000:]  # results.json keeps it, the terminal not
+            st.failures.append({"robot": None, "error": f"{type(e).__name__}: {e}"[:2000]
+                                + " (traceback in results.json)"})
+        else:
+            st.failures.append({"robot": None, "error": str(e)[:2000]})
         return EXIT_FAILED
 
     def _results(self) -> dict[str, Any]:

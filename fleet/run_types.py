@@ -43,6 +43,7 @@ class RunState:
     started: float = field(default_factory=time.monotonic)
     faults: list[dict[str, object]] = field(default_factory=list)
     sections: dict[str, Any] = field(default_factory=dict)  # mode-specific results.json parts
+    traceback: str | None = None  # of a crash (a bug): kept in results.json
 
 
 @dataclass

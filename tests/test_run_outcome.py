@@ -78,7 +78,7 @@ def test_a_crash_is_written_as_crashed_never_running(tmp_path, capsys):
     res = json.loads((tmp_path / "run" / "results.json").read_text())
     assert res["status"] == "crashed"
     assert "ZeroDivisionError: planning bug" in res["failures"][0]["error"]
-    assert "Traceback" in res["failures"][0]["traceback"]  # kept for the bug report
+    assert "Traceback" in res["traceback"]  # kept for the bug report
     err = capsys.readouterr().err
     assert "crashed: ZeroDivisionError: planning bug" in err and "Traceback" not in err
 
