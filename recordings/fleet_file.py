@@ -8,6 +8,7 @@ from pathlib import Path
 import msgpack
 from mcap.reader import make_reader
 
+from recordings.files import RECORDING_CAP, InputFileError, open_regular
 from recordings.mcap_io import Recorded
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -56,9 +57,11 @@ def unpack(data: bytes) -> Envelope | None:
 def open_recording(path: str | Path) -> FleetFile:
     """Every message and metadata record of a finished fleet.mcap, or BadRecording."""
     p = Path(path)
-    if not p.is_file():
-        raise BadRecording(f"{p}: no such file")
-    with open(p, "rb") as fh:
+    try:
+        fh = open_regular(p, RECORDING_CAP, "recording")  # never a FIFO, a device, or > 1 GiB
+    except InputFileError as e:
+        raise BadRecording(str(e)) from None
+    with fh:
         head = fh.read(len(MCAP_MAGIC))
         if head != MCAP_MAGIC:
             raise BadRecording(f"{p}: not an MCAP file")
