@@ -42,7 +42,9 @@ class RunState:
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.monotonic)
     faults: list[dict[str, object]] = field(default_factory=list)
-    sections: dict[str, Any] = field(default_factory=dict)  # mode-specific results.json parts
+    # The CCL conditions the run drives (in fleet.mcap's `fleet` record, so a replay drives
+    # the same ones: `--only` runs a subset of the scenario's).
+    conditions: list[dict[str, Any]] = field(default_factory=list)
     traceback: str | None = None  # of a crash (a bug): kept in results.json
 
 
