@@ -33,8 +33,9 @@ def does_nothing(sc: Scenario) -> list[Problem]:
                      for t in CCL_ONLY if t in given and getattr(sc, t)]
     elif "dsi" in given:
         problems.append((("dsi",), "[dsi] does nothing in a CCL run (set mode = 'dsi')"))
-    last = sc.dsi.sessions if sc.mode == "dsi" else sc.ccl.teachers
-    what = "sessions" if sc.mode == "dsi" else "teachers (stage s meets teacher s)"
+    last = sc.dsi.units if sc.mode == "dsi" else sc.ccl.teachers
+    what = ("teachers (stage s meets teacher s)" if sc.mode != "dsi" else
+            "sessions" if sc.dsi.shards == 1 else "units of work (sessions x shards)")
     seen: set[int] = set()
     for i, e in enumerate(sc.encounters):
         if e.stage > last:
@@ -53,9 +54,10 @@ def does_nothing(sc: Scenario) -> list[Problem]:
             if name in f.model_fields_set and f.kind not in kinds:
                 problems.append((("faults", i, name), f"a {f.kind!r} fault does not use "
                                  f"{name} (only {', '.join(kinds)} do)"))
-        if f.kind == "restart" and sc.dsi.topology != "star":
-            problems.append((("faults", i, "kind"), "restart applies to the aggregator, and a "
-                             "p2p DSI run has none"))
+        if f.kind == "restart" and sc.dsi.topology != "star" and \
+                f.robot in (None, "aggregator"):
+            problems.append((("faults", i, "kind"), "restart applies to the aggregator or a "
+                             "node, and a p2p DSI run has no aggregator: name a node"))
         if f.kind == "kill" and f.mid_transfer and f.after_s:
             problems.append((("faults", i, "after_s"), "a mid_transfer kill happens when the "
                              "teacher receives the program, not after a delay"))
