@@ -25,6 +25,7 @@ from agents.dsi_config import DsiConfig
 from agents.durable import write_atomic
 from agents.learning.analytic import Aggregator
 from agents.learning.analytic.aggregator import message_digest
+from agents.learning.analytic.teachers import num_classes
 from agents.robot import Robot
 from bus_sim.world import World, WorldConfig
 from protocol import chunks, dsi, keys
@@ -72,7 +73,7 @@ class AggregatorRobot(Robot):
         self.peers = set(c.params.get("peers", []))
         world = World(WorldConfig.model_validate(c.world), seed=c.seed)
         self.dim = world.cfg.descriptor_dim
-        self.classes = world.s2_num_classes(self.dsi.pattern)
+        self.classes = num_classes(world, self.dsi)
         self.agg = Aggregator(self.dim, self.classes, mode="delta",
                                    check_psd=self.dsi.check_psd)
         self.seen: dict[tuple[str, int], str] = {}  # accepted (robot, seq) -> content digest

@@ -31,9 +31,13 @@ class DsiConfig(BaseModel):
     lam: float = Field(1.0, gt=0, le=1e6, description="ridge lambda, added once at solve time")
     train_per_session: int = Field(200, ge=1, le=100_000, description="train frames drawn")
     test_per_session: int = Field(80, ge=1, le=100_000, description="test frames drawn")
-    labels: Literal["truth", "teacher"] = Field(
-        "truth", description="truth: one-hot labels; teacher: a teacher's soft labels")
-    tau: float | None = Field(None, gt=0, le=1e3, description="entropy filter H(P) < tau (teacher)")
+    labels: Literal["truth", "teacher", "ccl_teacher"] = Field(
+        "truth", description="truth: one-hot labels; teacher: a ridge teacher's soft labels; "
+        "ccl_teacher: the CCL teachers' class probability maps (grid classes)")
+    tau: float | None = Field(None, gt=0, le=1e3,
+                              description="entropy filter H(P) < tau (teachers)")
+    ccl_scenario: int = Field(0, ge=0, le=5, description="ccl_teacher: scenario j whose "
+                              "teachers 1..3 label the frames (node k asks 1 + k mod 3)")
     teacher_session: int = Field(
         0, ge=0, le=24, description="training session the teacher's ridge model is fit on")
     temperature: float = Field(0.05, gt=0, le=100, description="teacher softmax temperature")
@@ -65,8 +69,9 @@ class DsiConfig(BaseModel):
             if set(self.assignment().values()) != set(range(self.nodes)):
                 raise ValueError(f"with late_join_after = {self.late_join_after} some node "
                                  "gets no unit of work: lower nodes or raise sessions/shards")
-        if self.tau is not None and self.labels != "teacher":
-            raise ValueError("tau filters teacher labels: set labels = 'teacher'")
+        if self.tau is not None and self.labels == "truth":
+            raise ValueError("tau filters teacher labels: set labels = 'teacher' or "
+                             "'ccl_teacher'")
         if len(set(self.table_backbones)) != len(self.table_backbones):
             raise ValueError("table_backbones repeat")
         return self

@@ -24,15 +24,16 @@ import numpy as np
 from agents.dsi_config import DsiConfig
 from agents.durable import write_atomic
 from agents.learning.analytic import Aggregator, DsiNode
-from agents.learning.analytic.fleet_data import (  # no torch in robots
-    RidgeTeacher,
+from agents.learning.analytic.fleet_data import (  # no torch in robots (but CCL teachers)
     SessionData,
     evaluate,
     min_class_count,
+    num_classes,
     session_data,
     w_bytes,
     w_digest,
 )
+from agents.learning.analytic.teachers import Labeller, labeller
 from agents.robot import Robot
 from bus_sim.world import World, WorldConfig
 from protocol import chunks, dsi, keys
@@ -54,11 +55,13 @@ class Journal(msgspec.Struct, forbid_unknown_fields=True):
     acked: int = -1
 
 
-def observe(node: DsiNode, data: SessionData, teacher: RidgeTeacher | None) -> int:
+def observe(node: DsiNode, data: SessionData, teacher: Labeller | None) -> int:
     """Accumulate one unit's training frames; return how many were admitted."""
     if teacher is None:
         return node.observe_labels(data.X_train, data.y_train)
-    return node.observe_teacher(data.X_train, teacher.probs(data.X_train))  # H(P) < tau
+    assert data.train_frames is not None
+    P = teacher.probs(data.date, data.train_frames, data.X_train)
+    return node.observe_teacher(data.X_train, P)  # H(P) < tau
 
 
 def publication_cache(d: DsiConfig, robot_index: int, dim: int, classes: int) -> int:
@@ -82,14 +85,15 @@ class DsiNodeRobot(Robot):
         self.aggregator: str | None = c.params.get("aggregator")
         self.world = World(WorldConfig.model_validate(c.world), seed=c.seed)
         self.dim = self.world.cfg.descriptor_dim
-        self.classes = self.world.s2_num_classes(self.dsi.pattern)
+        self.classes = num_classes(self.world, self.dsi)
         self.node = DsiNode(c.robot, self.dim, self.classes, tau=self.dsi.tau,
                             allow_raw=self.dsi.allow_raw,
                             min_class_count=min_class_count(self.dsi), keep_history=False)
-        self.teacher = (RidgeTeacher(self.world, self.dsi, c.seed) if self.dsi.labels == "teacher"
-                        else None)
-        self.cache = publication_cache(self.dsi, self.peers.index(c.robot), self.dim,
-                                       self.classes)
+        index = self.peers.index(c.robot)
+        self.teacher = labeller(self.world, self.dsi, c.seed, index,
+                                c.learning.experiment_config()
+                                if self.dsi.labels == "ccl_teacher" else None)
+        self.cache = publication_cache(self.dsi, index, self.dim, self.classes)
         self.tests: list[tuple[np.ndarray, np.ndarray]] = []
         self.unacked: dict[int, dsi.StatsBody] = {}  # star: published, not yet acknowledged
         self.receipts: dict[int, dsi.StatsReceipt] = {}

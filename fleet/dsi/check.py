@@ -8,7 +8,13 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from agents.learning.analytic.fleet_data import evaluate, reference, rel_diff, w_digest
+from agents.learning.analytic.fleet_data import (
+    evaluate,
+    num_classes,
+    reference,
+    rel_diff,
+    w_digest,
+)
 from bus_sim.world import World
 from fleet.dsi.plan import DsiPlan
 from fleet.progress import Progress
@@ -24,7 +30,8 @@ def exactness(sc: Scenario, out: DsiPlan, progress: Progress) -> dict[str, Any]:
     the order increments reached it, so each W is checked on its own)."""
     units = list(range(len(out.sessions)))  # units are driven in order, each reported once
     progress.console.print(f"centralised reference: pooling {len(units)} units in-process ...")
-    ref = reference(World(sc.world, seed=sc.seed), sc.dsi, sc.seed, units)
+    ccl = sc.learning.experiment_config() if sc.dsi.labels == "ccl_teacher" else None
+    ref = reference(World(sc.world, seed=sc.seed), sc.dsi, sc.seed, units, ccl_cfg=ccl)
     W_c = ref.pooled.solve(sc.dsi.lam)
     diffs = {robot: rel_diff(W, W_c) for robot, W in sorted(out.models.items())}
     digests = {w_digest(W) for W in out.models.values()}
@@ -57,7 +64,7 @@ def summary(sc: Scenario, out: DsiPlan, check: dict[str, Any], mcap: Path,
             fleet_seconds: float) -> dict[str, Any]:
     """results.json's `dsi` section: the check, per-message encodings and bytes, accuracy."""
     world = World(sc.world, seed=sc.seed)
-    D, C = world.cfg.descriptor_dim, world.s2_num_classes(sc.dsi.pattern)
+    D, C = world.cfg.descriptor_dim, num_classes(world, sc.dsi)
     correct: dict[int, int] = {}
     total: dict[int, int] = {}
     for e in out.evals.values():

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from agents.learning.analytic.teachers import num_classes
 from bus_sim.world import World
 from fleet.run_types import SUPERVISOR, Group
 from fleet.scenario import Scenario
@@ -75,7 +76,7 @@ def size_check(sc: Scenario) -> list[str]:
     not. Statistics of any size travel (in 1 MiB chunks when larger); W is one reply."""
     d = sc.dsi
     world = World(sc.world, seed=sc.seed)
-    D, C = world.cfg.descriptor_dim, world.s2_num_classes(d.pattern)
+    D, C = world.cfg.descriptor_dim, num_classes(world, d)
     if 8 * D * C + ENVELOPE_MARGIN > DEFAULT_MAX_BYTES:
         return [f"W would be {8 * D * C} B > the receivers' {DEFAULT_MAX_BYTES} B limit; "
                 "lower [world] descriptor_dim"]

@@ -17,19 +17,27 @@ from agents.dsi_config import DsiConfig
 from bus_sim.world import World
 
 from .holdback import HoldBack
-from .labels import entropy_filter, softmax
+from .labels import entropy_filter
 from .splits import cut_session
 from .statistics import Statistics
+from .teachers import Labeller, RidgeTeacher, class_labels, labeller, num_classes
+
+__all__ = ["Reference", "RidgeTeacher", "SessionData", "centralised", "evaluate",
+           "min_class_count", "num_classes", "reference", "rel_diff", "session_data",
+           "w_bytes", "w_digest"]
 
 
 @dataclass(frozen=True)
 class SessionData:
-    """One session's train and test frames (descriptors float32, labels int64)."""
+    """One session's train and test frames (descriptors float32, labels int64), and which
+    frames of session `date` the training ones are (a CCL teacher reads their embeddings)."""
 
     X_train: np.ndarray
     y_train: np.ndarray
     X_test: np.ndarray
     y_test: np.ndarray
+    date: str = ""
+    train_frames: np.ndarray | None = None
 
 
 def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig, seed: int,
@@ -40,34 +48,30 @@ def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig, seed: 
     if not 0 <= shard < dsi_cfg.shards:
         raise ValueError(f"shard {shard} outside 0..{dsi_cfg.shards - 1}")
     X = world.descriptors(date, dsi_cfg.backbone)
-    y = world.s2_labels(date, dsi_cfg.pattern).astype(np.int64)
+    y = class_labels(world, date, dsi_cfg)
     tr, te = cut_session(X.shape[0], index, seed=seed,
                          train_per_session=dsi_cfg.train_per_session,
                          test_per_session=dsi_cfg.test_per_session)
     k = dsi_cfg.shards
     tr, te = tr[shard::k], te[shard::k]
-    return SessionData(X[tr].copy(), y[tr], X[te].copy(), y[te])
+    return SessionData(X[tr].copy(), y[tr], X[te].copy(), y[te], date, tr)
+
+
+def targets(data: SessionData, teacher: Labeller | None,
+            tau: float | None) -> tuple[np.ndarray, np.ndarray, int]:
+    """(X, targets, admitted) of a unit: ground-truth labels, or the teacher's P filtered by
+    H(P) < tau (Appendix A, D_filtered)."""
+    if teacher is None:
+        return data.X_train, data.y_train, data.y_train.size
+    assert data.train_frames is not None
+    P = teacher.probs(data.date, data.train_frames, data.X_train)
+    keep = np.ones(len(P), bool) if tau is None else entropy_filter(P, tau)
+    return data.X_train[keep], P[keep], int(keep.sum())
 
 
 def min_class_count(d: DsiConfig) -> int:
     """The hold-back a node applies: only when no feature row may leave it (holdback.py)."""
     return 1 if d.allow_raw else d.min_class_count
-
-
-class RidgeTeacher:
-    """The black-box teacher of the `labels = "teacher"` mode: a ridge classifier fit on one
-    training session; it answers P(y|x) = softmax(x W_t / T) and nothing else."""
-
-    def __init__(self, world: World, dsi_cfg: DsiConfig, seed: int) -> None:
-        date = world.training_dates[dsi_cfg.teacher_session]
-        d = session_data(world, dsi_cfg.teacher_session, date, dsi_cfg, seed)
-        s = Statistics(d.X_train.shape[1], world.s2_num_classes(dsi_cfg.pattern))
-        s.update(d.X_train, d.y_train)
-        self._W = s.solve(dsi_cfg.lam)
-        self.temperature = dsi_cfg.temperature
-
-    def probs(self, X: np.ndarray) -> np.ndarray:
-        return softmax(X.astype(np.float64) @ self._W, self.temperature)
 
 
 def w_bytes(W: np.ndarray) -> bytes:
@@ -104,14 +108,15 @@ class Reference:
     withheld: dict[int, int]  # node index -> samples it still holds back at the end
 
 
-def reference(world: World, d: DsiConfig, seed: int, units: list[int]) -> Reference:
+def reference(world: World, d: DsiConfig, seed: int, units: list[int], *,
+              ccl_cfg: object = None) -> Reference:
     """Rebuild, in-process and from the same seed, what the nodes observed: each node's
     units in order through the same teacher, entropy filter and hold-back (holdback.py),
     then one Statistics over the released samples (and one over all admitted ones)."""
-    teacher = RidgeTeacher(world, d, seed) if d.labels == "teacher" else None
     dates = world.training_dates
-    C = world.s2_num_classes(d.pattern)
+    C = num_classes(world, d)
     assignment = d.assignment()
+    teachers = {k: labeller(world, d, seed, k, ccl_cfg) for k in sorted(set(assignment.values()))}
     holds = {k: HoldBack(min_class_count(d), C) for k in sorted(set(assignment.values()))}
     released: list[tuple[np.ndarray, np.ndarray]] = []
     admitted: list[tuple[np.ndarray, np.ndarray]] = []
@@ -120,11 +125,7 @@ def reference(world: World, d: DsiConfig, seed: int, units: list[int]) -> Refere
         i, shard = d.unit(u)
         data = session_data(world, i, dates[i], d, seed, shard)
         tests.append((data.X_test, data.y_test))
-        X, Y = data.X_train, data.y_train
-        if teacher is not None:
-            P = teacher.probs(X)
-            keep = np.ones(len(P), bool) if d.tau is None else entropy_filter(P, d.tau)
-            X, Y = X[keep], P[keep]
+        X, Y, _ = targets(data, teachers[assignment[u]], d.tau)
         admitted.append((X, Y))
         released.append(holds[assignment[u]].step(X, Y))
     dim = world.cfg.descriptor_dim
@@ -139,10 +140,10 @@ def _pool(dim: int, classes: int, parts: list[tuple[np.ndarray, np.ndarray]]) ->
     return out
 
 
-def centralised(world: World, d: DsiConfig, seed: int,
-                units: list[int]) -> tuple[Statistics, list[tuple[Any, Any]]]:
+def centralised(world: World, d: DsiConfig, seed: int, units: list[int], *,
+                ccl_cfg: object = None) -> tuple[Statistics, list[tuple[Any, Any]]]:
     """(the pooled released samples, every unit's test frames): `reference` in short."""
-    ref = reference(world, d, seed, units)
+    ref = reference(world, d, seed, units, ccl_cfg=ccl_cfg)
     return ref.pooled, ref.tests
 
 
