@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from fleet import conditions as conditions_mod
 from fleet import scenario as scenario_mod
 from fleet.run_types import EXIT_INTERRUPTED, EXIT_INVALID
 
@@ -115,8 +116,8 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     only = None
     if args.only is not None:
         try:
-            only = scenario_mod.select(scenario_mod.conditions(sc),
-                                       scenario_mod.parse_only(args.only))
+            only = conditions_mod.select(conditions_mod.conditions(sc),
+                                       conditions_mod.parse_only(args.only))
         except scenario_mod.ScenarioError as e:
             _say("fleet", e)
             return EXIT_INVALID

@@ -16,7 +16,8 @@ from agents.experience import LazySessions
 from agents.learning.ccl.experiment import model_data
 from bus_sim.world import World
 from fleet.ccl.plan import planned_robots
-from fleet.scenario import conditions, parse
+from fleet.conditions import conditions
+from fleet.scenario import parse
 from recordings.privacy import Audit, audit_recording
 from recordings.replay import Recording, load
 

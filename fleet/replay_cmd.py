@@ -14,6 +14,7 @@ import tempfile
 from pathlib import Path
 
 from bus_sim.zenoh_bus import ZenohBus
+from fleet import conditions as conditions_mod
 from fleet import run_folder
 from fleet import scenario as scenario_mod
 from fleet.results import package_version
@@ -135,10 +136,10 @@ def _live(rec: replay.Recording, sc: scenario_mod.Scenario, out_dir: Path, quiet
     return _verdict(verdict, len(rec.messages), out_dir, failed=code != 0)
 
 
-def recorded_conditions(rec: replay.Recording) -> list[scenario_mod.Condition] | None:
+def recorded_conditions(rec: replay.Recording) -> list[conditions_mod.Condition] | None:
     """The CCL conditions the recorded run drove (all of the scenario's if not recorded)."""
     try:
-        return [scenario_mod.Condition(**c) for c in json.loads(rec.metadata["conditions"])]
+        return [conditions_mod.Condition(**c) for c in json.loads(rec.metadata["conditions"])]
     except (KeyError, TypeError, ValueError):
         return None
 

@@ -8,10 +8,11 @@ from typing import Literal
 
 from agents.config import RobotConfig
 from bus_sim.zenoh_config import SECRET_ENV, Credentials
+from fleet.conditions import Condition, conditions
 from fleet.progress import Progress
 from fleet.run import FleetRun
 from fleet.run_types import EXIT_INVALID, Driver, Mode
-from fleet.scenario import Condition, Scenario, conditions
+from fleet.scenario import Scenario
 from protocol import keys
 from recordings.files import RECORDING_CAP, InputFileError, check_regular, short
 

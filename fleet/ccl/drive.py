@@ -7,10 +7,11 @@ import msgspec
 from bus_sim.zenoh_bus import ZenohBus
 from fleet.ccl.faults import FaultInjector
 from fleet.ccl.plan import student, teachers
+from fleet.conditions import Condition
 from fleet.progress import Progress
 from fleet.run import FleetRun
 from fleet.run_types import Group, RunFailed, RunState
-from fleet.scenario import Condition, Fault, Scenario
+from fleet.scenario import Fault, Scenario
 from protocol import keys
 from protocol import messages as m
 

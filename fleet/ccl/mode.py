@@ -10,9 +10,9 @@ from typing import Any
 from bus_sim.zenoh_bus import ZenohBus
 from fleet.ccl.drive import drive_conditions, record_stage
 from fleet.ccl.plan import plan_groups
+from fleet.conditions import Condition
 from fleet.run import FleetRun
 from fleet.run_types import Group
-from fleet.scenario import Condition
 from protocol import messages as m
 from recordings.fingerprint import fingerprint_id, numeric_fingerprint
 

@@ -7,9 +7,10 @@ from typing import TYPE_CHECKING
 
 from agents.config import RobotConfig
 from bus_sim.world import World
+from fleet.conditions import Condition
 from fleet.robot_ids import robot_ids, sweep_prefix
 from fleet.run_types import SUPERVISOR, Group
-from fleet.scenario import Condition, Scenario
+from fleet.scenario import Scenario
 
 if TYPE_CHECKING:
     from fleet.run import FleetRun
