@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from bus_sim.world import World
-from fleet.scenario import Scenario, conditions, parse
+from fleet.conditions import conditions
+from fleet.scenario import Scenario, parse
 from recordings import privacy
 from recordings.privacy import Audit
 from recordings.replay import Recording, load
