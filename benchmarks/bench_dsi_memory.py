@@ -27,14 +27,15 @@ if __package__ in (None, ""):
 from benchmarks.common import REPO, load, python  # noqa: E402
 
 
-def rollup(pid: int) -> tuple[int, int] | None:
-    """(RSS, PSS) in kB of one process, None if it is gone."""
+def rollup(pid: int) -> tuple[int, int, int] | None:
+    """(RSS, PSS, USS = private pages) in kB of one process, None if it is gone."""
     try:
         text = Path(f"/proc/{pid}/smaps_rollup").read_text()
     except OSError:
         return None
     vals = {ln.split(":")[0]: int(ln.split()[1]) for ln in text.splitlines()[1:] if ":" in ln}
-    return vals.get("Rss", 0), vals.get("Pss", 0)
+    return (vals.get("Rss", 0), vals.get("Pss", 0),
+            vals.get("Private_Clean", 0) + vals.get("Private_Dirty", 0))
 
 
 def torch_mapped(pid: int) -> bool:
@@ -69,9 +70,9 @@ def baseline(code: str) -> tuple[int, int]:
     assert proc.stdout is not None
     proc.stdout.readline()
     time.sleep(0.5)
-    got = rollup(proc.pid) or (0, 0)
+    got = rollup(proc.pid) or (0, 0, 0)
     proc.wait(30)
-    return got
+    return got[0], got[1]
 
 
 def measure(scenario: Path, out: Path, interval: float) -> dict:
@@ -89,10 +90,11 @@ def measure(scenario: Path, out: Path, interval: float) -> dict:
             got = rollup(pid)
             if got is None:
                 continue
-            rss, pss = got
+            rss, pss, uss = got
             rss_sum, pss_sum, n = rss_sum + rss, pss_sum + pss, n + 1
-            p = peak.setdefault(rid, {"rss_kb": 0, "pss_kb": 0, "torch": False})
+            p = peak.setdefault(rid, {"rss_kb": 0, "pss_kb": 0, "uss_kb": 0, "torch": False})
             p["rss_kb"], p["pss_kb"] = max(p["rss_kb"], rss), max(p["pss_kb"], pss)
+            p["uss_kb"] = max(p["uss_kb"], uss)
             if rid != "supervisor" and not p["torch"]:
                 p["torch"] = torch_mapped(pid)
         if pss_sum > total_peak["pss_kb"]:
@@ -132,19 +134,21 @@ def main(argv: list[str] | None = None) -> int:
           f"{torch_b[1] / 1024:.0f} MB PSS; interpreter + numpy, scipy, zenoh "
           f"{bare_b[0] / 1024:.0f} MB RSS / {bare_b[1] / 1024:.0f} MB PSS")
     print("| scenario | role | processes | peak RSS per process, median / max (MB) | peak PSS "
-          "per process, median / max (MB) | torch mapped | node PSS / torch baseline PSS | "
-          "fleet peak RSS / PSS (MB) | wall (s) | exit | load (first, last) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "per process, median / max (MB) | peak private (USS), median (MB) | torch mapped | "
+          "node PSS / torch baseline PSS | fleet peak RSS / PSS (MB) | wall (s) | exit | "
+          "load (first, last) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for sc in args.scenarios:
         rec = measure(sc.resolve(), args.out, args.interval)
         for role, ps in sorted(_roles(rec).items()):
             rss = sorted(p["rss_kb"] / 1024 for p in ps)
             pss = sorted(p["pss_kb"] / 1024 for p in ps)
+            uss = sorted(p["uss_kb"] / 1024 for p in ps)
             ratio = (f"{pss[len(pss) // 2] * 1024 / torch_b[1]:.2f}" if role == "DSI node"
                      and torch_b[1] else "")
             fp = rec["fleet_peak"]
             print(f"| {sc.name} | {role} | {len(ps)} | {rss[len(rss) // 2]:.0f} / {rss[-1]:.0f} "
-                  f"| {pss[len(pss) // 2]:.0f} / {pss[-1]:.0f} | "
+                  f"| {pss[len(pss) // 2]:.0f} / {pss[-1]:.0f} | {uss[len(uss) // 2]:.0f} | "
                   f"{sum(p['torch'] for p in ps)} of {len(ps)} | {ratio} | "
                   f"{fp['rss_kb'] / 1024:.0f} / {fp['pss_kb'] / 1024:.0f} | {rec['wall_s']} | "
                   f"{rec['exit_code']} | {' → '.join(rec['load_first_last'])} |")

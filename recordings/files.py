@@ -7,10 +7,11 @@ import stat
 from pathlib import Path
 
 MiB = 1024 * 1024
-# A scenario is a few KB of TOML; a recording of paper_dsi is 3.3 MB: 1 GiB is far above any
-# recording the fleet writes, and low enough to be read whole on this machine.
+# A scenario is a few KB of TOML. A recording of a DSI run at the paper's 4,096-d with no
+# feature row leaving a node holds every 68 MB dense increment: 1.7 GB for paper_dsi (25
+# increments), so 8 GiB, still far below what would not fit this machine's memory.
 SCENARIO_CAP = 1 * MiB
-RECORDING_CAP = 1024 * MiB
+RECORDING_CAP = 8192 * MiB
 SHOWN = 120  # characters of a user's value echoed back in an error message
 
 

@@ -58,7 +58,7 @@ def open_recording(path: str | Path) -> FleetFile:
     """Every message and metadata record of a finished fleet.mcap, or BadRecording."""
     p = Path(path)
     try:
-        fh = open_regular(p, RECORDING_CAP, "recording")  # never a FIFO, a device, or > 1 GiB
+        fh = open_regular(p, RECORDING_CAP, "recording")  # never a FIFO, a device, or > 8 GiB
     except InputFileError as e:
         raise BadRecording(str(e)) from None
     with fh:
