@@ -97,9 +97,9 @@ class DsiNodeRobot(Robot):
         self.tests: list[tuple[np.ndarray, np.ndarray]] = []
         self.unacked: dict[int, dsi.StatsBody] = {}  # star: published, not yet acknowledged
         self.receipts: dict[int, dsi.StatsReceipt] = {}
-        # p2p: every node is its own aggregator of every peer's increments.
+        # p2p: every node is its own aggregator of every peer's increments (packed sums).
         self.fleet = Aggregator(self.dim, self.classes, check_psd=self.dsi.check_psd)
-        self.reassembler = chunks.Reassembler(self.dim, self.classes)
+        self.reassembler = chunks.Reassembler(self.dim, self.classes)  # p2p: peers' chunks
         self.have: dict[str, set[int]] = {}  # p2p: robot -> statistics seqs summed
         self.W: np.ndarray | None = None
         self.W_meta = (0, 0)  # (count, messages) behind self.W

@@ -278,3 +278,23 @@ def test_sigterm_stops_every_dsi_robot(tmp_path):
     assert proc.returncode == 130
     assert not any(pid_alive(p) for p in pids.values())
     assert json.loads((out / "results.json").read_text())["status"] == "interrupted"
+
+
+def test_a_chunked_dsi_run_replays_identically_and_passes_the_audit(tmp_path):
+    """512-d dense increments travel as two 1 MiB chunks each; replayed robot by robot, every
+    robot sends the same bytes again (the aggregator reassembles the recorded chunks)."""
+    toml = _scenario(tmp_path, "chunks", nodes=2, sessions=3, train=50)
+    toml.write_text(toml.read_text().replace("descriptor_dim = 16", "descriptor_dim = 512"))
+    run = tmp_path / "run"
+    proc = run_fleet("up", str(toml), "--out", str(run), "--quiet")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    d = json.loads((run / "results.json").read_text())["dsi"]
+    assert d["w_equal"] and {m["kind"] for m in d["messages"]} == {"stats.dense.chunk"}
+    assert all(m["chunks"] == 2 for m in d["messages"])
+    rep = run_fleet("replay", str(run / "fleet.mcap"), "--out", str(tmp_path / "replay"),
+                    "--quiet")
+    assert rep.returncode == 0 and "IDENTICAL" in rep.stderr, rep.stderr[-3000:]
+    from fleet.privacy_audit import audit
+
+    a = audit(run / "fleet.mcap")
+    assert a.violations == [] and a.dsi_chunked == 3 and a.dsi_max_cosine < 0.999

@@ -82,13 +82,16 @@ def test_accuracy_and_cumulative_bytes(converted):
 
 
 def test_old_recordings_convert_with_one_line_saying_so(tmp_path):
-    for name in ("ccl_small", "dsi_small"):
+    # ccl_small predates the plan records; dsi_small was re-recorded with them (issue 15).
+    for name in ("ccl_small",):
         info = mcap_to_rrd(GOLDEN / f"{name}.mcap", tmp_path / f"{name}.rrd")
         ents, timelines, _ = rows(tmp_path / f"{name}.rrd")
         assert info["inferred_plan"] == 1 and timelines == {L.BUS_TIME, L.STAGE}
         ev = [t for _, t in texts(ents["/events"])]
         assert ev.count(OLD_RECORDING) == 1
         assert not any(p.startswith("/campus") for p in ents)
+    info = mcap_to_rrd(GOLDEN / "dsi_small.mcap", tmp_path / "dsi_small.rrd")
+    assert info["inferred_plan"] == 0
     dsi_ev = texts(rows(tmp_path / "dsi_small.rrd")[0]["/events"])
     assert (1, "stage 1: session 0 (2012-01-08) -> dsi0") in dsi_ev
     assert sum(t.startswith("stage 6: dsi") and "top-1" in t for _, t in dsi_ev) == 3
@@ -99,7 +102,9 @@ def test_dsi_view_has_node_accuracy_and_the_aggregator_total(tmp_path):
     mcap_to_rrd(mcap, tmp_path / "dsi.rrd")
     ents, _, _ = rows(tmp_path / "dsi.rrd")
     totals = [r["Scalars:scalars"][0] for r in ents["/dsi/samples"]]
-    assert totals == [70, 140, 210, 280, 350]
+    # 70 frames a session; the hold-back (min_class_count = 2) keeps a class's lone sample
+    # home until a later session, so the aggregator's total trails 70 k by what is held.
+    assert totals == [65, 132, 200, 270, 339]
     assert {p for p in ents if p.startswith("/accuracy/")} == {
         f"/accuracy/dsi{k}/{m}" for k in range(3) for m in ("top1", "macro")}
 
