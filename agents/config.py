@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Any, Literal
@@ -61,7 +62,24 @@ class RobotConfig(BaseModel):
     timeouts: Timeouts = Field(default_factory=Timeouts)
     parent_pid: int = 0
     params: dict[str, Any] = Field(default_factory=dict, description="role-specific settings")
+    service: bool = Field(False, description="started alone (`fleet robot`): no supervisor "
+                          "to die with; serves until control.shutdown or a signal")
+    members: list[str] = Field(default_factory=list, description="the run's robots and "
+                               "supervisor identities; others are kept out of the books")
+    tls_ca: str = Field("", description="root CA file that verifies a tls/ hub")
 
     @classmethod
     def load(cls, path: str | Path) -> RobotConfig:
         return cls.model_validate(json.loads(Path(path).read_text()))
+
+    def plan_digest(self) -> str:
+        """blake2b-128 of what makes this robot this robot in its run (id, role, session,
+        seed, world, learning, timeouts, params): two robots with the same digest send the
+        same messages. Where it connects, logs and who started it are left out."""
+        plan = self.model_dump(mode="json", exclude=PLACEMENT)
+        return hashlib.blake2b(json.dumps(plan, sort_keys=True).encode(),
+                               digest_size=16).hexdigest()
+
+
+# RobotConfig fields that say where and how a robot runs, not what it computes.
+PLACEMENT = {"hub", "out_dir", "parent_pid", "service", "members", "tls_ca"}

@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import os
+import socket
 import sys
 import time
+from pathlib import Path
 
 from agents.config import RobotConfig
 from bus_sim.bus import Bus
 from protocol import keys
 from protocol import messages as m
 from protocol.envelope import Envelope
+from protocol.status import STATUS_QUERY, StatusReply
+
+
+class IdInUse(Exception):
+    """Another robot with this id already serves this run: this one must not start."""
 
 
 class Robot:
@@ -19,6 +27,8 @@ class Robot:
         self.cfg = cfg
         self.bus = bus
         self._stop = False
+        if cfg.members:
+            bus.members = frozenset(cfg.members)
 
     def setup(self) -> None:
         """Build the robot's own view of the world and train; override."""
@@ -43,15 +53,37 @@ class Robot:
         print(f"[{time.strftime('%H:%M:%S')}] {self.cfg.robot}: {text}", file=sys.stderr,
               flush=True)
 
+    def status(self, env: Envelope, body: m.Body) -> StatusReply:
+        """Who this robot is (protocol.status); answered on the transport's thread."""
+        c = self.cfg
+        return StatusReply(robot=c.robot, run=c.run, role=c.role, index=c.index,
+                           session=c.session, scenario=c.scenario, seed=c.seed,
+                           plan=self._plan, service=c.service, host=socket.gethostname(),
+                           pid=os.getpid(), log_dir=str(Path(c.out_dir).resolve()),
+                           endpoints=self.bus.served_endpoints())
+
+    def check_id_free(self) -> None:
+        """IdInUse if a robot with our id already serves the run (its token is up)."""
+        if self.bus.peer_alive(self.cfg.robot):
+            raise IdInUse(f"{self.cfg.robot} already serves run {self.cfg.run} (its liveliness "
+                          f"token {keys.key(self.cfg.run, self.cfg.robot, keys.ALIVE)} is up); "
+                          "this one does not start, the first keeps serving")
+
     def register(self) -> None:
         """Serve the control endpoint and the role's endpoints on the bus."""
+        self._plan = self.cfg.plan_digest()
         self.bus.serve(keys.CONTROL, self._control, self.control_kinds())
         self.endpoints()
+        self.bus.serve(keys.STATUS, self.status, {STATUS_QUERY})
 
     def run(self) -> None:
         t0 = time.perf_counter()
+        self.check_id_free()  # before the training, so a duplicate fails fast
         self.setup()
         self.log(f"ready after {time.perf_counter() - t0:.1f} s")
+        # Again just before serving: no second queryable may ever answer on a live id's keys
+        # (a start at the very same moment as another's stays possible: zenoh has no claim).
+        self.check_id_free()
         self.register()
         self.bus.declare_alive()
         while not self._stop:

@@ -11,8 +11,10 @@ import traceback
 from types import FrameType
 
 from agents.config import RobotConfig
+from agents.robot import IdInUse
 from bus_sim.zenoh_bus import ZenohBus
 from bus_sim.zenoh_config import Credentials
+from bus_sim.zenoh_mesh import client_config
 from recordings.ledger import Ledger
 
 PR_SET_PDEATHSIG = 1
@@ -20,6 +22,18 @@ PR_SET_PDEATHSIG = 1
 
 class Terminated(Exception):
     """Raised on SIGTERM/SIGINT so `finally` blocks close the bus and finish the logs."""
+
+
+def _lifetime(cfg: RobotConfig) -> None:
+    """A service robot (`fleet robot`) lives on its own; any other dies with its supervisor."""
+    if cfg.service:
+        return
+    if cfg.parent_pid and os.getppid() != cfg.parent_pid:
+        print(f"{cfg.robot}: its supervisor (pid {cfg.parent_pid}) is gone, so it does not "
+              "start; a robot that serves on its own has \"service\": true in its config "
+              "(`fleet robot` starts one)", file=sys.stderr)
+        sys.exit(3)
+    _die_with_parent(cfg.parent_pid)
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -52,17 +66,20 @@ def main(argv: list[str] | None = None) -> int:
         print("usage: python -m agents.run CONFIG.json", file=sys.stderr)
         return 2
     cfg = RobotConfig.load(argv[0])
-    _die_with_parent(cfg.parent_pid)
+    _lifetime(cfg)
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
     Role = role_class(cfg.role)
     bus = None
     ledger = Ledger(cfg.robot, cfg.run, cfg.out_dir)
     try:
-        bus = ZenohBus(cfg.run, cfg.robot, ledger, hub=cfg.hub,
-                       credentials=Credentials.from_env())
+        bus = ZenohBus(cfg.run, cfg.robot, ledger,
+                       config=client_config(cfg.hub, Credentials.from_env(), tls_ca=cfg.tls_ca))
         Role(cfg, bus).run()
         return 0
+    except IdInUse as e:
+        print(f"{cfg.robot}: refused: {e}", file=sys.stderr)
+        return 2
     except Terminated as e:
         print(f"{cfg.robot}: terminated by {e}", file=sys.stderr)
         return 143

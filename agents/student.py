@@ -75,9 +75,8 @@ class StudentRobot(Robot):
 
     def _report(self, stage: int, teacher: str, **extra: int) -> m.StageReport:
         acc, macro = evaluate(self.student.model, self.test_X, self.test_y)
-        return m.StageReport(stage=stage, teacher=teacher, accuracy=float(acc),
-                             macro_accuracy=float(macro),
-                             known_classes=self.student.known.tolist(), **extra)
+        return m.stage_report(stage, teacher, float(acc), float(macro),
+                              self.student.known.tolist(), **extra)
 
     def _encounter(self, e: m.Encounter) -> m.StageReport:
         """M_s = L-bar( I(M_{s-1}) U I*(teacher) )  (paper Sec. III, multi-robot CCL).

@@ -156,7 +156,7 @@ def _client(hub: str, floats: int, n: int, block: int, warmup: int,
             tmp: str | None) -> dict[str, object]:
     q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
                               x_enc="f32")
-    body = ccl.CpmQuery(queries=q, p_enc="f32")
+    body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
     with zenoh.open(robot_config(hub)) as raw:
         bus = ZenohBus(RUN, STUDENT, Ledger(STUDENT, RUN, tmp), hub=hub)
         try:

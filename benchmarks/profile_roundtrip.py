@@ -154,7 +154,7 @@ def client(hub: str, floats: int, n: int, block: int, warmup: int, mcap: bool) -
     instrument(server=False)
     q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
                               x_enc="f32")
-    body = ccl.CpmQuery(queries=q, p_enc="f32")
+    body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
     with tempfile.TemporaryDirectory() as tmp, zenoh.open(robot_config(hub)) as raw:
         bus = ZenohBus(br.RUN, br.STUDENT, Ledger(br.STUDENT, br.RUN, tmp if mcap else None),
                        hub=hub)
@@ -342,7 +342,7 @@ def serve_ablations(hub: str, floats: int) -> None:
 def ablations(hub: str, floats: int, n: int, block: int, warmup: int) -> dict[str, list[float]]:
     q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
                               x_enc="f32")
-    body = ccl.CpmQuery(queries=q, p_enc="f32")
+    body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
     out: dict[str, list[float]] = {k: [] for k in ABLATIONS}
     with tempfile.TemporaryDirectory() as tmp, zenoh.open(robot_config(hub)) as raw:
         bus = ZenohBus(br.RUN, br.STUDENT, Ledger(br.STUDENT, br.RUN, tmp), hub=hub)
@@ -413,7 +413,7 @@ def stack_cpu(floats: int, n: int = 5000, repeats: int = 5) -> dict[str, float]:
     per-call reply building (pseudo.encode_cpms + the CpmReply body) alone."""
     q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
                               x_enc="f32")
-    body = ccl.CpmQuery(queries=q, p_enc="f32")
+    body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
     fixed = br.cpm_reply(floats)
     out: dict[str, float] = {}
     for label, mcap in (("stack, MCAP log on", True), ("stack, MCAP log off", False)):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import queue
 import time
 from abc import ABC, abstractmethod
@@ -75,6 +76,12 @@ class Bus(ABC):
         # thread in about half the time of queue.Queue (a Python Condition); see
         # docs/benchmarks.md, "Where the round trip goes".
         self._inbox: queue.SimpleQueue[IncomingQuery] = queue.SimpleQueue()
+        # The run's members (its plan's robots and supervisor identities). Requests from anyone
+        # else, and every status query, are answered apart from the run's books: not logged,
+        # not in sent/received, replies numbered on a counter of their own (docs/protocol.md,
+        # "Clients outside the run"). None: everyone is a member.
+        self.members: frozenset[str] | None = None
+        self._outside_seq = itertools.count()  # thread-safe in CPython (status replies)
 
     # --- transport primitives ----------------------------------------------------------------
     @abstractmethod
@@ -94,6 +101,10 @@ class Bus(ABC):
     @abstractmethod
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         """Start delivering queries on `key` to `self._inbox`."""
+
+    def peer_alive(self, robot: str) -> bool:
+        """Whether a robot of this run with id `robot` has its liveliness token up now."""
+        return False
 
     @abstractmethod
     def declare_alive(self) -> None:
@@ -271,25 +282,48 @@ class Bus(ABC):
             env, body = decode(q.payload, run=self.run, dst=self.robot, accept=service.accept,
                                max_bytes=self.max_bytes)
         except ProtocolError as e:
-            self.ledger.on_receive(q.payload, stage=None)
             if e.code != "too_large":
                 src, stage = _best_effort_origin(q.payload)
+            if self._apart(q.endpoint, src):
+                return self._answer_apart(q, Error(code=e.code, detail=e.detail[:2000]), src,
+                                          stage)
+            self.ledger.on_receive(q.payload, stage=None)
             reply: Body = Error(code=e.code, detail=e.detail[:2000])
         else:
-            self.ledger.on_receive(q.payload, stage=env.stage)
             src, stage = env.src, env.stage
-            try:
-                reply = service.handler(env, body)
-            except ProtocolError as e:
-                reply = Error(code=e.code if e.code != "unavailable" else "internal",
-                              detail=e.detail[:2000])
-            except Exception as e:  # noqa: BLE001 - a failing handler answers, never dies
-                reply = Error(code="internal", detail=f"{type(e).__name__}: {e}"[:2000])
+            if self._apart(q.endpoint, src):
+                return self._answer_apart(q, _answer(service, env, body), src, stage)
+            self.ledger.on_receive(q.payload, stage=env.stage)
+            reply = _answer(service, env, body)
         payload, _, record = self._outgoing(q.key, reply, src, stage)
         try:
             q.respond(payload)  # the reply leaves first; the ledger logs it after
         finally:
             record()
+
+    def _apart(self, endpoint: str, src: str) -> bool:
+        """Status queries, and requests from outside the run's members, are kept apart."""
+        return endpoint == keys.STATUS or (self.members is not None and src not in self.members)
+
+    def _answer_apart(self, q: IncomingQuery, reply: Body, src: str, stage: int) -> None:
+        """Reply outside the books: own sequence numbers, counted in `outside`, never logged."""
+        payload = encode(reply, run=self.run, src=self.robot, dst=src,
+                         seq=next(self._outside_seq), stage=stage, t=time.time_ns())
+        try:
+            q.respond(payload)
+        finally:
+            self.ledger.on_outside(q.payload, payload)
+
+
+def _answer(service: _Service, env: Envelope, body: Body) -> Body:
+    """The handler's reply, or the typed error it raised (a failing handler never dies)."""
+    try:
+        return service.handler(env, body)
+    except ProtocolError as e:
+        return Error(code=e.code if e.code != "unavailable" else "internal",
+                     detail=e.detail[:2000])
+    except Exception as e:  # noqa: BLE001 - a failing handler answers, never dies
+        return Error(code="internal", detail=f"{type(e).__name__}: {e}"[:2000])
 
 
 _header = msgspec.msgpack.Decoder(Envelope)

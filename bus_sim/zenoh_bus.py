@@ -14,6 +14,7 @@ from recordings.ledger import Ledger
 
 ENCODING = zenoh.Encoding("application/msgpack")
 NO_CONSOLIDATION = zenoh.ConsolidationMode.NONE
+PEER_ALIVE_TIMEOUT_S = 3.0  # a liveliness query ends as soon as every router has answered
 
 
 class ZenohBus(Bus):
@@ -56,6 +57,10 @@ class ZenohBus(Bus):
 
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         put = self._inbox.put
+        if endpoint == keys.STATUS:
+            # Presence is answered on zenoh's thread, so a robot busy with a stage still says
+            # who it is; it is a fixed body, kept apart from the books (Bus._answer_apart).
+            put = self._handle
 
         def on_query(query: zenoh.Query) -> None:
             # Runs on a zenoh thread: only enqueue (little work, so the zenoh thread is free
@@ -64,6 +69,12 @@ class ZenohBus(Bus):
             put(IncomingQuery(key, endpoint, payload, partial(_respond, query, key), query.drop))
 
         self._entities.append(self.session.declare_queryable(key, on_query))
+
+    def peer_alive(self, robot: str) -> bool:
+        # The tokens the routers know of now (a mesh's too); one reply per live token.
+        replies = self.session.liveliness().get(keys.key(self.run, robot, keys.ALIVE),
+                                                timeout=PEER_ALIVE_TIMEOUT_S)
+        return any(r.ok is not None for r in replies)
 
     def declare_alive(self) -> None:
         token = self.session.liveliness().declare_token(

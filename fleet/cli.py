@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from fleet import scenario as scenario_mod
+from fleet import service_cli
 
 EXIT_INVALID = 2
 
@@ -24,6 +25,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="run only these conditions, e.g. strategy=rr,n=10,scenario=0")
     up.add_argument("--rerun", action="store_true", help="stream a live view to a spawned viewer")
     up.add_argument("--rerun-save", metavar="FILE", help="save the live Rerun view to FILE.rrd")
+    service_cli.add_up_options(up)
     view = sub.add_parser("view", help="convert a recording to a Rerun .rrd file")
     view.add_argument("mcap", help="a run's fleet.mcap")
     view.add_argument("-o", "--output", required=True, help="the .rrd file to write")
@@ -50,11 +52,14 @@ def _parser() -> argparse.ArgumentParser:
                     "supervisor's requests (default: each robot alone on its recorded inputs)")
     check = sub.add_parser("check", help="validate a scenario file and exit")
     check.add_argument("scenario", nargs="?", help="scenario TOML file")
+    service_cli.add_parsers(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command in service_cli.COMMANDS:
+        return service_cli.dispatch(args)
     if args.command == "world":
         from fleet.world_cmd import world_command
 
@@ -97,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     rerun = "save" if args.rerun_save else ("spawn" if args.rerun else "off")
     command = "fleet " + " ".join(argv if argv is not None else sys.argv[1:])
     code = up(sc, text, out, run_id=args.run_id, quiet=args.quiet, rerun=rerun, only=only,
-              rerun_file=Path(args.rerun_save) if args.rerun_save else None, command=command)
+              rerun_file=Path(args.rerun_save) if args.rerun_save else None, command=command,
+              connect=args.connect, tls_ca=args.tls_ca)
     print(f"run folder: {out}", file=sys.stderr)
     return code
 

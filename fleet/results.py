@@ -64,7 +64,7 @@ def write_results(sc: Scenario, text: str, state: RunState,
         "wall_seconds": round(time.monotonic() - state.started, 3),
         "robots": [{"id": p.id, "role": p.cfg.role, "pid": p.pid, "session": p.cfg.session,
                     "exit_code": p.exit_code(), "log": str(p.log_path.relative_to(state.out_dir))}
-                   for p in state.robots],
+                   for p in state.robots] + [a.entry(state.out_dir) for a in state.adopted],
         "stages": state.stages,
         "ledger": ledger,
         "mcap": {"path": "fleet.mcap", "messages": merged["messages"],
@@ -96,6 +96,7 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
     per_kind: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
     links: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
     sent_b = sent_m = recv_b = recv_m = lost_b = lost_m = 0
+    outside: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
     for robot, d in sorted(ledgers.items()):
         per_robot[robot] = {"sent_bytes": d["sent"]["bytes"],
                             "sent_messages": d["sent"]["messages"],
@@ -108,6 +109,9 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
         recv_m += d["received"]["messages"]
         lost_b += d.get("lost", {}).get("bytes", 0)
         lost_m += d.get("lost", {}).get("messages", 0)
+        for side, s in d.get("outside", {}).items():  # kept apart from the books above
+            outside[side]["bytes"] += s["bytes"]
+            outside[side]["messages"] += s["messages"]
         for stage, s in d["by_stage"].items():
             per_stage[stage]["bytes"] += s["sent_bytes"]
             per_stage[stage]["messages"] += s["sent_messages"]
@@ -124,6 +128,7 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
         "received_messages": recv_m,
         "lost_bytes": lost_b,
         "lost_messages": lost_m,
+        "outside": dict(sorted(outside.items())),
         "by_robot": per_robot,
         "by_stage": dict(sorted(per_stage.items(), key=lambda kv: int(kv[0]))),
         "by_kind": dict(sorted(per_kind.items())),

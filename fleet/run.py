@@ -23,6 +23,7 @@ from bus_sim.bus import BusUnavailable
 from bus_sim.zenoh_bus import ZenohBus
 from fleet import launcher
 from fleet.hub import Hub, open_hub
+from fleet.members import assign_members
 from fleet.progress import Progress
 from fleet.results import write_results
 from fleet.run_signals import Ready, Signals
@@ -83,8 +84,10 @@ class FleetRun:
 
     def __init__(self, sc: Scenario, text: str, out_dir: Path, mode: Mode, *,
                  run_id: str | None = None, quiet: bool = False, driver: Driver | None = None,
-                 progress: Progress | None = None, command: str = "fleet up") -> None:
+                 progress: Progress | None = None, command: str = "fleet up",
+                 attach: Any = None) -> None:
         self.sc, self.text, self.mode, self.command = sc, text, mode, command
+        self.attach = attach  # fleet.attach.Attach: an external hub, robots already on it
         self.state = RunState(run_id or f"{sc.name}-{secrets.token_hex(4)}", out_dir)
         self.progress = progress or Progress(quiet=quiet)
         self.driver = driver
@@ -126,8 +129,10 @@ class FleetRun:
         st = self.state
         code = EXIT_FAILED
         try:
-            self.hub = open_hub(self.run_id, SUPERVISOR, self.robots_dir)
+            self.hub = (open_hub(self.run_id, SUPERVISOR, self.robots_dir)
+                        if self.attach is None else self.attach.hub(self))
             self.groups = self.mode.groups(self)
+            assign_members(self.groups)
             self.progress.plan(self.sc, [r for g in self.groups for r in g.robots])
             self.progress.start(self.run_id, [r.robot for g in self.groups for r in g.robots],
                                 stages=self.mode.total_stages(self.groups))
@@ -175,7 +180,8 @@ class FleetRun:
         """Spawn the robots of these groups, wait until they are ready, drive each group."""
         assert self.hub is not None
         for g in wave:
-            g.procs = [self.spawn(c) for c in g.robots]
+            g.procs = [self.spawn(c) if self.attach is None else self.attach.start(self, c)
+                       for c in g.robots]
         self.wait_ready([p for g in wave for p in g.procs])
         buses = {}
         for g in wave:

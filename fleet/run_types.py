@@ -39,6 +39,8 @@ class RunState:
     # The CCL conditions the run drives (in fleet.mcap's `fleet` record, so a replay drives
     # the same ones: `--only` runs a subset of the scenario's).
     conditions: list[dict[str, Any]] = field(default_factory=list)
+    # Robots of the plan that were already serving on an external hub (fleet.attach).
+    adopted: list[Any] = field(default_factory=list)
 
 
 @dataclass

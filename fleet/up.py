@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Literal
 
 from agents.config import RobotConfig
+from fleet.members import assign_members
 from fleet.progress import Progress
 from fleet.run import Driver, FleetRun, Mode
 from fleet.run_types import EXIT_INVALID
@@ -28,7 +29,9 @@ def planned_configs(sc: Scenario, text: str, run_id: str, out_dir: Path) -> list
     """The robots `fleet up` would spawn for this scenario and run id, with their configs
     (nothing is started; the hub endpoint is empty): replays and views rebuild a run with it."""
     run = FleetRun(sc, text, out_dir, make_mode(sc), run_id=run_id, quiet=True)
-    return [c for g in run.mode.groups(run) for c in g.robots]
+    groups = run.mode.groups(run)
+    assign_members(groups)
+    return [c for g in groups for c in g.robots]
 
 
 def invalid(sc: Scenario, run_id: str | None) -> list[str]:
@@ -49,7 +52,8 @@ def invalid(sc: Scenario, run_id: str | None) -> list[str]:
 def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
        quiet: bool = False, only: list[Condition] | None = None,
        rerun: Literal["off", "spawn", "save"] = "off", rerun_file: Path | None = None,
-       command: str = "fleet up", driver: Driver | None = None) -> int:
+       command: str = "fleet up", driver: Driver | None = None, connect: str | None = None,
+       tls_ca: str = "") -> int:
     """Run a scenario end to end (every condition, or `only` these); return the exit code."""
     progress = Progress(quiet=quiet)
     problems = invalid(sc, run_id)
@@ -57,8 +61,13 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
         for msg in problems:
             progress.console.print(f"[red]fleet: invalid run[/]: {msg}")
         return EXIT_INVALID
+    attach = None
+    if connect is not None:  # a hub someone else runs (fleet hub); robots already on it
+        from fleet.attach import Attach
+
+        attach = Attach(connect, tls_ca)
     run = FleetRun(sc, text, out_dir, make_mode(sc, only), run_id=run_id, progress=progress,
-                   driver=driver, command=command)
+                   driver=driver, command=command, attach=attach)
     if rerun != "off":
         from fleet.rerun_live import open_view
 

@@ -168,7 +168,7 @@ def build(sc: Scenario, cfgs: Iterable[RobotConfig]) -> tuple[Plan, Campus | Non
 
 def records(sc: Scenario, state: RunState) -> dict[str, dict[str, str]]:
     """The `plan`, `campus` and `outcome` metadata records of a finished run."""
-    plan, campus = build(sc, [p.cfg for p in state.robots])
+    plan, campus = build(sc, [p.cfg for p in [*state.robots, *state.adopted]])
     first = state.failures[0] if state.failures else {}
     detail = " ".join(str(first.get(k)) for k in ("robot", "error", "exit_code")
                       if first.get(k) is not None)

@@ -6,10 +6,8 @@ their byte strings are validated in full by the matching decoders.
 
 from __future__ import annotations
 
-import msgspec
-
 from protocol import pseudo
-from protocol.messages import MAX_CLASSES, Body, register
+from protocol.messages import MAX_CLASSES, Body, Count, register
 from protocol.pseudo import CpmBlock, PseudoBlock, QueryBlock
 
 PROGRAM_QUERY = "program.query"
@@ -99,9 +97,9 @@ class ProgramQuery(Body):
     """Run registered program `request.strategy` (never code) and answer with pseudo-samples."""
 
     request: ProgramRequest
-    x_dense: str = "f16"  # encoding of dense x rows (US, Replay); k-hot rows are packed
-    p_enc: str = "f16"
-    p_k: int = 10
+    x_dense: str  # encoding of dense x rows (US, Replay): f16 or f32; k-hot rows are packed
+    p_enc: str  # f16, f32 or topk
+    p_k: int  # kept probabilities when p_enc = topk (sent, and checked, whatever p_enc)
 
     def __post_init__(self) -> None:
         check_encodings(self.x_dense, self.p_enc, self.p_k)
@@ -113,8 +111,8 @@ class PseudoWire(Body):
     C: int
     khot: PseudoBlock
     dense: PseudoBlock
-    khot_counts: list[int]
-    dense_counts: list[int]
+    khot_counts: list[Count]
+    dense_counts: list[Count]
 
 
 class PseudoReply(Body):
@@ -122,16 +120,16 @@ class PseudoReply(Body):
 
     classes: list[int]
     pseudo: PseudoWire
-    shortfall: dict[int, int] = msgspec.field(default_factory=dict)
-    queries: int = 0
+    shortfall: dict[int, Count]  # class -> samples the program could not produce
+    queries: Count  # black-box evaluations spent
 
 
 class CpmQuery(Body):
     """Explicit queries (the Prior strategy), answered with plain CPMs."""
 
     queries: QueryBlock
-    p_enc: str = "f16"
-    p_k: int = 10
+    p_enc: str
+    p_k: int
 
     def __post_init__(self) -> None:
         check_encodings("f16", self.p_enc, self.p_k)

@@ -11,8 +11,11 @@ body that parses can still be refused.
 from __future__ import annotations
 
 import math
+from typing import Annotated
 
-from protocol.messages import Body, register
+from msgspec import Meta
+
+from protocol.messages import Body, Count, register
 from protocol.stats import StatsBody, StatsDense, StatsRaw, check_header, mode_of
 
 __all__ = ["StatsBody", "StatsDense", "StatsRaw"]  # re-exported: the statistics bodies
@@ -31,10 +34,10 @@ EVAL_REPORT = "control.dsi_eval_report"
 class StatsAck(Body):
     """Aggregator -> node: the message is durably in the total (or was already)."""
 
-    seq: int
+    seq: Count
     accepted: bool  # False: a duplicate or re-sent (robot, seq), which changed nothing
-    count: int  # samples in the aggregator's total after this message
-    messages: int  # distinct (robot, seq) messages in the total
+    count: Count  # samples in the aggregator's total after this message
+    messages: Count  # distinct (robot, seq) messages in the total
 
 
 class StatsQuery(Body):
@@ -77,17 +80,21 @@ class DsiSession(Body):
 class DsiSessionReport(Body):
     """Node -> supervisor: what the node accumulated and sent for one session."""
 
-    session: int
-    date: str
-    samples: int  # training frames observed
-    admitted: int  # frames admitted into the statistics (entropy filter, teacher labels)
-    test_samples: int
-    seq: int  # the statistics message's seq (-1: nothing sent)
+    session: Annotated[int, Meta(ge=0, lt=1000)]
+    date: Annotated[str, Meta(max_length=32)]
+    samples: Count  # training frames observed
+    admitted: Count  # frames admitted into the statistics (entropy filter, teacher labels)
+    test_samples: Count
+    seq: Annotated[int, Meta(ge=-1)]  # the statistics message's seq (-1: nothing sent)
     encoding: str  # "dense", "raw" or "" (nothing sent)
-    payload_bytes: int  # array bytes of the statistics (protocol.stats.payload_nbytes)
-    message_bytes: int  # the whole statistics message as it crossed the bus (0 in p2p)
+    payload_bytes: Count  # array bytes of the statistics (protocol.stats.payload_nbytes)
+    message_bytes: Count  # the whole statistics message as it crossed the bus (0 in p2p)
     accepted: bool  # the aggregator added it (False: duplicate; True in p2p)
-    total_count: int  # samples in the aggregator's total after it (-1 in p2p)
+    total_count: Annotated[int, Meta(ge=-1)]  # samples in the aggregator's total (-1: p2p)
+
+    def __post_init__(self) -> None:
+        if self.encoding not in ("dense", "raw", ""):
+            raise ValueError(f"encoding must be dense, raw or \"\", got {self.encoding!r}")
 
 
 class DsiEvaluate(Body):
@@ -97,15 +104,15 @@ class DsiEvaluate(Body):
 class DsiEvalReport(Body):
     """Node -> supervisor: accuracy of the adopted W on the node's own test frames."""
 
-    count: int  # samples behind the adopted W
-    messages: int  # statistics messages behind it
-    test_samples: int
-    correct: int
+    count: Count  # samples behind the adopted W
+    messages: Count  # statistics messages behind it
+    test_samples: Count
+    correct: Count
     accuracy: float
-    class_correct: dict[int, int]  # per true class: correct predictions (macro accuracy)
-    class_total: dict[int, int]  # per true class: test frames
-    w_digest: str  # blake2b-128 of W's wire bytes: every robot must hold the same W
-    fetched_bytes: int  # bytes this node received to obtain W (model or peers' statistics)
+    class_correct: dict[int, Count]  # per true class: correct predictions (macro accuracy)
+    class_total: dict[int, Count]  # per true class: test frames
+    w_digest: Annotated[str, Meta(max_length=64)]  # blake2b-128 of W's wire bytes
+    fetched_bytes: Count  # bytes this node received to obtain W (model or peers' statistics)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.accuracy) and 0.0 <= self.accuracy <= 1.0):

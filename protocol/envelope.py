@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import re
+from typing import Annotated
+
 import msgspec
+from msgspec import Meta
 
 from protocol import PROTOCOL_VERSION, keys
 from protocol.messages import KIND_OF, REGISTRY, Body
@@ -19,9 +23,9 @@ class Envelope(msgspec.Struct, array_like=True, frozen=True):
     run: str  # run id; also the second segment of every key expression
     src: str  # sender robot id
     dst: str  # receiver robot id
-    seq: int  # per-sender sequence number, from 0, +1 per message sent
-    stage: int  # experiment stage the message belongs to (0 = set-up, i = i-th encounter)
-    t: int  # send time, ns (the only field allowed to differ between identical runs)
+    seq: Annotated[int, Meta(ge=0)]  # per-sender sequence number, from 0, +1 per message
+    stage: Annotated[int, Meta(ge=0)]  # experiment stage (0 = set-up, i = i-th encounter)
+    t: Annotated[int, Meta(ge=0)]  # send time, ns (the only field that differs between runs)
     body: msgspec.Raw  # the kind's body, an embedded msgpack map
 
 
@@ -41,6 +45,14 @@ _encoder = msgspec.msgpack.Encoder()
 _valid_ids: set[str] = set()
 _MAX_CACHED_IDS = 4096
 _env_decoder = msgspec.msgpack.Decoder(Envelope)
+_FIELDS = Envelope.__struct_fields__
+_AT_INDEX = re.compile(r"`\$\[(\d)\]`")
+
+
+def _name_fields(message: str) -> str:
+    """msgspec says `$[5]`; the docs say `seq`: name the envelope field too."""
+    return _AT_INDEX.sub(lambda mt: f"`$[{mt[1]}]` ({_FIELDS[int(mt[1])]})"
+                         if int(mt[1]) < len(_FIELDS) else mt[0], message)
 _body_decoders: dict[type[Body], msgspec.msgpack.Decoder] = {}
 
 
@@ -79,7 +91,8 @@ def decode(
     try:
         env = _env_decoder.decode(payload)
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
-        raise ProtocolError("malformed", f"not a protocol envelope: {e}") from None
+        raise ProtocolError("malformed", f"not a protocol envelope: {_name_fields(str(e))}") \
+            from None
     for what, rid in (("sender", env.src), ("receiver", env.dst)):
         if rid in _valid_ids:
             continue

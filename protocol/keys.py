@@ -14,8 +14,9 @@ CPM = "cpm"  # student -> teacher: explicit queries answered with class probabil
 PROGRAM = "program"  # student -> teacher: declarative query programs answered with pseudo-samples
 STATS = "stats"  # DSI: node -> aggregator statistics (star); peer -> node queries (p2p)
 MODEL = "model"  # DSI: the current W of the aggregator (star) or of a node (p2p)
+STATUS = "status"  # anyone -> robot: who are you (role, session, plan); outside the run's books
 
-ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL)
+ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL, STATUS)
 
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 
@@ -43,6 +44,11 @@ def alive_pattern(run: str) -> str:
     """Key expression matching every liveliness token of a run."""
     check_id(run, "run id")
     return f"{ROOT}/{run}/*/{ALIVE}"
+
+
+def alive_all() -> str:
+    """Key expression matching every robot's liveliness token, in every run."""
+    return f"{ROOT}/*/*/{ALIVE}"
 
 
 def parse(k: str) -> tuple[str, str, str]:

@@ -40,12 +40,21 @@ MAX_ID_LEN = 64
 
 
 class Body(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
-    """Base of every message body: a msgpack map with exactly the declared fields."""
+    """Base of every message body: a msgpack map with exactly the declared fields.
+
+    A message body declares no defaults: every field of its table in docs/protocol.md must
+    be sent (a missing one is `invalid_body`, named). Only the nested parameter blocks whose
+    defaults the docs list (`ProgramRequest`, `Link`) may omit fields.
+    """
+
+
+Count = Annotated[int, Meta(ge=0)]  # a number of messages, samples, bytes, queries
+Text = Annotated[str, Meta(max_length=2000)]
 
 
 class Error(Body):
     code: str
-    detail: str = ""
+    detail: str
 
     def __post_init__(self) -> None:
         if self.code not in ERROR_CODES:
@@ -117,12 +126,12 @@ class Encounter(Body):
     stage: int
     strategy: str
     n: int
-    p_enc: str = "f16"  # wire encoding of P(y|x): f32, f16 or topk (protocol.pseudo)
-    x_dense: str = "f16"  # wire encoding of dense x rows: f32 or f16
-    p_k: int = 10  # kept probabilities when p_enc = topk
-    link: Link | None = None  # the encounter's simulated link; None = ideal
-    budget_aware: bool = False  # fit N and the encoding to the link's window
-    duplicate: bool = False  # fault: send every request twice
+    p_enc: str  # wire encoding of P(y|x): f32, f16 or topk (protocol.pseudo)
+    x_dense: str  # wire encoding of dense x rows: f32 or f16
+    p_k: int  # kept probabilities when p_enc = topk
+    link: Link | None  # the encounter's simulated link; None = ideal
+    budget_aware: bool  # fit N and the encoding to the link's window
+    duplicate: bool  # fault: send every request twice
 
     def __post_init__(self) -> None:
         _check_robot("teacher", self.teacher)
@@ -142,7 +151,7 @@ class Evaluate(Body):
     """Supervisor -> student: (re)start from the stage-0 model for `strategy`, report it."""
 
     stage: int
-    strategy: str = ""
+    strategy: str  # "" = rr
 
     def __post_init__(self) -> None:
         if self.stage != 0:
@@ -152,33 +161,44 @@ class Evaluate(Body):
 
 
 class StageReport(Body):
-    stage: int
+    stage: Annotated[int, Meta(ge=0, le=1000)]
     teacher: str  # "" for stage 0
     accuracy: float
     macro_accuracy: float
-    pseudo_samples: int  # received from the teacher this stage
-    known_classes: list[int]
-    payload_bytes: int = 0  # pseudo-sample x and p bytes in the teacher's answer
-    query_bytes: int = 0  # explicit query bytes the student sent (Prior)
-    self_samples: int = 0  # I(M): pseudo-samples the student rebuilt from itself
-    teacher_queries: int = 0  # black-box evaluations the teacher spent
-    message_bytes: int = 0  # whole messages of the student-teacher exchange (both ways)
-    outcome: str = "ok"  # ok, or what cut the encounter short (window closed, teacher gone)
-    n_used: int = 0  # pseudo-samples per class actually asked for (budget-aware)
-    p_enc_used: str = ""
-    link: dict[str, float | int | bool | None] = msgspec.field(default_factory=dict)
+    pseudo_samples: Count  # received from the teacher this stage
+    known_classes: list[Annotated[int, Meta(ge=0, lt=MAX_CLASSES)]]
+    payload_bytes: Count  # pseudo-sample x and p bytes in the teacher's answer
+    query_bytes: Count  # explicit query bytes the student sent (Prior)
+    self_samples: Count  # I(M): pseudo-samples the student rebuilt from itself
+    teacher_queries: Count  # black-box evaluations the teacher spent
+    message_bytes: Count  # whole messages of the student-teacher exchange (both ways)
+    outcome: Annotated[str, Meta(max_length=200)]  # ok, or what cut the encounter short
+    n_used: Count  # pseudo-samples per class actually asked for (budget-aware)
+    p_enc_used: Annotated[str, Meta(max_length=8)]
+    link: dict[str, float | int | bool | None]  # the encounter's link report ({} = none)
 
     def __post_init__(self) -> None:
         for name in ("accuracy", "macro_accuracy"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ValueError(f"{name} must be a finite number in [0, 1]")
-        if self.pseudo_samples < 0:
-            raise ValueError("pseudo_samples must be >= 0")
+        if self.teacher:
+            _check_robot("teacher", self.teacher)
+
+
+def stage_report(stage: int, teacher: str, accuracy: float, macro_accuracy: float,
+                 known_classes: list[int], **fields: object) -> StageReport:
+    """A stage report with the fields an encounter did not reach at zero / ok / empty."""
+    base: dict[str, object] = dict(pseudo_samples=0, payload_bytes=0, query_bytes=0,
+                                   self_samples=0, teacher_queries=0, message_bytes=0,
+                                   outcome="ok", n_used=0, p_enc_used="", link={})
+    return StageReport(stage=stage, teacher=teacher, accuracy=accuracy,
+                       macro_accuracy=macro_accuracy, known_classes=known_classes,
+                       **{**base, **fields})  # type: ignore[arg-type]
 
 
 class Shutdown(Body):
-    reason: str = ""
+    reason: Text
 
 
 REGISTRY: dict[str, type[Body]] = {

@@ -53,7 +53,7 @@ class PseudoBlock(Body):
 
 
 class QueryBlock(Body):
-    """n explicit queries x (`encode_queries`)."""
+    """n explicit queries x (`encode_queries`); k = ranks per k-hot row, 0 for dense rows."""
 
     n: int
     C: int
@@ -259,6 +259,8 @@ def _decode_x(data: bytes, n: int, C: int, k: int, x_enc: str) -> np.ndarray:
         _check_k(k, C, "k")
         return unpack_indices(data, n, k, C)
     if x_enc in ("f16", "f32"):
+        if k != 0:  # a dense row is C floats; there are no ranks to keep
+            raise ValueError(f"k must be 0 for dense x rows ({x_enc}), got {k!r}")
         dt = "<f2" if x_enc == "f16" else "<f4"
         need = n * C * np.dtype(dt).itemsize
         if len(data) != need:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -29,6 +30,12 @@ class Ledger:
         self.received = _zero()
         self.rejected = _zero()  # received payloads refused before or during decoding
         self.lost = _zero()  # messages the simulated link lost (sent, never received)
+        # Traffic with clients outside the run (status queries, a plain client, `fleet down`):
+        # counted here only, never in sent/received and never logged, so that the run's books
+        # (sent = received + lost) and its recording are the fleet's alone. Counted from the
+        # transport's thread too (status), hence the lock.
+        self.outside = {"received": _zero(), "sent": _zero()}
+        self._outside_lock = threading.Lock()
         self.by_stage: dict[int, dict[str, int]] = defaultdict(
             lambda: {"sent_messages": 0, "sent_bytes": 0, "received_messages": 0,
                      "received_bytes": 0}
@@ -83,6 +90,13 @@ class Ledger:
         self.lost["messages"] += 1
         self.lost["bytes"] += len(payload)
 
+    def on_outside(self, received: bytes, sent: bytes) -> None:
+        """A request from outside the run and our reply to it (kept apart from the books)."""
+        with self._outside_lock:
+            for side, payload in (("received", received), ("sent", sent)):
+                self.outside[side]["messages"] += 1
+                self.outside[side]["bytes"] += len(payload)
+
     def on_exchange(self, request: tuple[str, int] | None,
                     reply: tuple[str, int] | None) -> None:
         """A request of ours went out and this message (None: nothing) came back for it."""
@@ -97,6 +111,7 @@ class Ledger:
             "received": dict(self.received),
             "rejected": dict(self.rejected),
             "lost": dict(self.lost),
+            "outside": {k: dict(v) for k, v in self.outside.items()},
             "by_stage": {str(k): dict(v) for k, v in sorted(self.by_stage.items())},
             "by_kind": {k: dict(v) for k, v in sorted(self.by_kind.items())},
             "links": {k: dict(v) for k, v in sorted(self.links.items())},

@@ -72,7 +72,7 @@ def test_outsider_cannot_connect_member_can(tmp_path, monkeypatch):
                                                  if k != SECRET_ENV}) == "REFUSED"
         assert _outsider(gate.endpoint, "wrong", env) == "REFUSED"
         assert _outsider(gate.endpoint, "member", env) == "ANSWERED"  # positive control
-        gate.bus.request("teacher1", keys.CONTROL, m.Shutdown(), timeout=5)
+        gate.bus.request("teacher1", keys.CONTROL, m.Shutdown(reason="done"), timeout=5)
         thread.join(10)
     finally:
         bus.close()

@@ -69,7 +69,8 @@ def test_request_reply_and_ledger_equality(pair, tmp_path):
     a.stage = 1
     x = np.random.default_rng(0).random((5, 10)).astype(np.float32)
     q = pseudo.encode_queries(x, num_classes=10, x_enc="f16")
-    env, reply = a.request("teacher1", keys.CPM, ccl.CpmQuery(queries=q), timeout=5)
+    env, reply = a.request("teacher1", keys.CPM, ccl.CpmQuery(queries=q, p_enc="f16", p_k=10),
+                           timeout=5)
     assert env.stage == 1 and pseudo.decode_cpms(reply.cpms).shape == (5, 10)
     server.stop()
     a.close()

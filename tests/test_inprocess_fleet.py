@@ -70,7 +70,9 @@ def _condition(sup: InboxBus, strategy: str, n: int) -> list[m.StageReport]:
     for stage in range(len(IDS)):
         sup.stage = stage
         body: m.Body = (m.Evaluate(stage=0, strategy=strategy) if stage == 0 else
-                        m.Encounter(teacher=IDS[stage], stage=stage, strategy=strategy, n=n))
+                        m.Encounter(teacher=IDS[stage], stage=stage, strategy=strategy, n=n,
+                                    p_enc="f16", x_dense="f16", p_k=10, link=None,
+                                    budget_aware=False, duplicate=False))
         _, rep = sup.request("student0", keys.CONTROL, body, timeout=300)
         assert isinstance(rep, m.StageReport) and rep.outcome == "ok"
         reports.append(rep)
@@ -110,7 +112,7 @@ def test_every_message_is_counted_once_on_each_side(fleet):
 def test_a_robot_nobody_serves_is_unavailable(fleet):
     _, sup, _ = fleet
     with pytest.raises(BusUnavailable):
-        sup.request("teacher9", keys.CONTROL, m.Shutdown(), timeout=1)
+        sup.request("teacher9", keys.CONTROL, m.Shutdown(reason="x"), timeout=1)
 
 
 def test_a_query_not_handled_in_time_is_unavailable_and_a_late_answer_dropped():

@@ -32,7 +32,7 @@ def test_envelope_round_trip_and_plain_msgpack_view():
 def test_cpm_query_round_trip(x_enc):
     x = np.random.default_rng(0).random((3, 10)).astype(np.float32)
     block = pseudo.encode_queries(x, num_classes=10, x_enc=x_enc)
-    payload = encode(ccl.CpmQuery(queries=block), **META)
+    payload = encode(ccl.CpmQuery(queries=block, p_enc="f16", p_k=10), **META)
     _, body = decode(payload)
     back = pseudo.decode_queries(body.queries)
     np.testing.assert_allclose(back, x, rtol=1e-3 if x_enc == "f16" else 0)
@@ -45,7 +45,8 @@ def test_program_reply_keeps_bytes_and_the_documented_layout():
     dense = pseudo.encode_pseudo(np.zeros((0, 10), np.float32), P[:0], num_classes=10,
                                  x_enc="f16", p_enc="f16")
     body = ccl.PseudoReply(classes=[1, 3], pseudo=ccl.PseudoWire(
-        C=10, khot=khot, dense=dense, khot_counts=[1, 1], dense_counts=[0, 0]), queries=4)
+        C=10, khot=khot, dense=dense, khot_counts=[1, 1], dense_counts=[0, 0]), shortfall={},
+        queries=4)
     payload = encode(body, **META)
     _, got = decode(payload)
     assert got == body
@@ -60,7 +61,8 @@ def test_program_reply_keeps_bytes_and_the_documented_layout():
 
 def _program_query(request: dict) -> bytes:
     return msgpack.packb([PROTOCOL_VERSION, "program.query", "run1", "student0", "teacher1", 0,
-                          1, 1, {"request": request}])
+                          1, 1, {"request": request, "x_dense": "f16", "p_enc": "f16",
+                                 "p_k": 10}])
 
 
 def test_program_request_is_a_typed_body_with_defaults():
@@ -69,7 +71,8 @@ def test_program_request_is_a_typed_body_with_defaults():
     assert (body.request.k, body.request.max_rounds, body.request.mix) == (10, 8, 0.5)
     # The request travels as a map of every field, in the documented order.
     req = ccl.ProgramRequest("boundary", 5, seed=3, student_classes=(9, 2))
-    plain = msgpack.unpackb(encode(ccl.ProgramQuery(request=req), **META))[8]["request"]
+    query = ccl.ProgramQuery(request=req, x_dense="f16", p_enc="f16", p_k=10)
+    plain = msgpack.unpackb(encode(query, **META))[8]["request"]
     assert list(plain) == ["strategy", "n", "k", "oversample", "seed", "r", "base",
                            "max_rounds", "student_classes", "mix"]
     assert plain["student_classes"] == [2, 9]

@@ -1,0 +1,53 @@
+"""Presence: who a live robot is (`status.query` on its `status` endpoint, `status.reply`).
+
+A liveliness token (`fleet/<run>/<robot>/alive`) says that a robot is there; its status reply
+says what it is: role, session, scenario j, seed and a digest of its whole plan, so that a
+supervisor can adopt a robot that is already serving and check that it is the one its plan
+needs. Status traffic is outside the run's books: robots answer it on their transport thread
+(also while busy with a stage), never log it, and number the replies apart (docs/protocol.md).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from msgspec import Meta
+
+from protocol.messages import Body, register
+
+STATUS_QUERY = "status.query"
+STATUS_REPLY = "status.reply"
+
+ROLES = ("student", "teacher", "dsi", "aggregator")
+
+ShortText = Annotated[str, Meta(max_length=64)]
+
+
+class StatusQuery(Body):
+    """Anyone holding the fleet's credential -> robot: who are you?"""
+
+
+class StatusReply(Body):
+    """A robot's identity in its run, and where its logs are."""
+
+    robot: ShortText
+    run: ShortText
+    role: ShortText  # student, teacher, dsi, aggregator
+    index: Annotated[int, Meta(ge=0, le=100_000)]  # model id i of the paper (0 = student)
+    session: ShortText  # the NCLT date this robot experienced ("" for an aggregator)
+    scenario: Annotated[int, Meta(ge=0, le=100_000)]  # j of the paper's protocol
+    seed: Annotated[int, Meta(ge=0, le=2**63 - 1)]
+    plan: Annotated[str, Meta(pattern="^[0-9a-f]{32}$")]  # blake2b-128 of its plan
+    service: bool  # started alone (`fleet robot`), not by a supervisor it would die with
+    host: Annotated[str, Meta(max_length=255)]
+    pid: Annotated[int, Meta(ge=0)]
+    log_dir: Annotated[str, Meta(max_length=4096)]  # where it writes robots/<id>.mcap
+    endpoints: Annotated[list[ShortText], Meta(max_length=16)]  # the endpoints it serves
+
+    def __post_init__(self) -> None:
+        if self.role not in ROLES:
+            raise ValueError(f"role must be one of {', '.join(ROLES)}, got {self.role!r}")
+
+
+register(STATUS_QUERY, StatusQuery)
+register(STATUS_REPLY, StatusReply)
