@@ -13,15 +13,19 @@ from protocol import messages as m
 from protocol.envelope import ProtocolError
 
 
-def _client(command: str, endpoint: str, tls_ca: str, ident: str) -> HubClient | None:
+def _client(command: str, endpoint: str, tls_ca: str, ident: str) -> HubClient | int:
+    """A session on the hub, or the exit code: 2 for bad input, 1 if the hub is unreachable."""
     creds = fleet_credentials(command)
     if creds is None:
-        return None
+        return EXIT_INVALID
     try:
         return HubClient(endpoint, creds, tls_ca=tls_ca, ident=ident)
-    except (ValueError, ConnectionError) as e:
+    except ValueError as e:
         print(f"{command}: {e}", file=sys.stderr)
-        return None
+        return EXIT_INVALID
+    except ConnectionError as e:
+        print(f"{command}: {e}", file=sys.stderr)
+        return EXIT_FAILED
 
 
 def status_command(endpoint: str, run: str | None, as_json: bool, tls_ca: str = "") -> int:
@@ -33,8 +37,8 @@ def status_command(endpoint: str, run: str | None, as_json: bool, tls_ca: str = 
             print(f"fleet status: {e}", file=sys.stderr)
             return EXIT_INVALID
     client = _client("fleet status", endpoint, tls_ca, "fleet-status")
-    if client is None:
-        return EXIT_INVALID
+    if isinstance(client, int):
+        return client
     with client:
         rows = [a.row() for a in client.robots(run)]
     if as_json:
@@ -63,8 +67,8 @@ def down_command(endpoint: str, run: str | None, tls_ca: str = "",
             print(f"fleet down: {e}", file=sys.stderr)
             return EXIT_INVALID
     client = _client("fleet down", endpoint, tls_ca, "fleet-down")
-    if client is None:
-        return EXIT_INVALID
+    if isinstance(client, int):
+        return client
     failed = 0
     with client:
         robots = shutdown_order(client.robots(run))
