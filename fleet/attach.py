@@ -21,9 +21,9 @@ from typing import TYPE_CHECKING
 
 from agents.config import RobotConfig
 from bus_sim.zenoh_bus import ZenohBus
-from bus_sim.zenoh_config import Credentials
-from bus_sim.zenoh_mesh import client_config, open_session
-from fleet.hub import Hub
+from bus_sim.zenoh_config import SECRET_ENV, Credentials
+from bus_sim.zenoh_mesh import EndpointError, Tls, check_connect, client_config, open_session
+from fleet.hub import SUPERVISOR_CHUNK_BYTES, Hub
 from fleet.launcher import RobotProcess
 from fleet.run_types import SUPERVISOR, RunFailed
 from protocol import keys
@@ -44,9 +44,24 @@ class AttachedHub(Hub):
     tls_ca: str = ""
 
     def client(self, run: str, robot: str, ledger_dir: Path) -> ZenohBus:
-        return ZenohBus(run, robot, Ledger(robot, run, ledger_dir),
-                        config=client_config(self.endpoint, self.credentials,
-                                             tls_ca=self.tls_ca))
+        ledger = Ledger(robot, run, ledger_dir, chunk_size=SUPERVISOR_CHUNK_BYTES)
+        return ZenohBus(run, robot, ledger, config=client_config(self.endpoint, self.credentials,
+                                                                 tls_ca=self.tls_ca))
+
+
+def connect_problems(endpoint: str, tls_ca: str) -> list[str]:
+    """What makes `fleet up --connect` unrunnable, found before anything starts."""
+    problems = []
+    try:
+        check_connect(endpoint)
+        if tls_ca or endpoint.startswith("tls/"):
+            Tls(tls_ca).check(listening=False)
+    except EndpointError as e:
+        problems.append(f"--connect {endpoint}: {e}")
+    if Credentials.from_env() is None:
+        problems.append(f"--connect: set {SECRET_ENV} to the fleet's credential (the hub "
+                        "admits no other)")
+    return problems
 
 
 class RemoteHandle:
@@ -127,12 +142,16 @@ class Attach:
     def hub(self, run: FleetRun) -> Hub:
         creds = Credentials.from_env()
         if creds is None:
-            raise RunFailed("--connect: set FLEET_SECRET to the fleet's credential")
+            raise RunFailed(f"--connect: set {SECRET_ENV} to the fleet's credential")
         cfg = client_config(self.endpoint, creds, tls_ca=self.tls_ca)
-        session = open_session(cfg, f"fleet up: cannot join the hub at {self.endpoint}")
+        try:
+            session = open_session(cfg, f"cannot join the hub at {self.endpoint}")
+        except ConnectionError as e:
+            raise RunFailed(str(e)) from None
         session.close()  # reachable and the credential accepted: now the supervisor's bus
-        bus = ZenohBus(run.run_id, SUPERVISOR, Ledger(SUPERVISOR, run.run_id, run.robots_dir),
-                       config=cfg)
+        ledger = Ledger(SUPERVISOR, run.run_id, run.robots_dir,
+                        chunk_size=SUPERVISOR_CHUNK_BYTES)
+        bus = ZenohBus(run.run_id, SUPERVISOR, ledger, config=cfg)
         return AttachedHub(bus, self.endpoint, creds, tls_ca=self.tls_ca)
 
     def start(self, run: FleetRun, cfg: RobotConfig) -> RobotProcess:

@@ -12,81 +12,50 @@ from __future__ import annotations
 
 import os
 import secrets
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from agents.config import RobotConfig
-from bus_sim.bus import BusUnavailable
 from bus_sim.zenoh_bus import ZenohBus
-from fleet import launcher
+from fleet import launcher, run_folder
 from fleet.hub import Hub, open_hub
 from fleet.members import assign_members
 from fleet.progress import Progress
-from fleet.results import write_results
-from fleet.run_signals import Ready, Signals
+from fleet.results import ResultsNotWritten, write_results
+from fleet.run_services import RequestServices
+from fleet.run_support import Ready, Signals, say_outcome
 from fleet.run_types import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_INVALID,
     EXIT_OK,
     SUPERVISOR,
+    Driver,
     Group,
     Interrupted,
+    Mode,
     RunFailed,
     RunState,
 )
 from fleet.scenario import Scenario
+from fleet.watchdog import Watchdog
 from protocol import keys
 from protocol import messages as m
-from protocol.envelope import ProtocolError
-
-Driver = Callable[["FleetRun", ZenohBus, Group], None]
 
 
-class Mode(Protocol):
-    """What differs between CCL and DSI runs; everything else is the FleetRun's."""
-
-    def groups(self, run: FleetRun) -> list[Group]:
-        """The robots to start, grouped by the supervisor identity that drives them."""
-
-    def wave(self, run: FleetRun) -> int:
-        """How many groups run at the same time."""
-
-    def total_stages(self, groups: list[Group]) -> int:
-        """Length of the progress bar."""
-
-    def drive(self, run: FleetRun, bus: ZenohBus, group: Group) -> None:
-        """Talk to one ready group and leave it shut down."""
-
-    def record(self, run: FleetRun, robot: str, reply: m.Body) -> None:
-        """File one reply of a robot (the live driver and the replay driver share it)."""
-
-    def check(self, run: FleetRun) -> None:
-        """After teardown of a successful run: verify it (may fail it)."""
-
-    def outputs(self, run: FleetRun) -> None:
-        """After results.json of a successful run: tables, plots."""
-
-    def table_rows(self, run: FleetRun, results: dict[str, Any]) -> list[dict[str, Any]]:
-        """Rows of the terminal results table."""
-
-    def sections(self, run: FleetRun) -> dict[str, Any]:
-        """Mode-specific parts of results.json (fleet.mcap is merged by then)."""
-
-    def report(self, run: FleetRun) -> None:
-        """Mode-specific lines after the results table."""
-
-
-class FleetRun:
+class FleetRun(RequestServices):
     """One run of a scenario in one mode, from the hub's start to results.json."""
 
     def __init__(self, sc: Scenario, text: str, out_dir: Path, mode: Mode, *,
                  run_id: str | None = None, quiet: bool = False, driver: Driver | None = None,
                  progress: Progress | None = None, command: str = "fleet up",
-                 attach: Any = None) -> None:
-        self.sc, self.text, self.mode, self.command = sc, text, mode, command
+                 force: bool = False, attach: Any = None) -> None:
+        self.sc, self.text, self.mode, self.command, self.force = sc, text, mode, command, force
         self.attach = attach  # fleet.attach.Attach: an external hub, robots already on it
         self.state = RunState(run_id or f"{sc.name}-{secrets.token_hex(4)}", out_dir)
         self.progress = progress or Progress(quiet=quiet)
@@ -95,6 +64,8 @@ class FleetRun:
         self.ready = Ready()
         self.groups: list[Group] = []
         self._buses: list[ZenohBus] = []
+        self.watchdog: Watchdog | None = None
+        self.on_start: Callable[[], None] | None = None  # once the folder is claimed
 
     @property
     def run_id(self) -> str:
@@ -122,13 +93,30 @@ class FleetRun:
 
     # --- the lifecycle --------------------------------------------------------------------
     def execute(self) -> int:
-        """Run every group of the mode to the end; return the exit code."""
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        (self.out_dir / "scenario.toml").write_text(self.text)
+        """Run every group of the mode to the end; return the exit code. The folder is claimed
+        first (fleet/run_folder.py): one that cannot be used is exit 2 and nothing starts."""
+        try:
+            folder = run_folder.claim(self.out_dir, force=self.force)
+        except run_folder.FolderError as e:
+            print(f"fleet: {e}", file=sys.stderr)
+            return EXIT_INVALID
+        if folder.moved_to is not None:
+            print(f"fleet: --force: moved the previous contents of {self.out_dir} to "
+                  f"{folder.moved_to}", file=sys.stderr)
+        try:
+            return self._execute()
+        finally:
+            folder.release()
+
+    def _execute(self) -> int:
         signals = Signals()
         st = self.state
         code = EXIT_FAILED
         try:
+            (self.out_dir / "scenario.toml").write_text(self.text)
+            if self.on_start is not None:
+                self.on_start()
+            self.watchdog = Watchdog(self.sc.timeouts.shutdown_s, self.out_dir / "watchdog.log")
             self.hub = (open_hub(self.run_id, SUPERVISOR, self.robots_dir)
                         if self.attach is None else self.attach.hub(self))
             self.groups = self.mode.groups(self)
@@ -143,9 +131,8 @@ class FleetRun:
             st.status, code = "ok", EXIT_OK
         except Interrupted:
             st.status, code = "interrupted", EXIT_INTERRUPTED
-        except RunFailed as e:
-            st.status, code = "failed", EXIT_FAILED
-            st.failures.append({"robot": None, "error": str(e)})
+        except Exception as e:  # noqa: BLE001 - RunFailed; or a bug, a full disk: say so
+            code = self._failed(e)
         finally:
             signals.ignore()
             self._teardown()
@@ -153,14 +140,35 @@ class FleetRun:
                 st.status, code = "failed", EXIT_FAILED
             if st.status == "ok":
                 code = self._guarded(signals, self.mode.check, code)
-            results = write_results(self.sc, self.text, st, lambda: self.mode.sections(self))
+            results = self._results()
+            code = EXIT_FAILED if code == EXIT_OK and st.status != "ok" else code
             if st.status == "ok":
                 code = self._guarded(signals, self.mode.outputs, code)
-            self.progress.finish({**results, "stages": self.mode.table_rows(self, results)},
-                                 self.out_dir / "fleet.mcap")
-            self.mode.report(self)
+            say_outcome(self, results, code)
             signals.restore()
         return code
+
+    def _failed(self, e: Exception) -> int:
+        """File why the run ended: RunFailed is "failed"; anything else "crashed", with its
+        traceback in results.json (never "running" there)."""
+        st = self.state
+        st.status = "failed" if isinstance(e, RunFailed) else "crashed"
+        if st.status == "crashed":
+            st.traceback = traceback.format_exc()[-8000:]  # results.json keeps it, the terminal not
+            st.failures.append({"robot": None, "error": f"{type(e).__name__}: {e}"[:2000]
+                                + " (traceback in results.json)"})
+        else:
+            st.failures.append({"robot": None, "error": str(e)[:2000]})
+        return EXIT_FAILED
+
+    def _results(self) -> dict[str, Any]:
+        """Merge the logs and write results.json; if it cannot be written, a failure says so."""
+        try:
+            return write_results(self.sc, self.text, self.state, lambda: self.mode.sections(self))
+        except ResultsNotWritten as e:
+            self.state.status = "failed" if self.state.status == "ok" else self.state.status
+            self.state.failures.append({"robot": None, "error": str(e)})
+            return e.results
 
     def _guarded(self, signals: Signals, step: Callable[[FleetRun], None], code: int) -> int:
         """Run a post-run step interruptibly; a failure or Ctrl-C there fails the run."""
@@ -169,9 +177,8 @@ class FleetRun:
             step(self)
         except Interrupted:
             self.state.status, code = "interrupted", EXIT_INTERRUPTED
-        except RunFailed as e:
-            self.state.status, code = "failed", EXIT_FAILED
-            self.state.failures.append({"robot": None, "error": str(e)})
+        except Exception as e:  # noqa: BLE001 - as in the run itself
+            code = self._failed(e)
         finally:
             signals.ignore()
         return code
@@ -213,11 +220,18 @@ class FleetRun:
             raise errors[0]
 
     def _teardown(self) -> None:
+        """Stop every robot, close the supervisor's buses (finishing its logs), dismiss the
+        watchdog; what fails here is a failure of the run, never a traceback."""
         launcher.stop_all(self.state.robots, self.sc.timeouts.shutdown_s)
-        for b in self._buses:
-            b.close()
-        if self.hub is not None:
-            self.hub.bus.close()
+        closing = [*self._buses, *([self.hub.bus] if self.hub is not None else [])]
+        for b in closing:
+            try:
+                b.close()
+            except Exception as e:  # noqa: BLE001 - a full disk while finishing its log
+                self.state.failures.append({"robot": b.robot, "error": f"its log could not "
+                                            f"be finished: {type(e).__name__}: {e}"})
+        if self.watchdog is not None:
+            self.watchdog.close()
         for p in self.state.robots:
             code = p.exit_code()
             if code not in (0, None) and not p.stopped:
@@ -230,6 +244,8 @@ class FleetRun:
         assert self.hub is not None
         proc = launcher.spawn(cfg, self.robots_dir, self.hub.robot_env())
         self.state.robots.append(proc)
+        if self.watchdog is not None:
+            self.watchdog.watch(proc.pid)
         return proc
 
     def wait_ready(self, procs: list[launcher.RobotProcess]) -> None:
@@ -260,29 +276,6 @@ class FleetRun:
         while robot in self.ready.snapshot() and time.monotonic() < deadline:
             time.sleep(0.02)
 
-    @staticmethod
-    def request(bus: ZenohBus, robot: str, endpoint: str, body: m.Body,
-                timeout: float) -> m.Body:
-        """Ask one robot; its validated reply, or RunFailed naming the robot."""
-        try:
-            _, reply = bus.request(robot, endpoint, body, timeout=timeout)
-        except BusUnavailable as e:
-            raise RunFailed(f"{robot} did not answer: {e.detail}") from None
-        except ProtocolError as e:
-            raise RunFailed(f"{robot}/{endpoint} refused {type(body).__name__}: {e}") from None
-        return reply
-
-    @staticmethod
-    def request_raw(bus: ZenohBus, key: str, payload: bytes, timeout: float) -> m.Body:
-        """Re-send recorded request bytes; the reply, or RunFailed."""
-        try:
-            _, reply = bus.request_raw(key, payload, timeout=timeout)
-        except BusUnavailable as e:
-            raise RunFailed(f"{key} did not answer: {e.detail}") from None
-        except ProtocolError as e:
-            raise RunFailed(f"{key} refused a recorded request: {e}") from None
-        return reply
-
     def shutdown(self, bus: ZenohBus, group: Group) -> None:
         """Ask every live robot of the group to shut down, then wait until all have exited."""
         for r, p in zip(group.robots, group.procs, strict=True):
@@ -290,8 +283,3 @@ class FleetRun:
                 self.request(bus, r.robot, keys.CONTROL, m.Shutdown(reason="run complete"),
                              timeout=10.0)
         self.wait_exit(group.procs)
-
-    def wait_exit(self, procs: list[launcher.RobotProcess]) -> None:
-        """After the shutdown messages: every robot must exit on its own."""
-        if not launcher.wait_all(procs, self.sc.timeouts.shutdown_s + 10.0):
-            raise RunFailed("robots did not exit after shutdown")

@@ -9,7 +9,14 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from recordings.mcap_io import EXCHANGES, McapLog, exchanges_record
+from recordings.mcap_io import (
+    EXCHANGES,
+    INPUTS,
+    ROBOT_CHUNK_BYTES,
+    McapLog,
+    exchanges_record,
+    inputs_record,
+)
 
 
 def _zero() -> dict[str, int]:
@@ -23,7 +30,8 @@ class Ledger:
     the merged fleet log holds every message exactly once; receipts are only counted.
     """
 
-    def __init__(self, robot: str, run: str, out_dir: str | Path | None) -> None:
+    def __init__(self, robot: str, run: str, out_dir: str | Path | None, *,
+                 chunk_size: int = ROBOT_CHUNK_BYTES) -> None:
         self.robot = robot
         self.run = run
         self.sent = _zero()
@@ -45,11 +53,13 @@ class Ledger:
         self._link_of: dict[str, dict[str, int]] = {}  # dst -> its entry in links
         # (request seq, (replier, reply seq) or None): what answered each request sent.
         self.exchanges: list[tuple[int, tuple[str, int] | None]] = []
+        # (sender, seq) of every message handled, in the order handled: a replay feeds these.
+        self.inputs: list[tuple[str, int]] = []
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self._log: McapLog | None = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self._log = McapLog(self.out_dir / f"{robot}.mcap")
+            self._log = McapLog(self.out_dir / f"{robot}.mcap", chunk_size=chunk_size)
             self._log.metadata("robot", {"id": robot, "run": run, "pid": str(os.getpid())})
 
     def on_send(self, key: str, payload: bytes, *, kind: str, dst: str, seq: int, stage: int,
@@ -90,18 +100,24 @@ class Ledger:
         self.lost["messages"] += 1
         self.lost["bytes"] += len(payload)
 
-    def on_outside(self, received: bytes, sent: bytes) -> None:
-        """A request from outside the run and our reply to it (kept apart from the books)."""
+    def on_outside(self, received: bytes, sent: bytes | None) -> None:
+        """A request (or publication: no reply) from outside the run and our reply to it,
+        kept apart from the books."""
         with self._outside_lock:
             for side, payload in (("received", received), ("sent", sent)):
-                self.outside[side]["messages"] += 1
-                self.outside[side]["bytes"] += len(payload)
+                if payload is not None:
+                    self.outside[side]["messages"] += 1
+                    self.outside[side]["bytes"] += len(payload)
 
     def on_exchange(self, request: tuple[str, int] | None,
                     reply: tuple[str, int] | None) -> None:
         """A request of ours went out and this message (None: nothing) came back for it."""
         if request is not None and request[0] == self.robot:
             self.exchanges.append((request[1], reply))
+
+    def on_input(self, src: str, seq: int) -> None:
+        """A received query or publication was handed to its handler (in this order)."""
+        self.inputs.append((src, seq))
 
     def summary(self) -> dict[str, object]:
         return {
@@ -121,9 +137,14 @@ class Ledger:
         """Finish the MCAP file and write `<robot>.ledger.json` (atomically)."""
         if self._log is not None:
             self._log.metadata(EXCHANGES, exchanges_record(self.exchanges))
+            self._log.metadata(INPUTS, inputs_record(self.inputs))
             self._log.close()
         if self.out_dir is not None:
             path = self.out_dir / f"{self.robot}.ledger.json"
             tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(self.summary(), indent=1))
-            os.replace(tmp, path)
+            try:
+                tmp.write_text(json.dumps(self.summary(), indent=1))
+                os.replace(tmp, path)
+            except OSError:
+                tmp.unlink(missing_ok=True)  # no 0-byte leftover when the disk is full
+                raise

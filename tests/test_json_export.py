@@ -103,7 +103,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, cmd):
     exists = tmp_path / "exists.out"
     exists.write_text("keep me")
     cases = {
-        "no such file": [str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "a.out")],
+        "No such file": [str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "a.out")],
         "truncated": [str(trunc), "-o", str(tmp_path / "b.out")],
         "not an MCAP file": [str(junk), "-o", str(tmp_path / "c.out")],
         "is the input": [str(good), "-o", str(good)],

@@ -7,15 +7,12 @@ from typing import TYPE_CHECKING
 
 from agents.config import RobotConfig
 from bus_sim.world import World
+from fleet.robot_ids import robot_ids, sweep_prefix
 from fleet.run_types import SUPERVISOR, Group
 from fleet.scenario import Condition, Scenario
 
 if TYPE_CHECKING:
     from fleet.run import FleetRun
-
-
-def robot_ids(teachers: int, prefix: str = "") -> list[str]:
-    return [f"{prefix}student0"] + [f"{prefix}teacher{i}" for i in range(1, teachers + 1)]
 
 
 def plan_sessions(sc: Scenario, world: World, scenario: int | None = None,
@@ -29,7 +26,7 @@ def plan_sessions(sc: Scenario, world: World, scenario: int | None = None,
 
 def group_prefix(sc: Scenario, j: int) -> str:
     """A single-condition run keeps the plain robot ids; a sweep prefixes them with `j<j>-`."""
-    return f"j{j}-" if sc.sweep is not None else ""
+    return sweep_prefix(sc.sweep is not None, j)
 
 
 @dataclass(frozen=True)
