@@ -42,13 +42,15 @@ def test_dense_rows_in_a_black_box_answer_and_stray_queries_are_violations(tmp_p
     t = time.time_ns()
     msgs = [
         ("fleet/r/teacher1/program", [1, "program.query", "r", "student0", "teacher1", 0, 1, t,
-                                      {"request": {"strategy": "rr", "n": 1}}]),
+                                      {"request": {"strategy": "rr", "n": 1}, "x_dense": "f16",
+                                       "p_enc": "f16", "p_k": 10}]),
         ("fleet/r/teacher1/program", [1, "program.pseudo", "r", "teacher1", "student0", 0, 1, t,
                                       {"classes": [1], "pseudo": {
                                           "C": C, "khot": khot, "dense": dense,
-                                          "khot_counts": [0], "dense_counts": [1]}}]),
+                                          "khot_counts": [0], "dense_counts": [1]},
+                                       "shortfall": {}, "queries": 1}]),
         ("fleet/r/teacher1/cpm", [1, "cpm.query", "r", "student0", "teacher1", 1, 1, t,
-                                  {"queries": q}]),
+                                  {"queries": q, "p_enc": "f16", "p_k": 10}]),
     ]
     _write(tmp_path / "bad.mcap", msgs)
     a = privacy.audit(tmp_path / "bad.mcap")  # from the recording alone
