@@ -18,6 +18,7 @@ import json
 import os
 import re
 import secrets
+import shutil
 import subprocess
 import sys
 import time
@@ -145,9 +146,24 @@ def test_three_hosts_give_exactly_the_one_box_numbers(hosts, mesh):
     assert _messages(out / "fleet.mcap") == _messages(tmp / "onebox" / "fleet.mcap")
     replay = run_fleet("replay", str(out / "fleet.mcap"), "--exact", "--quiet")
     assert replay.returncode == 0 and "IDENTICAL" in replay.stderr, replay.stderr[-3000:]
-    print(f"\nwall time: one box {WALL['one box']:.1f} s; three hosts "
-          f"{WALL['three hosts']:.1f} s (services up and seen from A after "
-          f"{WALL['services']:.1f} s, then fleet up --connect)")
+    # docs/deploy.md, logs on other machines: copy each robot's files in, fleet merge.
+    again = tmp / "mh" / "reassembled"
+    shutil.copytree(out, again)
+    for robot, h in PLACEMENT.items():
+        for f in (again / "robots").glob(f"{robot}.*"):
+            f.unlink()
+        for f in (tmp / "mh" / f"host-{h}" / "robots").glob(f"{robot}.*"):
+            shutil.copy2(f, again / "robots" / f.name)
+    (again / "fleet.mcap").rename(again / "fleet.mcap.partial")
+    merged = run_fleet("merge", str(again))
+    assert merged.returncode == 0, merged.stderr[-2000:]
+    assert _messages(again / "fleet.mcap") == _messages(out / "fleet.mcap")
+    redo = json.loads((again / "results.json").read_text())
+    assert redo["status"] == "ok" and redo["ledger"]["total_bytes"] == led["total_bytes"]
+    print(f"\nwall time: one box {WALL['one box']:.1f} s (its run {ref['wall_seconds']:.1f} s);"
+          f" three hosts {WALL['three hosts']:.1f} s = services up and seen from A after "
+          f"{WALL['services']:.1f} s, then fleet up --connect (its run "
+          f"{res['wall_seconds']:.1f} s)")
 
 
 def test_a_cut_link_fails_one_encounter_and_the_healed_link_serves_the_next(hosts, mesh):
@@ -184,4 +200,5 @@ def test_a_cut_link_fails_one_encounter_and_the_healed_link_serves_the_next(host
     # What the cut swallowed (the unanswered request, or teacher2's late answer to it) is the
     # only gap between what was sent and what was received.
     assert 1 <= led["total_messages"] - led["received_messages"] - led["lost_messages"] <= 2
-    print(f"\nwall time: cut and heal on three hosts {WALL['cut and heal']:.1f} s")
+    print(f"\nwall time: cut and heal on three hosts {WALL['cut and heal']:.1f} s (its run "
+          f"{res['wall_seconds']:.1f} s)")
