@@ -160,3 +160,59 @@ def test_a_second_robot_on_a_live_id_is_refused_and_the_first_keeps_serving(hub,
     finally:
         for b in (second_bus, ask, first):
             b.close()
+
+
+def _router(listen: str, connect: list[str], creds: Credentials,
+            dictionary: Credentials = CREDS) -> zenoh.Session:
+    with user_dictionary(dictionary) as users:
+        return zenoh.open(router_config([listen], connect, creds, users))
+
+
+def test_hubs_mesh_only_with_the_fleet_credential(tmp_path):
+    a_ep = f"tcp/127.0.0.1:{free_port()}"
+    a = _router(a_ep, [], CREDS)
+    q = a.declare_queryable("fleet/m/t/classes", lambda q: q.reply("fleet/m/t/classes", b"A"))
+    hubs = [a]
+    try:
+        answers = {}
+        for name, creds in (("member", CREDS), ("intruder", Credentials("fleet", "wrong"))):
+            ep = f"tcp/127.0.0.1:{free_port()}"
+            # The hub admits its own clients (same dictionary), but proves `creds` to hub A.
+            hubs.append(_router(ep, [a_ep], creds))
+            c = open_session(client_config(ep, CREDS, timeout_ms=3000), name)
+            deadline, got = time.monotonic() + 5, []
+            while not got and time.monotonic() < deadline:
+                got = [r.ok.payload.to_bytes() for r in c.get("fleet/m/t/classes", timeout=1)
+                       if r.ok is not None]
+            answers[name] = got
+            c.close()
+        assert answers == {"member": [b"A"], "intruder": []}
+    finally:
+        q.undeclare()
+        for h in hubs:
+            h.close()
+
+
+def test_status_is_answered_while_the_robot_is_busy(tmp_path):
+    from fleet.hub_client import HubClient
+
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    router = _router(hub, [], CREDS)
+    bus = ZenohBus("mesh", "teacher1", Ledger("teacher1", "mesh", None),
+                   config=client_config(hub, CREDS))
+    robot = Robot(_teacher_cfg(tmp_path, hub), bus)
+    robot.register()
+    bus.declare_alive()  # and nobody spins its inbox: the robot is "busy"
+    try:
+        with HubClient(hub, CREDS, ident="fleet-status") as c:
+            deadline = time.monotonic() + 10
+            while not c.alive("mesh") and time.monotonic() < deadline:
+                time.sleep(0.05)
+            (alive,) = c.robots("mesh")
+            assert alive.status is not None and alive.status.role == "teacher"
+            assert "status" in alive.status.endpoints and alive.status.service is False
+            with pytest.raises(TimeoutError):  # while a real request waits in its inbox
+                c.ask("mesh", "teacher1", keys.CONTROL, m.Shutdown(reason="x"), timeout=1)
+    finally:
+        bus.close()
+        router.close()

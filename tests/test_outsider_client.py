@@ -69,7 +69,13 @@ class Asker:
         replies = [r for r in self.s.get(f"fleet/{self.run}/{robot}/{endpoint}",
                                           payload=payload, timeout=20) if r.ok is not None]
         assert len(replies) == 1, f"{endpoint}: {len(replies)} replies, the docs say one"
-        return msgpack.unpackb(replies[0].ok.payload.to_bytes(), strict_map_key=False)
+        reply = msgpack.unpackb(replies[0].ok.payload.to_bytes(), strict_map_key=False)
+        body = reply[8]
+        shown = (f"{body['code']}: {body['detail'][:90]}" if reply[1] == "error"
+                 else ", ".join(sorted(body))[:90])
+        print(f"  -> {robot}/{endpoint}: {reply[1]} dst={reply[4]} seq={reply[5]} "
+              f"stage={reply[6]} [{shown}]")  # the transcript (pytest -s)
+        return reply
 
     def ask(self, robot: str, endpoint: str, kind: str, body: dict, *, seq: int | None = None,
             stage: int = 1) -> list:
@@ -146,6 +152,7 @@ def test_an_outsider_client_from_the_docs_alone(tmp_path):
         # Everything above came from outside the run: kept apart from its books.
         ledger = json.loads((tmp_path / "t1" / "robots" / "teacher1.ledger.json").read_text())
         assert ledger["sent"]["messages"] == ledger["received"]["messages"] == 0
+        assert a.sent == 15
         assert ledger["outside"]["received"]["messages"] == a.sent
         assert ledger["outside"]["sent"]["messages"] == a.sent
         hub_proc.send_signal(signal.SIGINT)
