@@ -113,10 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     _lifetime(cfg)
     for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGALRM):
         signal.signal(sig, _on_signal)
-    Role = role_class(cfg.role)
     bus = None
     ledger = Ledger(cfg.robot, cfg.run, cfg.out_dir)
     try:
+        Role = role_class(cfg.role)  # imports torch: seconds, in which a Ctrl-C may come
         bus = ZenohBus(cfg.run, cfg.robot, ledger,
                        config=client_config(cfg.hub, Credentials.from_env(), tls_ca=cfg.tls_ca))
         Role(cfg, bus).run()
