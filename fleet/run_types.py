@@ -42,12 +42,10 @@ class RunState:
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.monotonic)
     faults: list[dict[str, object]] = field(default_factory=list)
-    sections: dict[str, Any] = field(default_factory=dict)  # mode-specific results.json parts
-    traceback: str | None = None  # of a crash (a bug): kept in results.json
     # The CCL conditions the run drives (in fleet.mcap's `fleet` record, so a replay drives
-    # the same ones: `--only` runs a subset of the scenario's). Lost in the merge of `rel`
-    # (results.py reads it in every mode), restored here.
+    # the same ones: `--only` runs a subset of the scenario's).
     conditions: list[dict[str, Any]] = field(default_factory=list)
+    traceback: str | None = None  # of a crash (a bug): kept in results.json
     # Robots of the plan that were already serving on an external hub (fleet.attach).
     adopted: list[Any] = field(default_factory=list)
 
