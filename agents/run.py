@@ -15,8 +15,10 @@ import mcap
 import recordings.ledger
 import recordings.mcap_io
 from agents.config import RobotConfig
+from agents.robot import IdInUse
 from bus_sim.zenoh_bus import ZenohBus
 from bus_sim.zenoh_config import Credentials
+from bus_sim.zenoh_mesh import client_config
 from recordings.ledger import Ledger
 
 PR_SET_PDEATHSIG = 1
@@ -28,6 +30,18 @@ class Terminated(BaseException):
     A BaseException, like KeyboardInterrupt: no `except Exception` on the way (a request
     handler's, say, which answers errors instead of dying) can swallow a termination.
     """
+
+
+def _lifetime(cfg: RobotConfig) -> None:
+    """A service robot (`fleet robot`) lives on its own; any other dies with its supervisor."""
+    if cfg.service:
+        return
+    if cfg.parent_pid and os.getppid() != cfg.parent_pid:
+        print(f"{cfg.robot}: its supervisor (pid {cfg.parent_pid}) is gone, so it does not "
+              "start; a robot that serves on its own has \"service\": true in its config "
+              "(`fleet robot` starts one)", file=sys.stderr)
+        sys.exit(3)
+    _die_with_parent(cfg.parent_pid)
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -96,17 +110,20 @@ def main(argv: list[str] | None = None) -> int:
         print("usage: python -m agents.run CONFIG.json", file=sys.stderr)
         return 2
     cfg = RobotConfig.load(argv[0])
-    _die_with_parent(cfg.parent_pid)
+    _lifetime(cfg)
     for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGALRM):
         signal.signal(sig, _on_signal)
-    Role = role_class(cfg.role)
     bus = None
     ledger = Ledger(cfg.robot, cfg.run, cfg.out_dir)
     try:
-        bus = ZenohBus(cfg.run, cfg.robot, ledger, hub=cfg.hub,
-                       credentials=Credentials.from_env())
+        Role = role_class(cfg.role)  # imports torch: seconds, in which a Ctrl-C may come
+        bus = ZenohBus(cfg.run, cfg.robot, ledger,
+                       config=client_config(cfg.hub, Credentials.from_env(), tls_ca=cfg.tls_ca))
         Role(cfg, bus).run()
         return 0
+    except IdInUse as e:
+        print(f"{cfg.robot}: refused: {e}", file=sys.stderr)
+        return 2
     except Terminated as e:
         print(f"{cfg.robot}: terminated by {e}", file=sys.stderr)
         return 143

@@ -46,6 +46,8 @@ class RunState:
     # the same ones: `--only` runs a subset of the scenario's).
     conditions: list[dict[str, Any]] = field(default_factory=list)
     traceback: str | None = None  # of a crash (a bug): kept in results.json
+    # Robots of the plan that were already serving on an external hub (fleet.attach).
+    adopted: list[Any] = field(default_factory=list)
 
 
 @dataclass

@@ -9,6 +9,7 @@ from typing import Literal
 from agents.config import RobotConfig
 from bus_sim.zenoh_config import SECRET_ENV, Credentials
 from fleet.conditions import Condition, conditions
+from fleet.members import assign_members
 from fleet.progress import Progress
 from fleet.run import FleetRun
 from fleet.run_types import EXIT_INVALID, Driver, Mode
@@ -32,7 +33,9 @@ def planned_configs(sc: Scenario, text: str, run_id: str, out_dir: Path) -> list
     """The robots `fleet up` would spawn for this scenario and run id, with their configs
     (nothing is started; the hub endpoint is empty): replays and views rebuild a run with it."""
     run = FleetRun(sc, text, out_dir, make_mode(sc), run_id=run_id, quiet=True)
-    return [c for g in run.mode.groups(run) for c in [*g.robots, *g.later]]
+    groups = run.mode.groups(run)
+    assign_members(groups)
+    return [c for g in groups for c in [*g.robots, *g.later]]
 
 
 def invalid(sc: Scenario, run_id: str | None) -> list[str]:
@@ -74,18 +77,28 @@ def _world_files(sc: Scenario) -> list[str]:
 def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
        quiet: bool = False, only: list[Condition] | None = None,
        rerun: Literal["off", "spawn", "save"] = "off", rerun_file: Path | None = None,
-       command: str = "fleet up", driver: Driver | None = None, force: bool = False) -> int:
+       command: str = "fleet up", driver: Driver | None = None, force: bool = False,
+       connect: str | None = None, tls_ca: str = "") -> int:
     """Run a scenario end to end (every condition, or `only` these); return the exit code."""
     progress = Progress(quiet=quiet)
     problems = invalid(sc, run_id)
     if rerun == "save" and rerun_file is not None:
         problems += _output_file_problems(rerun_file, "--rerun-save", force)
+    if connect is not None:
+        from fleet.attach import connect_problems
+
+        problems += connect_problems(connect, tls_ca)
     if problems:
         for msg in problems:  # said even with --quiet: it is why nothing ran
             print(f"fleet: invalid run: {msg}", file=sys.stderr)
         return EXIT_INVALID
+    attach = None
+    if connect is not None:  # a hub someone else runs (fleet hub); robots already on it
+        from fleet.attach import Attach
+
+        attach = Attach(connect, tls_ca)
     run = FleetRun(sc, text, out_dir, make_mode(sc, only), run_id=run_id, progress=progress,
-                   driver=driver, command=command, force=force)
+                   driver=driver, command=command, force=force, attach=attach)
     if rerun != "off":
         def view() -> None:  # once the run folder is claimed: a refused run writes nothing
             from fleet.rerun_live import open_view

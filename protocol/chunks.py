@@ -21,7 +21,7 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-from protocol.messages import Body
+from protocol.messages import Body, Count
 from protocol.stats import (
     X_DTYPES,
     Y_DTYPES,
@@ -44,12 +44,12 @@ _HEX8 = re.compile(r"^[0-9a-f]{8}$")
 class _Chunk(Body):
     """What every chunk carries: which message, which piece, and the whole message's identity."""
 
-    msg: int  # the statistics message's seq (the seq of the StatsDense / StatsRaw it rebuilds)
-    index: int  # 0 .. total - 1
-    total: int  # chunks of the message
+    msg: Count  # the statistics message's seq (the seq of the StatsDense / StatsRaw it rebuilds)
+    index: Count  # 0 .. total - 1
+    total: Count  # chunks of the message
     dim: int
     classes: int
-    count: int  # samples behind the whole message
+    count: Count  # samples behind the whole message
     digest: str  # blake2b-128 hex of the message (header and every chunk's data, in order)
     crc: str  # crc32 hex (8 digits) of this chunk's data
 
@@ -64,7 +64,7 @@ class _Chunk(Body):
 class DenseChunk(_Chunk):
     """Words [offset, offset + len(data) / 8) of a dense message, float64 little-endian."""
 
-    offset: int
+    offset: Count
     data: bytes
 
 
@@ -73,7 +73,7 @@ class RawChunk(_Chunk):
 
     xdtype: str
     ydtype: str
-    row: int
+    row: Count
     X: bytes
     Y: bytes
 

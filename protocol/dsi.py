@@ -14,9 +14,12 @@ Nodes publish their statistics on their own `stats` key; the aggregator publishe
 from __future__ import annotations
 
 import math
+from typing import Annotated
+
+from msgspec import Meta
 
 from protocol.chunks import DenseChunk, RawChunk
-from protocol.messages import Body, register
+from protocol.messages import Body, Count, register
 from protocol.stats import StatsBody, StatsDense, StatsRaw, check_header, mode_of
 
 # re-exported: the statistics bodies and their chunks
@@ -41,10 +44,10 @@ STATS_KINDS = frozenset({STATS_DENSE, STATS_RAW, STATS_DENSE_CHUNK, STATS_RAW_CH
 class StatsAck(Body):
     """Aggregator -> node: the message is durably in the total (or was already)."""
 
-    seq: int
+    seq: Count
     accepted: bool  # False: a duplicate or re-sent (robot, seq), which changed nothing
-    count: int  # samples in the aggregator's total after this message
-    messages: int  # distinct (robot, seq) messages in the total
+    count: Count  # samples in the aggregator's total after this message
+    messages: Count  # distinct (robot, seq) messages in the total
 
 
 class StatsReceipt(Body):
@@ -53,12 +56,12 @@ class StatsReceipt(Body):
     whole (`error` = the refusal's code, `detail` why)."""
 
     robot: str
-    seq: int
+    seq: Count
     accepted: bool
-    count: int  # samples in the aggregator's total after this message
-    messages: int  # distinct (robot, seq) messages in the total
-    error: str = ""
-    detail: str = ""
+    count: Count  # samples in the aggregator's total after this message
+    messages: Count  # distinct (robot, seq) messages in the total
+    error: str  # "" unless refused
+    detail: str  # "" unless refused
 
     def __post_init__(self) -> None:
         if len(self.robot) > 64 or len(self.error) > 32 or len(self.detail) > 2000:
@@ -93,7 +96,7 @@ class DsiSession(Body):
 
     session: int
     date: str
-    shard: int = 0
+    shard: int  # 0 when sessions are not cut into shards
 
     def __post_init__(self) -> None:
         if not 0 <= self.session < 1000 or len(self.date) > 32:
@@ -105,19 +108,23 @@ class DsiSession(Body):
 class DsiSessionReport(Body):
     """Node -> supervisor: what the node accumulated and sent for one session."""
 
-    session: int
-    date: str
-    samples: int  # training frames observed
-    admitted: int  # frames admitted into the statistics (entropy filter, teacher labels)
-    test_samples: int
-    seq: int  # the statistics message's seq (-1: nothing sent)
+    session: Annotated[int, Meta(ge=0, lt=1000)]
+    date: Annotated[str, Meta(max_length=32)]
+    samples: Count  # training frames observed
+    admitted: Count  # frames admitted into the statistics (entropy filter, teacher labels)
+    test_samples: Count
+    seq: Annotated[int, Meta(ge=-1)]  # the statistics message's seq (-1: nothing sent)
     encoding: str  # "dense", "raw" or "" (nothing sent)
-    payload_bytes: int  # array bytes of the statistics (protocol.stats.payload_nbytes)
-    message_bytes: int  # the whole statistics message as it crossed the bus (0 in p2p)
+    payload_bytes: Count  # array bytes of the statistics (protocol.stats.payload_nbytes)
+    message_bytes: Count  # the whole statistics message as it crossed the bus (0 in p2p)
     accepted: bool  # the aggregator added it (False: duplicate; True in p2p)
-    total_count: int  # samples in the aggregator's total after it (-1 in p2p)
-    withheld: int = 0  # admitted samples held back so far (a class below min_class_count)
-    chunks: int = 0  # samples published to carry the statistics (0: nothing sent)
+    total_count: Annotated[int, Meta(ge=-1)]  # samples in the aggregator's total (-1: p2p)
+    withheld: Count  # admitted samples held back so far (a class below min_class_count)
+    chunks: Count  # samples published to carry the statistics (0: nothing sent)
+
+    def __post_init__(self) -> None:
+        if self.encoding not in ("dense", "raw", ""):
+            raise ValueError(f"encoding must be dense, raw or \"\", got {self.encoding!r}")
 
 
 class DsiEvaluate(Body):
@@ -126,21 +133,21 @@ class DsiEvaluate(Body):
     `expect`: robot -> the last statistics seq it published; a p2p node first waits until it
     holds every one of them (star nodes ignore it: the aggregator acknowledged each)."""
 
-    expect: dict[str, int] = {}
+    expect: dict[str, Count]  # {} in star
 
 
 class DsiEvalReport(Body):
     """Node -> supervisor: accuracy of the adopted W on the node's own test frames."""
 
-    count: int  # samples behind the adopted W
-    messages: int  # statistics messages behind it
-    test_samples: int
-    correct: int
+    count: Count  # samples behind the adopted W
+    messages: Count  # statistics messages behind it
+    test_samples: Count
+    correct: Count
     accuracy: float
-    class_correct: dict[int, int]  # per true class: correct predictions (macro accuracy)
-    class_total: dict[int, int]  # per true class: test frames
-    w_digest: str  # blake2b-128 of W's wire bytes: every robot must hold the same W
-    fetched_bytes: int  # bytes this node received to obtain W (model or peers' statistics)
+    class_correct: dict[int, Count]  # per true class: correct predictions (macro accuracy)
+    class_total: dict[int, Count]  # per true class: test frames
+    w_digest: Annotated[str, Meta(max_length=64)]  # blake2b-128 of W's wire bytes
+    fetched_bytes: Count  # bytes this node received to obtain W (model or peers' statistics)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.accuracy) and 0.0 <= self.accuracy <= 1.0):

@@ -158,7 +158,7 @@ def test_a_request_to_a_dead_robot_says_it_died(tmp_path):
     from protocol import dsi, keys
 
     with pytest.raises(RunFailed) as ei:
-        run.request(_DeadBus(), "dsi0", keys.CONTROL, dsi.DsiEvaluate(), 900.0)
+        run.request(_DeadBus(), "dsi0", keys.CONTROL, dsi.DsiEvaluate(expect={}), 900.0)
     assert "dsi0 exited with code 1" in str(ei.value) and "900" not in str(ei.value)
 
 
