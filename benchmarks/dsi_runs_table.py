@@ -1,12 +1,13 @@
 """Small committed summaries of DSI scenario runs: one JSON per run and one markdown table.
 
     python benchmarks/dsi_runs_table.py RUN_DIR [RUN_DIR ...] [--out docs/results/dsi]
-        [--audit RUN_DIR=AUDIT.json ...]
+        [--note RUN_DIR=TEXT ...]
 
-Reads each RUN_DIR/results.json (and RUN_DIR/memory.json when bench_dsi_memory made the run),
+Reads each RUN_DIR/results.json (RUN_DIR/memory.json when bench_dsi_memory made the run, and
+RUN_DIR/privacy_audit.txt, the output of `python -m fleet.privacy_audit RUN_DIR/fleet.mcap`),
 keeps what says whether the run was right — status, faults, W against the centralised W,
 counts, accuracy, ledger totals, bytes per statistics kind, wall times — and writes
-OUT/runs/<scenario>.json and OUT/runs.md. The recordings (fleet.mcap, up to GBs) stay out of
+OUT/run_summaries/<scenario>.json and OUT/runs.md. The recordings (fleet.mcap, up to GBs) stay out of
 the repository; the summaries say which command and scenario made them.
 """
 
@@ -43,6 +44,8 @@ def summary(run: Path) -> dict:
            "robots_exit_codes": {b["id"]: b["exit_code"] for b in r["robots"]},
            "dsi": {k: d.get(k) for k in DSI_KEYS}, "statistics_by_kind": kinds,
            "ledger": ledger, "mcap_messages": r.get("mcap", {}).get("messages")}
+    audit = run / "privacy_audit.txt"  # `python -m fleet.privacy_audit RUN/fleet.mcap > ...`
+    out["privacy_audit"] = audit.read_text().strip().splitlines() if audit.exists() else None
     if (run / "memory.json").exists():
         mem = json.loads((run / "memory.json").read_text())
         out["memory"] = {"fleet_peak": mem["fleet_peak"], "wall_s": mem["wall_s"]}
@@ -57,12 +60,13 @@ def row(s: dict) -> str:
     kinds = ", ".join(f"{v['messages']} {k}" + (f" ({v['chunks']} chunks)" if v["chunks"] !=
                                                v["messages"] else "") for k, v in
                       sorted(s["statistics_by_kind"].items()))
+    audit = s["privacy_audit"][-1].split(": ")[-1] if s["privacy_audit"] else "not run"
     return (f"| {s['scenario']} | {d['topology']} | {d['nodes']} | {d['dim']:,} | "
             f"{'; '.join(what) or '—'} | {s['status']} | {d['w_max_rel_diff']:.2e} | "
             f"{d['same_w_everywhere']} | {d['pooled_count']:,} / {d['admitted_count']:,} | "
             f"{d['fleet_accuracy']:.4f} / {d['centralised_accuracy']:.4f} | {kinds} | "
             f"{s['ledger']['total_bytes']:,} | {d['fleet_seconds']:.0f} / "
-            f"{s['wall_seconds']:.0f} |")
+            f"{s['wall_seconds']:.0f} | {audit} |")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,11 +77,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="RUN_DIR=TEXT: how that run was made (the command)")
     args = ap.parse_args(argv)
     notes = dict(n.split("=", 1) for n in args.note)
-    (args.out / "runs").mkdir(parents=True, exist_ok=True)
+    (args.out / "run_summaries").mkdir(parents=True, exist_ok=True)
     lines = ["# DSI scenario runs (issue 15)", "",
              "Made by `python benchmarks/dsi_runs_table.py " + " ".join(
                  f"runs/{p.name}" if p.parent.name == "runs" else str(p) for p in args.runs)
-             + "` from each run's results.json (per run: `runs/<scenario>.json`). "
+             + "` from each run's results.json (per run: `run_summaries/<scenario>.json`). "
              "Every run is `fleet up scenarios/<scenario>.toml` on this 2-core machine shared "
              "with other engineers' jobs, unless its note says otherwise. W rel. diff = "
              "max |W_fleet − W_c| / max |W_c| over every W the fleet served (bound 1e-12); "
@@ -87,13 +91,13 @@ def main(argv: list[str] | None = None) -> int:
              "simulated.", "",
              "| scenario | topology | nodes | D | faults | status | W rel. diff | same W "
              "everywhere | released / admitted | accuracy fleet / centralised | statistics "
-             "messages | ledger bytes | fleet / wall (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "messages | ledger bytes | fleet / wall (s) | privacy audit |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for run in args.runs:
         s = summary(run)
         if str(run) in notes:
             s["note"] = notes[str(run)]
-        (args.out / "runs" / f"{s['scenario']}.json").write_text(json.dumps(s, indent=1))
+        (args.out / "run_summaries" / f"{s['scenario']}.json").write_text(json.dumps(s, indent=1))
         lines.append(row(s))
     lines += [""] + [f"- {Path(k).name}: {v}" for k, v in notes.items()]
     (args.out / "runs.md").write_text("\n".join(lines) + "\n")
