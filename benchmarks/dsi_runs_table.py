@@ -7,8 +7,8 @@ Reads each RUN_DIR/results.json (RUN_DIR/memory.json when bench_dsi_memory made 
 RUN_DIR/privacy_audit.txt, the output of `python -m fleet.privacy_audit RUN_DIR/fleet.mcap`),
 keeps what says whether the run was right — status, faults, W against the centralised W,
 counts, accuracy, ledger totals, bytes per statistics kind, wall times — and writes
-OUT/run_summaries/<scenario>.json and OUT/runs.md. The recordings (fleet.mcap, up to GBs) stay out of
-the repository; the summaries say which command and scenario made them.
+OUT/run_summaries/<scenario>.json and OUT/runs.md. The recordings (fleet.mcap, up to GBs)
+stay out of the repository; the summaries say which command and scenario made them.
 """
 
 from __future__ import annotations
