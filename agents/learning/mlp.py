@@ -17,6 +17,43 @@ DEFAULT_HIDDEN = 4096
 
 
 @dataclass(frozen=True)
+class Kernels:
+    """How the arithmetic is carried out, never what is computed (docs/ccl.md, "Speed").
+
+    fused_adam: torch's fused Adam kernel (one pass over each parameter) instead of the
+    per-operation loop: the same update rule (Kingma & Ba, Algorithm 1) with its intermediate
+    values rounded in another order, so weights differ from the loop's in their last bits and
+    the difference grows over training as any float perturbation does (measured within the
+    replay tolerance on the sweep's cells, docs/ccl.md).
+    """
+
+    fused_adam: bool = True
+
+    @staticmethod
+    def earlier() -> Kernels:
+        """Every float-rounding change off: the arithmetic of the code before the speed work."""
+        return Kernels(fused_adam=False)
+
+
+_kernels = Kernels()
+
+
+def current_kernels() -> Kernels:
+    return _kernels
+
+
+@contextlib.contextmanager
+def use_kernels(kernels: Kernels) -> Iterator[None]:
+    """Run with other kernels (benchmarks and the agreement check compare them)."""
+    global _kernels
+    prev, _kernels = _kernels, kernels
+    try:
+        yield
+    finally:
+        _kernels = prev
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """Optimisation settings shared by supervised training and distillation.
 
@@ -100,7 +137,8 @@ def _fit(
     with one_thread():
         g = torch.Generator().manual_seed(int(seed))
         model = MLP(X.shape[1], num_classes, cfg.hidden, g)
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
+                               fused=True if _kernels.fused_adam else None)
         Xt = torch.from_numpy(X)
         Tt = torch.from_numpy(target)
         n = X.shape[0]
@@ -164,6 +202,26 @@ def distill(
     return _fit(X, P, int(num_classes), seed, cfg, soft=True)
 
 
+# Rows per forward pass of predict_proba: the hidden activations of 512 rows (8 MB at 4,096
+# hidden) stay in cache, where 4,096 rows (64 MB) do not: 2.5x faster on the test session.
+CHUNK_ROWS = 512
+
+
+def _chunks(n: int, batch_size: int) -> Iterator[tuple[int, int]]:
+    """Row ranges of predict_proba: each batch_size block cut into near-equal parts of at
+    least CHUNK_ROWS rows (a block smaller than 2 * CHUNK_ROWS stays whole).
+
+    Why so: a GEMM's rows come out bit-identical for any number of rows above a small
+    threshold (under 16 rows MKL takes another kernel, measured), so cutting only into parts
+    of >= 512 rows changes no bit of any CPM against one pass per block.
+    """
+    for s in range(0, n, batch_size):
+        m = min(batch_size, n - s)
+        parts = max(1, m // CHUNK_ROWS)
+        bounds = [s + (m * i) // parts for i in range(parts + 1)]
+        yield from zip(bounds[:-1], bounds[1:], strict=True)
+
+
 def predict_proba(model: MLP, X: np.ndarray, batch_size: int = 4096) -> np.ndarray:
     """The class probability map (CPM) P(y|x) [n, |C|] as float32."""
     X = _check_X(X)
@@ -171,9 +229,8 @@ def predict_proba(model: MLP, X: np.ndarray, batch_size: int = 4096) -> np.ndarr
         raise ValueError(f"X has {X.shape[1]} features, model expects {model.in_dim}")
     out = np.empty((X.shape[0], model.num_classes), dtype=np.float32)
     with one_thread(), torch.no_grad():
-        for s in range(0, X.shape[0], batch_size):
-            xb = torch.from_numpy(X[s : s + batch_size])
-            out[s : s + batch_size] = torch.softmax(model(xb), dim=1).numpy()
+        for a, b in _chunks(X.shape[0], batch_size):
+            out[a:b] = torch.softmax(model(torch.from_numpy(X[a:b])), dim=1).numpy()
     return out
 
 
