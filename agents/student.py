@@ -46,6 +46,7 @@ class StudentRobot(Robot):
         self.test_X = model_inputs(Xt, self.exp_cfg)
         self.test_y = np.asarray(yt, np.int64)
         self._cache: dict = {}  # stage-0 model, shared by every condition of a sweep
+        self._stage0_eval: tuple[object, tuple[float, float]] | None = None
         self.strategy = "rr"
         self.student = self._stage0("rr")
         self.log(f"trained on its session {c.session}, classes {self.student.known.tolist()}")
@@ -74,10 +75,21 @@ class StudentRobot(Robot):
         return super().control(env, body)
 
     def _report(self, stage: int, teacher: str, **extra: int) -> m.StageReport:
-        acc, macro = evaluate(self.student.model, self.test_X, self.test_y)
+        acc, macro = self._evaluate(stage)
         return m.StageReport(stage=stage, teacher=teacher, accuracy=float(acc),
                              macro_accuracy=float(macro),
                              known_classes=self.student.known.tolist(), **extra)
+
+    def _evaluate(self, stage: int) -> tuple[float, float]:
+        """Accuracy on the test session; the stage-0 model is the same object in every
+        condition of a sweep (cached), so its accuracy is computed once."""
+        model = self.student.model
+        if stage == 0 and self._stage0_eval is not None and self._stage0_eval[0] is model:
+            return self._stage0_eval[1]
+        acc = evaluate(model, self.test_X, self.test_y)
+        if stage == 0:
+            self._stage0_eval = (model, acc)
+        return acc
 
     def _encounter(self, e: m.Encounter) -> m.StageReport:
         """M_s = L-bar( I(M_{s-1}) U I*(teacher) )  (paper Sec. III, multi-robot CCL).

@@ -1,11 +1,11 @@
 """One fleet lifecycle for every mode: signals, hub, robots, drivers, teardown, results.
 
 A `Mode` (CCL, DSI) says which robots to start, in which groups, and how to drive a group; the
-`FleetRun` does everything else the same way for all of them: it hosts the hub, spawns each
-wave of groups, waits for their liveliness tokens, drives every group of a wave on its own
-thread through its own bus identity (so each identity sends in a deterministic order), stops
-every robot, merges the logs and writes results.json — also when the run fails or is
-interrupted.
+`FleetRun` does everything else the same way for all of them: it hosts the hub, spawns the
+groups (up to the mode's `wave` at a time, as a pool), waits for their liveliness tokens,
+drives every group on its own thread through its own bus identity (so each identity sends
+in a deterministic order), stops every robot, merges the logs and writes results.json — also
+when the run fails or is interrupted.
 """
 
 from __future__ import annotations
@@ -132,9 +132,7 @@ class FleetRun:
             self.progress.start(self.run_id, [r.robot for g in self.groups for r in g.robots],
                                 stages=self.mode.total_stages(self.groups))
             self.hub.bus.watch_alive(self.ready.on_change)
-            wave = self.mode.wave(self)
-            for w in range(0, len(self.groups), wave):
-                self._run_wave(self.groups[w:w + wave])
+            self._run_groups(self.groups, self.mode.wave(self))
             st.status, code = "ok", EXIT_OK
         except Interrupted:
             st.status, code = "interrupted", EXIT_INTERRUPTED
@@ -171,38 +169,46 @@ class FleetRun:
             signals.ignore()
         return code
 
-    def _run_wave(self, wave: list[Group]) -> None:
-        """Spawn the robots of these groups, wait until they are ready, drive each group."""
+    def _run_groups(self, groups: list[Group], width: int) -> None:
+        """Up to `width` groups at a time, as a pool: when a group is done the next one is
+        spawned at once, so no group waits for the slowest of a wave and the cores stay busy.
+        Each group: spawn its robots, wait until they are ready, drive it."""
         assert self.hub is not None
-        for g in wave:
-            g.procs = [self.spawn(c) for c in g.robots]
-        self.wait_ready([p for g in wave for p in g.procs])
-        buses = {}
-        for g in wave:
-            if g.driver_id == SUPERVISOR:
-                buses[g.driver_id] = self.hub.bus
-            else:
-                bus = self.hub.client(self.run_id, g.driver_id, self.robots_dir)
-                self._buses.append(bus)
-                buses[g.driver_id] = bus
         drive = self.driver or self.mode.drive
-        errors: list[BaseException] = []
+        todo, errors, lock = list(groups), [], threading.Lock()
 
-        def work(g: Group) -> None:
-            try:
-                drive(self, buses[g.driver_id], g)
-            except BaseException as e:  # noqa: BLE001 - handed to the main thread
-                errors.append(e)
+        def worker() -> None:
+            while True:
+                with lock:  # spawned under the lock: once `todo` is cleared, nothing more is
+                    if errors or not todo:
+                        return
+                    g = todo.pop(0)
+                    g.procs = [self.spawn(c) for c in g.robots]
+                try:
+                    self.wait_ready(g.procs)
+                    bus = self.hub.bus
+                    if g.driver_id != SUPERVISOR:
+                        bus = self.hub.client(self.run_id, g.driver_id, self.robots_dir)
+                        self._buses.append(bus)
+                    drive(self, bus, g)
+                except BaseException as e:  # noqa: BLE001 - handed to the main thread
+                    with lock:
+                        errors.append(e)
 
-        if len(wave) == 1:
-            work(wave[0])
-        else:
-            threads = [threading.Thread(target=work, args=(g,), daemon=True) for g in wave]
-            for t in threads:
-                t.start()
-            for t in threads:
-                while t.is_alive():
-                    t.join(0.2)  # short joins keep the main thread responsive to Ctrl-C
+        try:
+            if width <= 1 or len(groups) <= 1:
+                worker()
+            else:
+                threads = [threading.Thread(target=worker, daemon=True)
+                           for _ in range(min(width, len(groups)))]
+                for t in threads:
+                    t.start()
+                for t in threads:
+                    while t.is_alive():
+                        t.join(0.2)  # short joins keep the main thread responsive to Ctrl-C
+        finally:
+            with lock:
+                todo.clear()  # interrupted: no group is spawned after the teardown's stop_all
         if errors:
             raise errors[0]
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 from typing import Any
 
 from bus_sim.zenoh_bus import ZenohBus
@@ -17,14 +18,44 @@ from protocol import messages as m
 from recordings.fingerprint import fingerprint_id, numeric_fingerprint
 
 
+class ReferenceLevels:
+    """A sweep's reference levels (chance, the supervised upper bound), computed on a thread
+    of their own from the start of the run: in a core's idle moments while the robots run,
+    not serially after the last group (they depend only on the scenario's world and seed)."""
+
+    def __init__(self, run: FleetRun) -> None:
+        self._out: dict[str, Any] = {}
+        self._thread = threading.Thread(target=self._compute, args=(run,), daemon=True,
+                                        name="reference-levels")
+        self._thread.start()
+
+    def _compute(self, run: FleetRun) -> None:
+        from fleet import ccl_report
+
+        try:
+            self._out["levels"] = ccl_report.reference_levels(run.sc)
+        except BaseException as e:  # noqa: BLE001 - re-raised by result()
+            self._out["error"] = e
+
+    def result(self) -> dict[str, float]:
+        while self._thread.is_alive():
+            self._thread.join(0.2)  # short joins keep Ctrl-C responsive
+        if "error" in self._out:
+            raise self._out["error"]
+        return self._out["levels"]
+
+
 @dataclass
 class CclMode:
     """Every condition of the scenario (or `--only` these), scenario-major."""
 
     conds: list[Condition]
+    levels: ReferenceLevels | None = field(default=None, init=False)
 
     def groups(self, run: FleetRun) -> list[Group]:
         run.state.conditions = [dataclasses.asdict(c) for c in self.conds]
+        if run.sc.sweep is not None and run.driver is None:  # a live sweep, not a replay
+            self.levels = ReferenceLevels(run)
         return plan_groups(run, self.conds)
 
     def wave(self, run: FleetRun) -> int:
@@ -46,19 +77,19 @@ class CclMode:
     def outputs(self, run: FleetRun) -> None:
         # A replay re-sends recorded requests without conditions: no sweep rows to report.
         if run.sc.sweep is not None and any("strategy" in r for r in run.state.stages):
-            sweep_outputs(run)
+            sweep_outputs(run, self.levels)
 
     def table_rows(self, run: FleetRun, results: dict[str, Any]) -> list[dict[str, Any]]:
         return list(results["stages"])
 
     def sections(self, run: FleetRun) -> dict[str, Any]:
-        return {}
+        return {"seeds": [run.sc.seed]}  # the seeds of the run's conditions
 
     def report(self, run: FleetRun) -> None:
         pass
 
 
-def sweep_outputs(run: FleetRun) -> None:
+def sweep_outputs(run: FleetRun, background: ReferenceLevels | None = None) -> None:
     """results.csv always; the Fig. C plot, reference levels and claims summary."""
     from fleet import ccl_report
 
@@ -66,8 +97,8 @@ def sweep_outputs(run: FleetRun) -> None:
     rows = [r for r in run.state.stages if "strategy" in r]
     ccl_report.write_csv(rows, out / "results.csv",
                          fingerprint=fingerprint_id(numeric_fingerprint()))
-    con.print("computing chance level and the supervised upper bound ...")
-    levels = ccl_report.reference_levels(sc)
+    con.print("chance level and the supervised upper bound ...")
+    levels = background.result() if background is not None else ccl_report.reference_levels(sc)
     (out / "levels.json").write_text(json.dumps(levels, indent=1))
     assert sc.sweep is not None
     if sc.sweep.p_encs:

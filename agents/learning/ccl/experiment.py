@@ -12,6 +12,7 @@ and all strategies see the same teachers and the same stage-0 student (common ra
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -107,6 +108,19 @@ def build_student(features_by_date, scenario: int, num_classes: int, *, seed: in
     return StudentState(model, classes, num_classes, X if keep else None, y if keep else None)
 
 
+def _stage0_accuracy(student: StudentState, Xt: np.ndarray, yt: np.ndarray,
+                     cache: dict | None) -> tuple[float, float]:
+    """The stage-0 student is shared by every condition (cached): evaluate it once per test
+    set (keyed by the model object, which the cache keeps alive, and the test set's bytes)."""
+    if cache is None:
+        return evaluate(student.model, Xt, yt)
+    key = ("stage0-accuracy", id(student.model),
+           hashlib.sha256(Xt.tobytes()).hexdigest(), hashlib.sha256(yt.tobytes()).hexdigest())
+    if key not in cache:
+        cache[key] = evaluate(student.model, Xt, yt)
+    return cache[key]
+
+
 def run_condition(
     features_by_date: Mapping[Any, tuple] | Sequence[tuple],
     test_XY: tuple[np.ndarray, np.ndarray],
@@ -136,7 +150,7 @@ def run_condition(
     t0 = time.perf_counter()
     student = build_student(features_by_date, scenario, num_classes, seed=seed,
                             strategy=strategy, cfg=cfg, cache=cache)
-    acc, macro = evaluate(student.model, Xt, yt)
+    acc, macro = _stage0_accuracy(student, Xt, yt, cache)
     base = {"strategy": strategy, "n": n, "scenario": scenario, "seed": seed}
     rows = [{**base, "stage": 0, "accuracy": acc, "macro_accuracy": macro, "pseudo_samples": 0,
              "bytes": 0, "query_bytes": 0, "self_samples": 0, "teacher_queries": 0,
