@@ -11,12 +11,14 @@ from agents.learning.ccl.synthetic import synthetic_sessions
 from agents.learning.mlp import (
     DEFAULT_HIDDEN,
     MLP,
+    Kernels,
     TrainConfig,
     distill,
     evaluate,
     predict_proba,
     state_digest,
     train_supervised,
+    use_kernels,
 )
 
 SMALL = TrainConfig(hidden=64, steps=80)
@@ -109,3 +111,67 @@ def test_distillation_transfers_a_teacher() -> None:
     agree = np.mean(predict_proba(teacher, X).argmax(1) == predict_proba(student, X).argmax(1))
     assert agree > 0.95
     assert acc_s > acc_t - 0.05 and acc_t > 3 / 16  # well above chance
+
+
+# ---------------------------------------------------------------- kernels (docs/ccl.md, Speed)
+
+
+def test_prediction_chunks_cover_every_row_in_parts_of_at_least_512() -> None:
+    from agents.learning.kernels import CHUNK_ROWS, chunks
+
+    for n in (1, 15, 511, 1023, 1024, 3464, 4096, 4100, 9000):
+        parts = list(chunks(n, 4096))
+        assert parts[0][0] == 0 and parts[-1][1] == n
+        assert all(a[1] == b[0] for a, b in zip(parts, parts[1:], strict=False))
+        for a, b in parts:  # a part is >= 512 rows, or a whole 4,096-block shorter than 1,024
+            block = min(4096, n - (a // 4096) * 4096)
+            assert b - a >= CHUNK_ROWS or (b - a == block and block < 2 * CHUNK_ROWS)
+
+
+def test_chunked_prediction_is_bit_identical_to_one_pass() -> None:
+    rng = np.random.default_rng(5)
+    X = to_rrf(rng.random((1500, 24)).astype(np.float32), 6)
+    m = MLP(24, 24, 256, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        one = torch.softmax(m(torch.from_numpy(X)), dim=1).numpy()
+    np.testing.assert_array_equal(predict_proba(m, X), one)
+
+
+def test_sparse_rows_of_khot_inputs_and_none_for_dense() -> None:
+    from agents.learning.kernels import sparse_rows
+
+    rng = np.random.default_rng(6)
+    X = to_rrf(rng.random((50, 40)).astype(np.float32), 5)
+    X[3] = 0.0
+    X[3, 7] = 0.5  # a row with fewer non-zeros: padded with exact zeros
+    with use_kernels(Kernels(sparse_input=True)):
+        idx, val = sparse_rows(X)
+        assert sparse_rows(rng.random((5, 40)).astype(np.float32)) is None  # dense (US)
+    assert idx.shape == val.shape == (50, 5)
+    rebuilt = np.zeros_like(X)
+    np.add.at(rebuilt, (np.arange(50)[:, None], idx), val)
+    np.testing.assert_array_equal(rebuilt, X)
+    assert sparse_rows(X) is None  # the embedding bag is off by default
+
+
+def test_embedding_bag_computes_the_dense_layer() -> None:
+    rng = np.random.default_rng(7)
+    X = to_rrf(rng.random((300, 32)).astype(np.float32), 4)
+    y = rng.integers(0, 8, 300)
+    with use_kernels(Kernels(sparse_input=True)):
+        bag = train_supervised(X, y, 32, seed=3, config=SMALL)
+        P_bag = predict_proba(bag, X)
+    dense = train_supervised(X, y, 32, seed=3, config=SMALL)
+    np.testing.assert_allclose(P_bag, predict_proba(dense, X), atol=1e-4)
+    np.testing.assert_allclose(predict_proba(bag, X), P_bag, atol=1e-5)  # either layout path
+
+
+def test_fused_adam_is_the_loop_up_to_rounding_and_deterministic() -> None:
+    X, y = _blobs(8)
+    fused = [train_supervised(X, y, 8, seed=4, config=SMALL) for _ in range(2)]
+    assert state_digest(fused[0]) == state_digest(fused[1])
+    with use_kernels(Kernels.earlier()):
+        loop = train_supervised(X, y, 8, seed=4, config=SMALL)
+    assert state_digest(loop) != state_digest(fused[0])  # rounded in another order ...
+    np.testing.assert_allclose(predict_proba(loop, X), predict_proba(fused[0], X), atol=1e-3)
+    assert np.array_equal(predict_proba(loop, X).argmax(1), predict_proba(fused[0], X).argmax(1))

@@ -3,54 +3,27 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F  # noqa: N812 - torch's own spelling
 
+from agents.learning import kernels
+from agents.learning.kernels import Kernels, use_kernels
 from agents.learning.metrics import macro_accuracy
+
+__all__ = ["DEFAULT_HIDDEN", "MLP", "Kernels", "TrainConfig", "distill", "evaluate",
+           "predict_proba", "state_digest", "train_supervised", "use_kernels"]
+
+# An input batch: a dense float tensor [n, d], or the non-zeros of each row (indices [n, m],
+# values [n, m]) for the first layer's embedding bag (agents.learning.kernels).
+Input = torch.Tensor | tuple[torch.Tensor, torch.Tensor]
 
 # Paper Sec. V-A: "MLP with a hidden layer of 4,096 dimensions".
 DEFAULT_HIDDEN = 4096
-
-
-@dataclass(frozen=True)
-class Kernels:
-    """How the arithmetic is carried out, never what is computed (docs/ccl.md, "Speed").
-
-    fused_adam: torch's fused Adam kernel (one pass over each parameter) instead of the
-    per-operation loop: the same update rule (Kingma & Ba, Algorithm 1) with its intermediate
-    values rounded in another order, so weights differ from the loop's in their last bits and
-    the difference grows over training as any float perturbation does (measured within the
-    replay tolerance on the sweep's cells, docs/ccl.md).
-    """
-
-    fused_adam: bool = True
-
-    @staticmethod
-    def earlier() -> Kernels:
-        """Every float-rounding change off: the arithmetic of the code before the speed work."""
-        return Kernels(fused_adam=False)
-
-
-_kernels = Kernels()
-
-
-def current_kernels() -> Kernels:
-    return _kernels
-
-
-@contextlib.contextmanager
-def use_kernels(kernels: Kernels) -> Iterator[None]:
-    """Run with other kernels (benchmarks and the agreement check compare them)."""
-    global _kernels
-    prev, _kernels = _kernels, kernels
-    try:
-        yield
-    finally:
-        _kernels = prev
 
 
 @dataclass(frozen=True)
@@ -98,9 +71,29 @@ class MLP(nn.Module):
             with torch.no_grad():
                 layer.weight.uniform_(-bound, bound, generator=generator)
                 layer.bias.uniform_(-bound, bound, generator=generator)
+        if kernels.current().sparse_input:
+            # The same values stored column-major: row c of W1^T (class c's weights into the
+            # hidden layer) is contiguous, the embedding bag's table.
+            self.fc1.weight = nn.Parameter(self.fc1.weight.detach().t().contiguous().t())
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.fc2(torch.relu(self.fc1(x)))
+    def forward(self, x: Input) -> torch.Tensor:
+        if isinstance(x, tuple):  # sum of the rows' weighted W1^T rows: x W1^T for sparse x
+            idx, val = x
+            h = F.embedding_bag(idx, self.fc1.weight.t(), per_sample_weights=val,
+                                mode="sum") + self.fc1.bias
+        else:
+            h = self.fc1(x)
+        return self.fc2(h.relu_())  # in place: the same values, one 2 MB tensor fewer a step
+
+
+def _inputs(X: np.ndarray) -> tuple[Callable[[torch.Tensor | slice], Input], bool]:
+    """Rows of X as model inputs: (take(rows) -> input batch, whether sparse)."""
+    sp = kernels.sparse_rows(X)
+    if sp is None:
+        Xt = torch.from_numpy(X)
+        return (lambda rows: Xt[rows]), False
+    idx, val = torch.from_numpy(sp[0]), torch.from_numpy(sp[1])
+    return (lambda rows: (idx[rows], val[rows])), True
 
 
 @contextlib.contextmanager
@@ -138,8 +131,8 @@ def _fit(
         g = torch.Generator().manual_seed(int(seed))
         model = MLP(X.shape[1], num_classes, cfg.hidden, g)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
-                               fused=True if _kernels.fused_adam else None)
-        Xt = torch.from_numpy(X)
+                               fused=True if kernels.current().fused_adam else None)
+        take, _ = _inputs(X)
         Tt = torch.from_numpy(target)
         n = X.shape[0]
         T = float(cfg.temperature)
@@ -148,7 +141,7 @@ def _fit(
             perm = torch.randperm(n, generator=g)
             for s in range(0, n, cfg.batch_size):
                 idx = perm[s : s + cfg.batch_size]
-                logits = model(Xt[idx])
+                logits = model(take(idx))
                 if soft:
                     # Hinton distillation: cross-entropy of the student's softmax(z/T) against
                     # the teacher's P(y|x); T^2 keeps gradient scale comparable across T.
@@ -202,35 +195,16 @@ def distill(
     return _fit(X, P, int(num_classes), seed, cfg, soft=True)
 
 
-# Rows per forward pass of predict_proba: the hidden activations of 512 rows (8 MB at 4,096
-# hidden) stay in cache, where 4,096 rows (64 MB) do not: 2.5x faster on the test session.
-CHUNK_ROWS = 512
-
-
-def _chunks(n: int, batch_size: int) -> Iterator[tuple[int, int]]:
-    """Row ranges of predict_proba: each batch_size block cut into near-equal parts of at
-    least CHUNK_ROWS rows (a block smaller than 2 * CHUNK_ROWS stays whole).
-
-    Why so: a GEMM's rows come out bit-identical for any number of rows above a small
-    threshold (under 16 rows MKL takes another kernel, measured), so cutting only into parts
-    of >= 512 rows changes no bit of any CPM against one pass per block.
-    """
-    for s in range(0, n, batch_size):
-        m = min(batch_size, n - s)
-        parts = max(1, m // CHUNK_ROWS)
-        bounds = [s + (m * i) // parts for i in range(parts + 1)]
-        yield from zip(bounds[:-1], bounds[1:], strict=True)
-
-
 def predict_proba(model: MLP, X: np.ndarray, batch_size: int = 4096) -> np.ndarray:
     """The class probability map (CPM) P(y|x) [n, |C|] as float32."""
     X = _check_X(X)
     if X.shape[1] != model.in_dim:
         raise ValueError(f"X has {X.shape[1]} features, model expects {model.in_dim}")
     out = np.empty((X.shape[0], model.num_classes), dtype=np.float32)
+    take, _ = _inputs(X)
     with one_thread(), torch.no_grad():
-        for a, b in _chunks(X.shape[0], batch_size):
-            out[a:b] = torch.softmax(model(torch.from_numpy(X[a:b])), dim=1).numpy()
+        for a, b in kernels.chunks(X.shape[0], batch_size):
+            out[a:b] = torch.softmax(model(take(slice(a, b))), dim=1).numpy()
     return out
 
 
