@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Any, Literal
@@ -11,13 +12,19 @@ from pydantic import BaseModel, ConfigDict, Field
 Role = Literal["student", "teacher", "dsi", "aggregator"]
 
 
+MAX_WAIT_S = 86_400.0  # a day: longer waits are typos (and overflow some timers)
+
+
 class Timeouts(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    ready_s: float = Field(300.0, gt=0, description="robots must be alive within this")
-    query_s: float = Field(60.0, gt=0, description="one robot-to-robot query")
-    stage_s: float = Field(900.0, gt=0, description="one supervisor -> student stage")
-    shutdown_s: float = Field(5.0, gt=0, description="grace period before SIGKILL")
+    ready_s: float = Field(300.0, gt=0, le=MAX_WAIT_S,
+                           description="robots must be alive within this")
+    query_s: float = Field(60.0, gt=0, le=MAX_WAIT_S, description="one robot-to-robot query")
+    stage_s: float = Field(900.0, gt=0, le=MAX_WAIT_S,
+                           description="one supervisor -> student stage")
+    shutdown_s: float = Field(5.0, gt=0, le=MAX_WAIT_S,
+                              description="grace period before SIGKILL")
 
 
 class LearningConfig(BaseModel):
@@ -61,7 +68,24 @@ class RobotConfig(BaseModel):
     timeouts: Timeouts = Field(default_factory=Timeouts)
     parent_pid: int = 0
     params: dict[str, Any] = Field(default_factory=dict, description="role-specific settings")
+    service: bool = Field(False, description="started alone (`fleet robot`): no supervisor "
+                          "to die with; serves until control.shutdown or a signal")
+    members: list[str] = Field(default_factory=list, description="the run's robots and "
+                               "supervisor identities; others are kept out of the books")
+    tls_ca: str = Field("", description="root CA file that verifies a tls/ hub")
 
     @classmethod
     def load(cls, path: str | Path) -> RobotConfig:
         return cls.model_validate(json.loads(Path(path).read_text()))
+
+    def plan_digest(self) -> str:
+        """blake2b-128 of what makes this robot this robot in its run (id, role, session,
+        seed, world, learning, timeouts, params): two robots with the same digest send the
+        same messages. Where it connects, logs and who started it are left out."""
+        plan = self.model_dump(mode="json", exclude=PLACEMENT)
+        return hashlib.blake2b(json.dumps(plan, sort_keys=True).encode(),
+                               digest_size=16).hexdigest()
+
+
+# RobotConfig fields that say where and how a robot runs, not what it computes.
+PLACEMENT = {"hub", "out_dir", "parent_pid", "service", "members", "tls_ca"}

@@ -76,9 +76,8 @@ class StudentRobot(Robot):
 
     def _report(self, stage: int, teacher: str, **extra: int) -> m.StageReport:
         acc, macro = self._evaluate(stage)
-        return m.StageReport(stage=stage, teacher=teacher, accuracy=float(acc),
-                             macro_accuracy=float(macro),
-                             known_classes=self.student.known.tolist(), **extra)
+        return m.stage_report(stage, teacher, float(acc), float(macro),
+                              self.student.known.tolist(), **extra)
 
     def _evaluate(self, stage: int) -> tuple[float, float]:
         """Accuracy on the test session; the stage-0 model is the same object in every

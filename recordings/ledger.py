@@ -4,11 +4,19 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from collections import defaultdict
 from pathlib import Path
 
-from recordings.mcap_io import EXCHANGES, INPUTS, McapLog, exchanges_record, inputs_record
+from recordings.mcap_io import (
+    EXCHANGES,
+    INPUTS,
+    ROBOT_CHUNK_BYTES,
+    McapLog,
+    exchanges_record,
+    inputs_record,
+)
 
 
 def _zero() -> dict[str, int]:
@@ -22,13 +30,20 @@ class Ledger:
     the merged fleet log holds every message exactly once; receipts are only counted.
     """
 
-    def __init__(self, robot: str, run: str, out_dir: str | Path | None) -> None:
+    def __init__(self, robot: str, run: str, out_dir: str | Path | None, *,
+                 chunk_size: int = ROBOT_CHUNK_BYTES) -> None:
         self.robot = robot
         self.run = run
         self.sent = _zero()
         self.received = _zero()
         self.rejected = _zero()  # received payloads refused before or during decoding
         self.lost = _zero()  # messages the simulated link lost (sent, never received)
+        # Traffic with clients outside the run (status queries, a plain client, `fleet down`):
+        # counted here only, never in sent/received and never logged, so that the run's books
+        # (sent = received + lost) and its recording are the fleet's alone. Counted from the
+        # transport's thread too (status), hence the lock.
+        self.outside = {"received": _zero(), "sent": _zero()}
+        self._outside_lock = threading.Lock()
         self.by_stage: dict[int, dict[str, int]] = defaultdict(
             lambda: {"sent_messages": 0, "sent_bytes": 0, "received_messages": 0,
                      "received_bytes": 0}
@@ -44,7 +59,7 @@ class Ledger:
         self._log: McapLog | None = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self._log = McapLog(self.out_dir / f"{robot}.mcap")
+            self._log = McapLog(self.out_dir / f"{robot}.mcap", chunk_size=chunk_size)
             self._log.metadata("robot", {"id": robot, "run": run, "pid": str(os.getpid())})
 
     def on_send(self, key: str, payload: bytes, *, kind: str, dst: str, seq: int, stage: int,
@@ -85,6 +100,15 @@ class Ledger:
         self.lost["messages"] += 1
         self.lost["bytes"] += len(payload)
 
+    def on_outside(self, received: bytes, sent: bytes | None) -> None:
+        """A request (or publication: no reply) from outside the run and our reply to it,
+        kept apart from the books."""
+        with self._outside_lock:
+            for side, payload in (("received", received), ("sent", sent)):
+                if payload is not None:
+                    self.outside[side]["messages"] += 1
+                    self.outside[side]["bytes"] += len(payload)
+
     def on_exchange(self, request: tuple[str, int] | None,
                     reply: tuple[str, int] | None) -> None:
         """A request of ours went out and this message (None: nothing) came back for it."""
@@ -103,6 +127,7 @@ class Ledger:
             "received": dict(self.received),
             "rejected": dict(self.rejected),
             "lost": dict(self.lost),
+            "outside": {k: dict(v) for k, v in self.outside.items()},
             "by_stage": {str(k): dict(v) for k, v in sorted(self.by_stage.items())},
             "by_kind": {k: dict(v) for k, v in sorted(self.by_kind.items())},
             "links": {k: dict(v) for k, v in sorted(self.links.items())},
@@ -117,5 +142,9 @@ class Ledger:
         if self.out_dir is not None:
             path = self.out_dir / f"{self.robot}.ledger.json"
             tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(self.summary(), indent=1))
-            os.replace(tmp, path)
+            try:
+                tmp.write_text(json.dumps(self.summary(), indent=1))
+                os.replace(tmp, path)
+            except OSError:
+                tmp.unlink(missing_ok=True)  # no 0-byte leftover when the disk is full
+                raise
