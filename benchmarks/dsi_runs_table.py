@@ -7,7 +7,7 @@ Reads each RUN_DIR/results.json (RUN_DIR/memory.json when bench_dsi_memory made 
 RUN_DIR/privacy_audit.txt, the output of `python -m fleet.privacy_audit RUN_DIR/fleet.mcap`),
 keeps what says whether the run was right — status, faults, W against the centralised W,
 counts, accuracy, ledger totals, bytes per statistics kind, wall times — and writes
-OUT/run_summaries/<scenario>.json and OUT/runs.md. The recordings (fleet.mcap, up to GBs)
+OUT/run_summaries/<run folder>.json and OUT/runs.md. The recordings (fleet.mcap, up to GBs)
 stay out of the repository; the summaries say which command and scenario made them.
 """
 
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = ["# DSI scenario runs (issue 15)", "",
              "Made by `python benchmarks/dsi_runs_table.py " + " ".join(
                  f"runs/{p.name}" if p.parent.name == "runs" else str(p) for p in args.runs)
-             + "` from each run's results.json (per run: `run_summaries/<scenario>.json`). "
+             + "` from each run's results.json (per run: `run_summaries/<run folder>.json`). "
              "Every run is `fleet up scenarios/<scenario>.toml` on this 2-core machine shared "
              "with other engineers' jobs, unless its note says otherwise. W rel. diff = "
              "max |W_fleet − W_c| / max |W_c| over every W the fleet served (bound 1e-12); "
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         s = summary(run)
         if str(run) in notes:
             s["note"] = notes[str(run)]
-        (args.out / "run_summaries" / f"{s['scenario']}.json").write_text(json.dumps(s, indent=1))
+        (args.out / "run_summaries" / f"{run.name}.json").write_text(json.dumps(s, indent=1))
         lines.append(row(s))
     lines += [""] + [f"- {Path(k).name}: {v}" for k, v in notes.items()]
     (args.out / "runs.md").write_text("\n".join(lines) + "\n")
