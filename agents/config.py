@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Role = Literal["student", "teacher", "dsi", "aggregator"]
+Role = Literal["student", "teacher", "dsi", "aggregator", "peer"]
 
 
 class Timeouts(BaseModel):

@@ -37,7 +37,8 @@ def _on_signal(signum: int, frame: FrameType | None) -> None:
 
 
 ROLES = {"student": "agents.student:StudentRobot", "teacher": "agents.teacher:TeacherRobot",
-         "dsi": "agents.dsi_node:DsiNodeRobot", "aggregator": "agents.aggregator:AggregatorRobot"}
+         "dsi": "agents.dsi_node:DsiNodeRobot", "aggregator": "agents.aggregator:AggregatorRobot",
+         "peer": "agents.peer:PeerRobot"}
 
 
 def role_class(role: str) -> type:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import msgspec
 
-from bus_sim.link import LinkSession, Lost
+from bus_sim.link import LinkSession, Lost, WindowClosed
 from protocol import keys
 from protocol.envelope import (
     DEFAULT_MAX_BYTES,
@@ -60,6 +60,43 @@ class IncomingSample:
 SampleHandler = Callable[[Envelope, Body], None]
 
 
+@dataclass(slots=True)
+class IncomingReply:
+    """The answer to one of our asynchronous requests (`Bus.ask`); None: no answer came."""
+
+    request: int  # the seq of our request it answers
+    payload: bytes | None
+
+
+@dataclass(frozen=True, slots=True)
+class AskResult:
+    """How an asynchronous request ended: the validated reply, or the error that ended it."""
+
+    env: Envelope | None = None
+    body: Body | None = None
+    error: Exception | None = None
+    bytes: int = 0  # every attempt's request, and every answer that came back
+    messages: int = 0
+
+
+@dataclass
+class _Ask:
+    key: str
+    robot: str
+    body: Body
+    accept: frozenset[str] | None
+    link: LinkSession | None
+    timeout: float
+    on_done: Callable[[AskResult], None]
+    attempt: int = 0
+    bytes: int = 0
+    messages: int = 0
+
+    def done(self, env: Envelope | None = None, body: Body | None = None,
+             error: Exception | None = None) -> None:
+        self.on_done(AskResult(env, body, error, self.bytes, self.messages))
+
+
 @dataclass
 class _Service:
     handler: Handler
@@ -93,8 +130,10 @@ class Bus(ABC):
         # SimpleQueue (C, one lock) hands a query from the transport's thread to the robot's
         # thread in about half the time of queue.Queue (a Python Condition); see
         # docs/benchmarks.md, "Where the round trip goes".
-        self._inbox: queue.SimpleQueue[IncomingQuery | IncomingSample] = queue.SimpleQueue()
+        self._inbox: queue.SimpleQueue[IncomingQuery | IncomingSample | IncomingReply] = (
+            queue.SimpleQueue())
         self._subscriptions: dict[str, _Subscription] = {}
+        self._asks: dict[int, _Ask] = {}  # our request seq -> its asynchronous exchange
 
     # --- transport primitives ----------------------------------------------------------------
     @abstractmethod
@@ -110,6 +149,12 @@ class Bus(ABC):
         """
         replies = self._get(key, payload, timeout)
         return lambda: replies
+
+    def _start_ask(self, key: str, payload: bytes, timeout: float, seq: int) -> None:
+        """Send one query without waiting; its answer (or None) reaches `self._inbox` as an
+        IncomingReply for `seq`. This default waits for it (transports override it)."""
+        replies = self._get(key, payload, timeout)
+        self._inbox.put(IncomingReply(seq, replies[0] if replies else None))
 
     @abstractmethod
     def _declare_queryable(self, key: str, endpoint: str) -> None:
@@ -219,6 +264,86 @@ class Bus(ABC):
             return self._decode_reply(raw, robot, key, accept)
         raise Lost(f"{key}: all {link.spec.retries + 1} attempts lost")
 
+    def ask(self, robot: str, endpoint: str, body: Body, *, timeout: float,
+            on_done: Callable[[AskResult], None], accept: Iterable[str] | None = None,
+            link: LinkSession | None = None) -> None:
+        """Query one robot's endpoint without waiting for the answer (a robot that asks can go
+        on serving the queries of others: two robots may ask each other at once).
+
+        `on_done(AskResult)` runs on this robot's thread: from `spin_once`, when the answer
+        arrives, or at once when the link lost every attempt before one went out. Over a
+        `link`, lost requests and answers are retried as in `request`. The answer is recorded
+        among the inputs the robot handled, in order, so a replay feeds it at the same point.
+        """
+        key = self._keys.get((robot, endpoint))
+        if key is None:
+            key = self._keys[(robot, endpoint)] = keys.key(self.run, robot, endpoint)
+        self._ask_attempt(_Ask(key, robot, body, frozenset(accept) if accept else None, link,
+                               timeout, on_done))
+
+    def _ask_attempt(self, a: _Ask) -> None:
+        tries = a.link.spec.retries + 1 if a.link is not None else 1
+        while a.attempt < tries:
+            if a.attempt and a.link is not None:
+                a.link.backoff(a.attempt)
+            a.attempt += 1
+            payload, seq, record = self._outgoing(a.key, a.body, a.robot, self.stage)
+            a.bytes, a.messages = a.bytes + len(payload), a.messages + 1
+            if a.link is not None:
+                try:
+                    arrived = a.link.transfer(len(payload))
+                except WindowClosed as e:
+                    record()
+                    self.ledger.on_lost(payload)
+                    a.done(error=e)
+                    return
+                if not arrived:
+                    record()
+                    self.ledger.on_lost(payload)  # lost on the way: the peer never hears it
+                    continue
+            self._asks[seq] = a
+            try:
+                self._start_ask(a.key, payload, a.timeout, seq)
+            finally:
+                record()
+            return
+        a.done(error=Lost(f"{a.key}: all {tries} attempts lost"))
+
+    def _answered(self, r: IncomingReply) -> None:
+        """The answer to our request `r.request` (or its absence): retry or hand it over."""
+        a = self._asks.pop(r.request, None)
+        if a is None:
+            return
+        origin = envelope_origin(r.payload) if r.payload is not None else None
+        self.ledger.on_exchange((self.robot, r.request), origin)
+        if r.payload is None:
+            a.done(error=BusUnavailable(f"no reply from {a.key} within {a.timeout:g} s"))
+            return
+        a.bytes, a.messages = a.bytes + len(r.payload), a.messages + 1
+        if origin is not None:
+            self.ledger.on_input(*origin)  # handled here: a replay feeds it at this point
+        if a.link is not None:
+            try:
+                arrived = a.link.transfer(len(r.payload))
+            except WindowClosed as e:
+                self.ledger.on_lost(r.payload)
+                a.done(error=e)
+                return
+            if not arrived:
+                self.ledger.on_lost(r.payload)  # sent, but lost on the way back: ask again
+                self._ask_attempt(a)
+                return
+        try:
+            env, body = self._decode_reply(r.payload, a.robot, a.key, a.accept)
+        except ProtocolError as e:
+            a.done(error=e)
+            return
+        a.done(env, body)
+
+    def pending_asks(self) -> int:
+        """Asynchronous requests still waiting for their answer."""
+        return len(self._asks)
+
     def request_raw(self, key: str, payload: bytes, *, timeout: float) -> tuple[Envelope, Body]:
         """Re-send recorded request bytes verbatim (replay); counted like any request."""
         run, robot, _ = keys.parse(key)
@@ -323,6 +448,8 @@ class Bus(ABC):
             return False
         if isinstance(item, IncomingSample):
             self._deliver(item)
+        elif isinstance(item, IncomingReply):
+            self._answered(item)
         else:
             self._handle(item)
         return True

@@ -14,7 +14,7 @@ import queue
 import threading
 from collections.abc import Callable
 
-from bus_sim.bus import Bus, IncomingQuery, IncomingSample
+from bus_sim.bus import Bus, IncomingQuery, IncomingReply, IncomingSample
 from protocol import keys
 from recordings.ledger import Ledger
 
@@ -107,7 +107,17 @@ class InboxBus(Bus):
             return []  # too slow: the caller sees no reply (a late answer is dropped)
         return [] if reply is None else [reply]
 
-    def enqueue(self, item: IncomingQuery | IncomingSample) -> None:
+    def _start_ask(self, key: str, payload: bytes, timeout: float, seq: int) -> None:
+        target = self.network.server(key)
+        if target is None:  # nobody serves the key: no reply, as from a peer that is gone
+            self.enqueue(IncomingReply(seq, None))
+            return
+        _, _, endpoint = keys.parse(key)
+        target.enqueue(IncomingQuery(
+            key, endpoint, payload, respond=lambda b: self.enqueue(IncomingReply(seq, b)),
+            discard=lambda: self.enqueue(IncomingReply(seq, None))))
+
+    def enqueue(self, item: IncomingQuery | IncomingSample | IncomingReply) -> None:
         """A query or publication for this robot: its own thread handles it (`spin_once`)."""
         self._inbox.put(item)
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from bus_sim.bus import Bus, IncomingQuery, IncomingSample, envelope_origin
+from bus_sim.bus import Bus, IncomingQuery, IncomingReply, IncomingSample, envelope_origin
 from protocol import keys
 from recordings.ledger import Ledger
 from recordings.replay_script import Script
@@ -26,6 +26,13 @@ class ReplayBus(Bus):
         super().__init__(run, robot, ledger, **kw)  # type: ignore[arg-type]
         self.script = script
         self._next = 0
+        # (replier, reply seq) -> our request it answered: answers to asynchronous requests
+        # (`ask`) are among the recorded inputs, fed where the robot handled them.
+        self._answer_of: dict[tuple[str, int], int] = {}
+        for req, replies in script.answers.items():
+            for r in replies:
+                if r is not None and (o := envelope_origin(r.data)) is not None:
+                    self._answer_of.setdefault(o, req)
 
     def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
         origin = envelope_origin(payload)
@@ -34,6 +41,9 @@ class ReplayBus(Bus):
             return []  # a request the recording never saw (or sent fewer times): no answer
         reply = replies.pop(0)  # the answer to this sending of it
         return [reply.data] if reply is not None else []
+
+    def _start_ask(self, key: str, payload: bytes, timeout: float, seq: int) -> None:
+        pass  # its answer is one of the recorded inputs, fed when the robot handled it
 
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         pass  # queries come from the script
@@ -45,6 +55,10 @@ class ReplayBus(Bus):
         r = self.script.inputs[self._next]
         self._next += 1
         _, robot, endpoint = keys.parse(r.topic)
+        origin = envelope_origin(r.data)
+        if robot != self.robot and origin in self._answer_of:  # the answer to one of its asks
+            self._answered(IncomingReply(self._answer_of[origin], r.data))
+            return True
         if robot != self.robot:  # a publication it received
             name = self.subscription_for(r.topic)
             if name is None:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from functools import partial
 
 import zenoh
 
-from bus_sim.bus import Bus, IncomingQuery, IncomingSample
+from bus_sim.bus import Bus, IncomingQuery, IncomingReply, IncomingSample
 from bus_sim.zenoh_config import Credentials, robot_config
 from protocol import keys
 from recordings.ledger import Ledger
@@ -53,6 +54,27 @@ class ZenohBus(Bus):
             return []
 
         return collect
+
+    def _start_ask(self, key: str, payload: bytes, timeout: float, seq: int) -> None:
+        # The first answer, or None once the query ends without one (the peer is gone, or
+        # zenoh's own "Timeout"), lands in the inbox exactly once, from a zenoh thread.
+        put, lock, done = self._inbox.put, threading.Lock(), []
+
+        def once(data: bytes | None) -> None:
+            with lock:
+                if done:
+                    return
+                done.append(True)
+            put(IncomingReply(seq, data))
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                once(reply.ok.payload.to_bytes())
+
+        self.session.get(key, zenoh.handlers.Callback(on_reply, lambda: once(None)),
+                         payload=payload, encoding=ENCODING, timeout=timeout,
+                         congestion_control=zenoh.CongestionControl.BLOCK,
+                         consolidation=NO_CONSOLIDATION)
 
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         put = self._inbox.put

@@ -67,6 +67,9 @@ def _base(mode: str, listen: list[str], connect: list[str]) -> zenoh.Config:
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("listen/endpoints", json.dumps([check_loopback(e) for e in listen]))
     cfg.insert_json5("connect/endpoints", json.dumps([check_loopback(e) for e in connect]))
+    # No shared-memory transport: every session would map its own 16 MiB segment in
+    # /dev/shm (measured: 18 MB PSS per robot of a 64-robot fleet); loopback TCP carries all.
+    cfg.insert_json5("transport/shared_memory/enabled", "false")
     return cfg
 
 

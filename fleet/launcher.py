@@ -1,4 +1,5 @@
-"""Spawn robot processes (fresh interpreters, never fork) and stop them without orphans."""
+"""Spawn robot processes (fresh interpreters, or forked from a zygote that never opened a
+Zenoh session: fleet/zygote.py) and stop them without orphans."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agents.config import RobotConfig
+from fleet import zygote
 
 
 @dataclass
@@ -47,6 +49,9 @@ def spawn(cfg: RobotConfig, robots_dir: Path,
     `extra_env` carries what must not be written to disk, such as the fleet credential.
     """
     robots_dir.mkdir(parents=True, exist_ok=True)
+    forked = zygote.fork(cfg, robots_dir, extra_env)  # a run may fork robots from a zygote
+    if forked is not None:
+        return RobotProcess(cfg, forked[0], forked[1])  # type: ignore[arg-type]
     cfg_path = robots_dir / f"{cfg.robot}.config.json"
     cfg_path.write_text(cfg.model_dump_json(indent=1))
     log_path = robots_dir / f"{cfg.robot}.log"
@@ -83,6 +88,7 @@ def stop_all(procs: list[RobotProcess], grace_s: float) -> None:
             p.popen.wait(timeout=5)
         except subprocess.TimeoutExpired:
             pass
+    zygote.shutdown_all()
 
 
 def wait_all(procs: list[RobotProcess], timeout_s: float) -> bool:

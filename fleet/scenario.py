@@ -23,6 +23,7 @@ from pydantic import (
 from agents.config import LearningConfig, Timeouts
 from agents.dsi_config import DsiConfig
 from bus_sim.world import WorldConfig
+from fleet.live_config import FleetConfig
 from protocol import keys
 from protocol.messages import Link
 
@@ -149,10 +150,11 @@ class Scenario(BaseModel):
 
     name: str = Field(description="scenario name; also the run-folder prefix")
     seed: int = Field(0, ge=0, le=2**31 - 1)
-    mode: Literal["ccl", "dsi"] = "ccl"
+    mode: Literal["ccl", "dsi", "fleet"] = "ccl"
     ccl: CclConfig = Field(default_factory=CclConfig)
     sweep: SweepConfig | None = None
     dsi: DsiConfig = Field(default_factory=DsiConfig)
+    fleet: FleetConfig = Field(default_factory=FleetConfig)  # mode "fleet": docs/fleet.md
     link: LinkConfig | None = None
     encounters: list[StageLink] = Field(default_factory=list)
     faults: list[Fault] = Field(default_factory=list)

@@ -19,6 +19,10 @@ def make_mode(sc: Scenario, only: list[Condition] | None = None) -> Mode:
         from fleet.dsi.mode import DsiMode
 
         return DsiMode()
+    if sc.mode == "fleet":
+        from fleet.live.mode import LiveMode
+
+        return LiveMode()
     from fleet.ccl.mode import CclMode
 
     return CclMode(only if only is not None else conditions(sc))
@@ -43,6 +47,9 @@ def invalid(sc: Scenario, run_id: str | None) -> list[str]:
         from fleet.dsi.plan import size_check
 
         problems += size_check(sc)
+    if sc.mode == "fleet" and (sc.faults or sc.sweep is not None):
+        problems.append("a living fleet (mode 'fleet') takes its events in [fleet] events, "
+                        "not [[faults]] or [sweep]")
     return problems
 
 

@@ -41,6 +41,8 @@ def build_plan(sc: Scenario, cfgs: Iterable[RobotConfig]) -> Plan:
     robots = [RobotPlan(id=c.robot, role=c.role, sessions=[s for s in c.session.split(",") if s],
                         scenario=c.scenario, index=c.index) for c in seen.values()]
     stages: list[StagePlan] = []
+    if sc.mode == "fleet":  # no schedule: robots meet when their trajectories bring them close
+        return Plan(mode="fleet", robots=robots, stages=[])
     if sc.mode == "dsi":
         nodes = {r.index - 1: r.id for r in robots if r.role == "dsi"}
         dates = [d for r in robots if r.role == "dsi" for d in r.sessions]

@@ -14,8 +14,12 @@ CPM = "cpm"  # student -> teacher: explicit queries answered with class probabil
 PROGRAM = "program"  # student -> teacher: declarative query programs answered with pseudo-samples
 STATS = "stats"  # DSI: node -> aggregator statistics (star); peer -> node queries (p2p)
 MODEL = "model"  # DSI: the current W of the aggregator (star) or of a node (p2p)
+# Living fleet (publications): the world clock's ticks, each robot's pose and status per tick.
+CLOCK = "clock"
+POSE = "pose"
+STATUS = "status"
 
-ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL)
+ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL, CLOCK, POSE, STATUS)
 
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 

@@ -1,0 +1,46 @@
+"""What a living-fleet robot (agents/peer.py) is told: its drive, its radio, its policy."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Policy = Literal["traveller", "gossip", "novelty"]
+POLICIES: tuple[str, ...] = ("traveller", "gossip", "novelty")
+
+
+class RadioLink(BaseModel):
+    """The link of every encounter (protocol.messages.Link without its window, which is the
+    time the two robots stay in range, and without its seed, drawn per exchange)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    bandwidth_bps: float = Field(250_000.0, ge=0, le=1e12, description="bit/s; 0 = unlimited")
+    latency_s: float = Field(0.02, ge=0, le=60, description="per message, one way")
+    loss: float = Field(0.0, ge=0, lt=1, description="probability a message is lost")
+    retries: int = Field(3, ge=0, le=100, description="re-sends of a lost exchange")
+    backoff_s: float = Field(0.5, ge=0, le=60, description="wait before retry k: b * 2^(k-1)")
+
+
+class PeerParams(BaseModel):
+    """A peer robot's part of the scenario's [fleet] table (RobotConfig.params)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    range_m: float = Field(50.0, gt=0, le=10_000, description="radio range")
+    tick_s: float = Field(5.0, gt=0, le=600, description="virtual seconds per clock tick")
+    replica: int = Field(0, ge=0, le=1024, description="q-th robot on its session (from 0)")
+    replicas: int = Field(1, ge=1, le=1024, description="robots sharing its session: the q-th "
+                          "starts q/replicas into it")
+    policy: Policy = "novelty"
+    traveller: str = Field("r00", description="traveller policy: the one robot that learns")
+    strategy: str = "boundary"
+    n: int = Field(10, ge=1, le=10_000, description="pseudo-samples per class asked for")
+    p_enc: Literal["f32", "f16", "topk"] = "f16"
+    x_dense: Literal["f32", "f16"] = "f16"
+    p_k: int = Field(10, ge=1, le=4096)
+    budget_aware: bool = Field(True, description="fit N and the encoding to the predicted "
+                               "time in range")
+    max_window_s: float = Field(120.0, gt=0, le=1e6, description="cap of a predicted window")
+    link: RadioLink = Field(default_factory=RadioLink)

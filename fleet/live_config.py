@@ -1,0 +1,80 @@
+"""The scenario's [fleet] table: how many robots, their radio, their policy, time, events."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from agents.peer_config import Policy, RadioLink
+
+
+class FleetEvent(BaseModel):
+    """Something that happens to one robot at a virtual time."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: Literal["kill", "join"] = Field(description="kill: SIGKILL it right after the tick "
+                                          "is published; join: start it only then")
+    robot: str = Field(description="robot id, r00 ... (see docs/fleet.md)")
+    at_s: float = Field(ge=0, le=1e7, description="virtual time (the first tick at or after)")
+
+
+class FleetConfig(BaseModel):
+    """A living fleet (docs/fleet.md): `robots` robots drive their sessions for `duration_s`
+    of virtual time and meet whoever comes within `range_m`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    robots: int = Field(8, ge=2, le=256)
+    range_m: float = Field(50.0, gt=0, le=10_000, description="radio range")
+    tick_s: float = Field(5.0, gt=0, le=600, description="virtual seconds per clock tick")
+    duration_s: float = Field(1800.0, gt=0, le=1e7, description="virtual time simulated")
+    real_time_factor: float = Field(0.0, ge=0, le=1e6, description="virtual seconds per wall "
+                                    "second at most; 0 = as fast as the robots compute")
+    policy: Policy = "novelty"
+    traveller: str = Field("r00", description="traveller policy: the robot that learns")
+    strategy: str = Field("boundary", description="membership-inference query strategy")
+    n: int = Field(10, ge=1, le=10_000, description="pseudo-samples per class asked for")
+    p_enc: Literal["f32", "f16", "topk"] = "f16"
+    x_dense: Literal["f32", "f16"] = "f16"
+    p_k: int = Field(10, ge=1, le=4096)
+    budget_aware: bool = Field(True, description="fit N and the encoding to the predicted time "
+                               "in range")
+    max_window_s: float = Field(120.0, gt=0, le=1e6, description="cap of a predicted window")
+    link: RadioLink = Field(default_factory=RadioLink)
+    zygote: bool = Field(True, description="fork robots from one process that built the world")
+    events: list[FleetEvent] = Field(default_factory=list)
+
+    @field_validator("strategy")
+    @classmethod
+    def _known_strategy(cls, v: str) -> str:
+        from agents.learning.ccl.registry import REGISTRY
+
+        if v not in REGISTRY:
+            raise ValueError(f"unknown strategy {v!r}; known: {', '.join(sorted(REGISTRY))}")
+        return v
+
+    @model_validator(mode="after")
+    def _robots_exist(self) -> FleetConfig:
+        ids = set(robot_ids(self.robots))
+        for e in self.events:
+            if e.robot not in ids:
+                raise ValueError(f"event robot {e.robot!r} is not one of r0.. of {self.robots}")
+        if self.policy == "traveller" and self.traveller not in ids:
+            raise ValueError(f"traveller {self.traveller!r} is not one of the robots")
+        joins = [e.robot for e in self.events if e.kind == "join"]
+        if len(set(joins)) != len(joins):
+            raise ValueError("a robot joins at most once")
+        return self
+
+    @property
+    def ticks(self) -> int:
+        """Ticks 0..ticks-1; the last is at (ticks - 1) * tick_s <= duration_s."""
+        return int(self.duration_s // self.tick_s) + 1
+
+
+def robot_ids(n: int) -> list[str]:
+    """r00, r01, ... (as many digits as the largest id needs, at least two)."""
+    width = max(2, len(str(n - 1)))
+    return [f"r{i:0{width}d}" for i in range(n)]
