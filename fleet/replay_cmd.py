@@ -37,6 +37,13 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
         print(f"fleet replay: note: recorded with version {rec.metadata.get('version')}, "
               f"replaying with {package_version()}", file=sys.stderr)
     _say_fingerprints(rec)
+    if sc.mode == "fleet" and (live or _why_not_robots(sc)):
+        # A living fleet's robots interleave what they answer with what they publish as
+        # their inputs arrive: only robot by robot (on the recorded order) is reproducible.
+        print("fleet replay: a living fleet (mode 'fleet') replays robot by robot only"
+              + (f"; this one cannot: {_why_not_robots(sc)}" if _why_not_robots(sc) else ""),
+              file=sys.stderr)
+        return 2
     out_dir = Path(out) if out else Path(tempfile.mkdtemp(prefix="fleet-replay-"))
     if not live:
         from fleet.replay_robots import unsupported
@@ -46,6 +53,12 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
             return _robots(rec, sc, out_dir, exact)
         print(f"fleet replay: not robot by robot: {why}", file=sys.stderr)
     return _live(rec, sc, out_dir, quiet, exact, path)
+
+
+def _why_not_robots(sc: scenario_mod.Scenario) -> str | None:
+    from fleet.replay_robots import unsupported
+
+    return unsupported(sc)
 
 
 def _say_fingerprints(rec: replay.Recording) -> None:

@@ -44,6 +44,9 @@ class RobotsReplay:
 
 def unsupported(sc: Scenario) -> str | None:
     """Why a recording of this scenario cannot be replayed robot by robot (None: it can)."""
+    if sc.mode == "fleet" and sc.fleet.events:
+        return ("its living fleet kills or starts robots mid-run: what the others saw then "
+                "depends on timing")
     kinds = sorted({f.kind for f in sc.faults if f.kind in PROCESS_FAULTS})
     if kinds:
         return (f"its scenario kills, stops or restarts robots ({', '.join(kinds)}): what a "

@@ -88,3 +88,45 @@ def log_encounter(rec: Any, t_s: float, a: str, b: str, xy_a: tuple[float, float
                             radii=rr.Radius.ui_points(2)))
     rec.log(L.EVENTS, rr.TextLog(text or f"{a} meets {b}", level="INFO"))
     rec.reset_time()
+
+
+def log_link(rec: Any, t_s: float, a: str, b: str, xy_a: tuple[float, float],
+             xy_b: tuple[float, float], carried: int, active: bool) -> None:
+    """campus/encounters/<a>/<b> at virtual time t_s: bright and wide with the bytes carried."""
+    import rerun as rr
+
+    rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
+    width = 1.0 + 1.5 * float(np.log10(1 + carried))
+    colour = (255, 60, 60, 255) if active else (255, 160, 160, 140)
+    label = f"{carried / 1e3:.1f} kB" if carried else ""
+    rec.log(f"{L.CAMPUS}/encounters/{L.path_part(a)}/{L.path_part(b)}",
+            rr.LineStrips2D([[xy(xy_a), xy(xy_b)]], colors=[colour],
+                            radii=rr.Radius.ui_points(width), labels=[label] if label else None,
+                            show_labels=bool(label)))
+    rec.reset_time()
+
+
+def end_link(rec: Any, t_s: float, a: str, b: str, text: str) -> None:
+    """The encounter is over: its line disappears, an event says what it carried."""
+    import rerun as rr
+
+    rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
+    rec.log(f"{L.CAMPUS}/encounters/{L.path_part(a)}/{L.path_part(b)}", rr.Clear(recursive=False))
+    rec.log(L.EVENTS, rr.TextLog(text, level="INFO"))
+    rec.reset_time()
+
+
+def log_encounter_event(rec: Any, t_s: float, text: str) -> None:
+    import rerun as rr
+
+    rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
+    rec.log(L.EVENTS, rr.TextLog(text, level="INFO"))
+    rec.reset_time()
+
+
+def log_scalar(rec: Any, t_s: float, path: str, value: float) -> None:
+    import rerun as rr
+
+    rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
+    rec.log(path, rr.Scalars(float(value)))
+    rec.reset_time()

@@ -81,6 +81,10 @@ def add_traffic(view: FleetView, envs: list[tuple[int, Envelope]], sizes: list[i
         view.message(e.t, e.src, e.dst, e.kind, sizes[i], e.stage, e.seq)
 
 
+def _living(plan: fleet_meta.Plan | None) -> bool:
+    return plan is not None and plan.mode == "fleet"
+
+
 def totals_markdown(rep: dict) -> str:
     """`fleet report`'s totals as markdown tables."""
     def table(title: str, rows: dict) -> str:
@@ -123,6 +127,13 @@ def add_recording(view: FleetView, path: str | Path, *, live: bool = False) -> d
         for r in plan.robots:
             view.robot_joined(r.id, t0, 0, how=how)
         stats["stages"] = add_events(view, envs)
+    if _living(view.plan):
+        from recordings.rerun_fleet import KT_KINDS, add_living
+
+        stats.update(add_living(view, envs, sizes))
+        # Ticks, poses and statuses are in the campus and accuracy views: the traffic views
+        # show the knowledge transfer (each of those messages, as for every fleet).
+        envs = [(i, e) for i, e in envs if e.kind in KT_KINDS]
     add_traffic(view, envs, sizes)
     view.totals(totals_markdown(report(path)), t_ns=t_end, stage=last_stage)
     if not live:
@@ -150,7 +161,8 @@ def mcap_to_rrd(mcap_path: str | Path, rrd_path: str | Path) -> dict[str, int]:
     plan, campus, _ = fleet_meta.from_records(rec.metadata)
     dsi = (plan.mode == "dsi" if plan is not None else
            any(m.topic.endswith("/stats") for m in rec.messages))
-    view = FleetView(rec.run_id, save=rrd_path, dsi=dsi, campus=campus is not None)
+    view = FleetView(rec.run_id, save=rrd_path, dsi=dsi, campus=campus is not None,
+                     living=_living(plan))
     try:
         info = add_recording(view, mcap_path)
     finally:

@@ -103,10 +103,37 @@ def _natural(s: str) -> list[object]:
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
 
 
-def blueprint(*, campus: bool = True, dsi: bool = False) -> rrb.Blueprint:
+def living_blueprint() -> rrb.Blueprint:
+    """A living fleet: the campus with the robots moving and their encounters lighting up,
+    every robot's accuracy over virtual time, the bytes, the events."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(name="campus: robots moving, encounters (north up)",
+                              origin=CAMPUS),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="accuracy per robot over virtual time", origin=ACCURACY,
+                                   axis_y=rrb.ScalarAxis(range=(0.0, 1.0))),
+                rrb.TimeSeriesView(name="knowledge-transfer bytes of the fleet, cumulative",
+                                   origin=f"{KT}/fleet"),
+                rrb.Tabs(rrb.TextLogView(name="events", origin=EVENTS),
+                         rrb.TextDocumentView(name="totals", origin=TOTALS), active_tab=0)),
+            column_shares=[1.4, 1.0]),
+        rrb.TimePanel(timeline=VIRTUAL_TIME, state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        auto_views=False,
+    )
+
+
+def blueprint(*, campus: bool = True, dsi: bool = False, living: bool = False) -> rrb.Blueprint:
     """The default layout: who talks to whom and the campus; bytes over time (knowledge
     transfer apart from control); accuracy; totals; tabs for events, messages, sizes."""
     import rerun.blueprint as rrb
+
+    if living:
+        return living_blueprint()
 
     step_axis = rrb.TimeAxis(link="LinkToGlobal")
     left = [rrb.Spatial2DView(name="who talks to whom (bytes on each arrow)", origin="fleet")]

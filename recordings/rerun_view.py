@@ -21,7 +21,15 @@ import numpy as np
 
 from recordings import rerun_layout as L
 from recordings.fleet_meta import Campus, Plan
-from recordings.rerun_campus import draw_campus, log_encounter, log_pose
+from recordings.rerun_campus import (
+    draw_campus,
+    end_link,
+    log_encounter,
+    log_encounter_event,
+    log_link,
+    log_pose,
+    log_scalar,
+)
 
 Warn = Callable[[str], None]
 
@@ -70,7 +78,7 @@ class FleetView:
 
     def __init__(self, run_id: str, *, save: str | Path | None = None, url: str | None = None,
                  soft: bool = False, warn: Warn = _stderr, dsi: bool = False,
-                 campus: bool = True) -> None:
+                 campus: bool = True, living: bool = False) -> None:
         rr = _rr()
         self.rr, self.soft, self.warn = rr, soft, warn
         self._lock = threading.RLock()
@@ -79,9 +87,11 @@ class FleetView:
         self.plan: Plan | None = None
         self._dsi, self._campus_panel = dsi, campus
         if save is not None:
-            self.rec.save(str(save), default_blueprint=L.blueprint(campus=campus, dsi=dsi))
+            self.rec.save(str(save), default_blueprint=L.blueprint(campus=campus, dsi=dsi,
+                                                                   living=living))
         elif url is not None:
-            self.rec.connect_grpc(url, default_blueprint=L.blueprint(campus=campus, dsi=dsi))
+            self.rec.connect_grpc(url, default_blueprint=L.blueprint(campus=campus, dsi=dsi,
+                                                                     living=living))
         self._robots: list[str] = []
         self._pos: dict[str, tuple[float, float]] = {}
         self._bytes: dict[tuple[str, str], int] = defaultdict(int)
@@ -267,13 +277,42 @@ class FleetView:
     def log_pose(self, robot: str, t_s: float, x: float, y: float,
                  heading: float | None = None) -> None:
         """A robot's position (NCLT local frame, x north, y east, m) at virtual time t_s."""
-        log_pose(self.rec, robot, t_s, x, y, heading, L.robot_colour(self.plan, robot))
+        colour = (self.moving_colour(robot) if self.plan is not None and self.plan.mode == "fleet"
+                  else L.robot_colour(self.plan, robot))
+        log_pose(self.rec, robot, t_s, x, y, heading, colour)
 
     @_guarded
     def log_encounter(self, t_s: float, a: str, b: str, xy_a: tuple[float, float],
                       xy_b: tuple[float, float], text: str = "") -> None:
         """Two robots in range of each other at virtual time t_s: a line and an event."""
         log_encounter(self.rec, t_s, a, b, xy_a, xy_b, text)
+
+    @_guarded
+    def log_link(self, t_s: float, a: str, b: str, xy_a: tuple[float, float],
+                 xy_b: tuple[float, float], carried: int, *, active: bool,
+                 first: bool = False) -> None:
+        """An encounter at virtual time t_s: a line between the two robots, as wide as the
+        bytes it has carried so far and bright while bytes flow now; an event when it starts."""
+        log_link(self.rec, t_s, a, b, xy_a, xy_b, carried, active)
+        if first:
+            log_encounter_event(self.rec, t_s, f"{a} and {b} in range")
+
+    @_guarded
+    def end_link(self, t_s: float, a: str, b: str, carried: int) -> None:
+        end_link(self.rec, t_s, a, b, f"{a} and {b} out of range after {_kb(carried)}")
+
+    def moving_colour(self, robot: str) -> tuple[int, int, int]:
+        """A robot that moves has its track's colour (the campus legend's)."""
+        ids = [r.id for r in self.plan.robots] if self.plan is not None else []
+        i = ids.index(robot) if robot in ids else len(ids)
+        return L.TRACK_COLOURS[i % len(L.TRACK_COLOURS)]
+
+    @_guarded
+    def log_series(self, path: str, name: str, t_s: float, value: float,
+                   colour: tuple[int, int, int]) -> None:
+        """One value of a named series on the virtual_time timeline."""
+        self._style(path, name, colour, step=True)
+        log_scalar(self.rec, t_s, path, value)
 
     # ----------------------------------------------------------------- the end
     def close(self, timeout_s: float = 10.0) -> None:

@@ -33,6 +33,8 @@ class LiveMode:
         group = plan_group(run)
         self.plan = group.plan
         sc = run.sc
+        if run.hub is None:
+            return [group]  # planning only (a replay rebuilds the configs): nothing to start
         if sc.fleet.zygote:
             dates = sorted({c.session for c in self.plan.configs.values()})
             zygote.serve(run.run_id, sc.world.model_dump(mode="json"), sc.seed, dates,
