@@ -60,9 +60,11 @@ class FleetConfig(BaseModel):
         ids = set(robot_ids(self.robots))
         for e in self.events:
             if e.robot not in ids:
-                raise ValueError(f"event robot {e.robot!r} is not one of r0.. of {self.robots}")
+                raise ValueError(f"events: robot {e.robot!r} is not one of the fleet's "
+                                 f"{min(ids)}..{max(ids)}")
         if self.policy == "traveller" and self.traveller not in ids:
-            raise ValueError(f"traveller {self.traveller!r} is not one of the robots")
+            raise ValueError(f"traveller: {self.traveller!r} is not one of the fleet's "
+                             f"{min(ids)}..{max(ids)}")
         joins = [e.robot for e in self.events if e.kind == "join"]
         if len(set(joins)) != len(joins):
             raise ValueError("a robot joins at most once")

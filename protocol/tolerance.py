@@ -60,6 +60,9 @@ STATS_RTOL = 1e-5
 W_RTOL = 1e-4
 # Accuracies are fractions of test frames; one flipped prediction in a few hundred frames.
 ACCURACY_ATOL = 0.01
+# Living-fleet poses are the world's float64 trajectories (m, rad, m/s): last-bit differences
+# of the smoothing on another CPU, far below a metre.
+POSE_ATOL = 1e-6
 
 _DTYPE = {"f16": "<f2", "f32": "<f4"}
 
@@ -126,4 +129,9 @@ def float_fields(kind: str, body: Any) -> dict[str, Rule]:
         return {"W": FloatBlock("<f8", W_RTOL)}
     if kind == "control.dsi_eval_report":
         return {"accuracy": FloatScalar(ACCURACY_ATOL), "w_digest": Digest()}
+    if kind == "pose.report":  # the world's trajectory (float64 smoothing of the GPS track)
+        return {name: FloatScalar(POSE_ATOL) for name in ("x", "y", "heading", "vx", "vy")}
+    if kind == "status.report":
+        return {"accuracy": FloatScalar(ACCURACY_ATOL),
+                "macro_accuracy": FloatScalar(ACCURACY_ATOL)}
     return {}
