@@ -14,7 +14,7 @@ class RadioLink(BaseModel):
     """The link of every encounter (protocol.messages.Link without its window, which is the
     time the two robots stay in range, and without its seed, drawn per exchange)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     bandwidth_bps: float = Field(250_000.0, ge=0, le=1e12, description="bit/s; 0 = unlimited")
     latency_s: float = Field(0.02, ge=0, le=60, description="per message, one way")
@@ -26,7 +26,7 @@ class RadioLink(BaseModel):
 class PeerParams(BaseModel):
     """A peer robot's part of the scenario's [fleet] table (RobotConfig.params)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     range_m: float = Field(50.0, gt=0, le=10_000, description="radio range")
     tick_s: float = Field(5.0, gt=0, le=600, description="virtual seconds per clock tick")

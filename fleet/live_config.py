@@ -12,7 +12,7 @@ from agents.peer_config import Policy, RadioLink
 class FleetEvent(BaseModel):
     """Something that happens to one robot at a virtual time."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     kind: Literal["kill", "join"] = Field(description="kill: SIGKILL it right after the tick "
                                           "is published; join: start it only then")
@@ -24,7 +24,7 @@ class FleetConfig(BaseModel):
     """A living fleet (docs/fleet.md): `robots` robots drive their sessions for `duration_s`
     of virtual time and meet whoever comes within `range_m`."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     robots: int = Field(8, ge=2, le=256)
     range_m: float = Field(50.0, gt=0, le=10_000, description="radio range")

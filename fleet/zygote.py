@@ -7,7 +7,8 @@ robot shares those pages copy-on-write with every other robot (gc.freeze keeps t
 from touching them) and holds privately only what it builds itself: its models, its Zenoh
 session, its buffers (docs/benchmarks.md, "Scale on one box").
 
-The supervisor talks to the zygote over its stdin/stdout, one JSON object a line:
+The zygote process itself is fleet/zygote_proc.py. The supervisor talks to it over its
+stdin/stdout, one JSON object a line:
 `{"spawn": CONFIG, "log": LOG, "env": {...}}` -> `{"pid": PID}`; and, whenever a robot
 exits, `{"exit": PID, "code": CODE}` (negative: killed by that signal, as subprocess says).
 The zygote holds no thread while it forks, never opens a session, dies with the supervisor
@@ -17,7 +18,6 @@ zygote registered for a run (`serve`); `shutdown_all` ends every zygote.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import signal
@@ -29,8 +29,6 @@ from pathlib import Path
 from typing import Any
 
 from agents.config import RobotConfig
-
-PR_SET_PDEATHSIG = 1
 
 
 class ZygoteChild:
@@ -60,7 +58,7 @@ class ZygoteChild:
 
 
 class Zygote:
-    """The supervisor's handle on one zygote process (`python -m fleet.zygote SPEC`)."""
+    """The supervisor's handle on one zygote process (`python -m fleet.zygote_proc`)."""
 
     def __init__(self, spec: dict[str, Any], log_path: Path) -> None:
         self.spec = spec
@@ -78,7 +76,10 @@ class Zygote:
         t0 = time.monotonic()
         with open(self.log_path, "wb") as log:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "fleet.zygote", json.dumps(self.spec)],
+                # The robots it forks keep its command line: "agents.run" in it tells the run's
+                # watchdog (fleet/watchdog.py) that they are robots of the fleet.
+                [sys.executable, "-m", "fleet.zygote_proc", "--forks", "agents.run",
+                 json.dumps(self.spec)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, env=env,
                 start_new_session=True)
         threading.Thread(target=self._read, name="zygote-reader", daemon=True).start()
@@ -208,118 +209,3 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
-
-
-# ----------------------------------------------------------------------- the zygote itself
-def _say(msg: dict[str, Any]) -> None:
-    os.write(1, (json.dumps(msg) + "\n").encode())  # unbuffered: a child inherits no buffer
-
-
-def _child(req: dict[str, Any]) -> None:
-    """In the forked robot: its own session and files, then the robot's normal entry."""
-    code = 1
-    try:
-        os.setsid()
-        for sig in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM, signal.SIGPIPE):
-            signal.signal(sig, signal.SIG_DFL)
-        log = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        null = os.open(os.devnull, os.O_RDONLY)
-        os.dup2(null, 0)
-        os.dup2(log, 1)
-        os.dup2(log, 2)
-        os.close(log)
-        os.close(null)
-        os.environ.update(req.get("env") or {})
-        from agents.run import main
-
-        code = main([req["spawn"]])
-    except BaseException:  # noqa: BLE001 - a forked robot must never return to the loop
-        import traceback
-
-        traceback.print_exc()
-    finally:
-        try:
-            sys.stdout.flush()
-            sys.stderr.flush()
-        finally:
-            os._exit(code)
-
-
-def _reap(children: set[int]) -> None:
-    while children:
-        try:
-            pid, status = os.waitpid(-1, os.WNOHANG)
-        except ChildProcessError:
-            return
-        if pid == 0:
-            return
-        children.discard(pid)
-        code = os.waitstatus_to_exitcode(status)
-        _say({"exit": pid, "code": code})
-
-
-def zygote_main(spec: dict[str, Any]) -> int:
-    import gc
-    import select
-
-    parent = os.getppid()
-    try:  # die with the supervisor; our robots die with us (agents.run)
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-    except OSError:
-        pass
-    if os.getppid() != parent:
-        return 3
-    import torch
-    import zenoh  # noqa: F401 - imported (its pages shared), no session before any fork
-
-    import agents.peer  # noqa: F401 - the robot's code, imported once for every robot
-    from agents.peer_world import prebuild
-
-    torch.set_num_threads(1)
-    t0 = time.perf_counter()
-    world = prebuild(spec["world"], int(spec["seed"]), spec["dates"])
-    from agents.peer_exchange import warm_up
-    from agents.peer_world import features
-
-    warm_up(*features(world, spec["dates"][0]), world.num_classes, spec.get("strategy", "rr"))
-    print(f"zygote: world of {len(spec['dates'])} sessions built in "
-          f"{time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
-    gc.collect()
-    gc.freeze()  # the collector must not write to the shared pages of every object
-    _say({"ready": True})
-    children: set[int] = set()
-    buf = b""
-    while True:
-        ready, _, _ = select.select([0], [], [], 0.1)
-        _reap(children)
-        if not ready:
-            continue
-        chunk = os.read(0, 65536)
-        if not chunk:
-            break  # the supervisor closed our stdin: the run is over
-        buf += chunk
-        while b"\n" in buf:
-            line, buf = buf.split(b"\n", 1)
-            req = json.loads(line)
-            pid = os.fork()
-            if pid == 0:
-                _child(req)
-            children.add(pid)
-            _say({"pid": pid})
-    deadline = time.monotonic() + 5.0
-    while children and time.monotonic() < deadline:
-        _reap(children)
-        time.sleep(0.05)
-    for pid in list(children):
-        try:
-            os.killpg(pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-    while children and time.monotonic() < deadline + 5.0:
-        _reap(children)
-        time.sleep(0.05)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(zygote_main(json.loads(sys.argv[1])))
