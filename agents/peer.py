@@ -252,7 +252,8 @@ class PeerRobot(Robot):
             window = predicted_window(me, _pose(theirs), p.range_m, p.max_window_s)
             probe = LinkSession(m.Link(**p.link.model_dump(), window_s=max(window, 1e-9)), 0)
             e = m.Encounter(teacher=peer, stage=1, strategy=p.strategy, n=p.n, p_enc=p.p_enc,
-                            x_dense=p.x_dense, p_k=p.p_k)
+                            x_dense=p.x_dense, p_k=p.p_k, link=None, budget_aware=True,
+                            duplicate=False)
 
             def fit(n: int, p_enc: str, teacher_classes: int) -> tuple[int, str]:
                 return fit_budget(probe, p.strategy, n, p_enc, teacher_classes,
@@ -321,7 +322,7 @@ class PeerRobot(Robot):
         if self.exchange is not None and self.exchange.state == "asking":
             return
         self.status_t = self.t
-        self.bus.publish(keys.STATUS, lv.StatusReport(
+        self.bus.publish(keys.REPORT, lv.StatusReport(
             t=self.t, accuracy=self.acc, macro_accuracy=self.macro,
             classes=self.student.known.tolist(), num_classes=self.C, kt_bytes=self.kt_bytes,
             sent_bytes=self.bus.ledger.sent["bytes"], exchanges=self.ended_ex,

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from fleet import conditions as conditions_mod
 from fleet import scenario as scenario_mod
+from fleet import service_cli
 from fleet.run_types import EXIT_INTERRUPTED, EXIT_INVALID
 
 
@@ -27,6 +28,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="run only these conditions, e.g. strategy=rr,n=10,scenario=0")
     up.add_argument("--rerun", action="store_true", help="stream a live view to a spawned viewer")
     up.add_argument("--rerun-save", metavar="FILE", help="save the live Rerun view to FILE.rrd")
+    service_cli.add_up_options(up)
     view = sub.add_parser("view", help="convert a recording to a Rerun .rrd file")
     view.add_argument("mcap", help="a run's fleet.mcap")
     view.add_argument("-o", "--output", required=True, help="the .rrd file to write")
@@ -56,6 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     merge = sub.add_parser("merge", help="assemble a run folder whose supervisor was killed: "
                            "fleet.mcap and results.json from what its robots wrote")
     merge.add_argument("run", help="the run folder")
+    service_cli.add_parsers(sub)
     return p
 
 
@@ -75,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
+    if args.command in service_cli.COMMANDS:
+        return service_cli.dispatch(args)
     if args.command == "world":
         from fleet.world_cmd import world_command
 
@@ -131,7 +136,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     command = "fleet " + " ".join(argv if argv is not None else sys.argv[1:])
     return up(sc, text, out, run_id=args.run_id, quiet=args.quiet, rerun=rerun, only=only,
               rerun_file=Path(args.rerun_save) if args.rerun_save else None, command=command,
-              force=args.force)
+              force=args.force, connect=args.connect, tls_ca=args.tls_ca)
 
 
 if __name__ == "__main__":

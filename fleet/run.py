@@ -24,6 +24,7 @@ from agents.config import RobotConfig
 from bus_sim.zenoh_bus import ZenohBus
 from fleet import launcher, run_folder
 from fleet.hub import Hub, open_hub
+from fleet.members import assign_members
 from fleet.progress import Progress
 from fleet.results import ResultsNotWritten, write_results
 from fleet.run_services import RequestServices
@@ -53,8 +54,9 @@ class FleetRun(RequestServices):
     def __init__(self, sc: Scenario, text: str, out_dir: Path, mode: Mode, *,
                  run_id: str | None = None, quiet: bool = False, driver: Driver | None = None,
                  progress: Progress | None = None, command: str = "fleet up",
-                 force: bool = False) -> None:
+                 force: bool = False, attach: Any = None) -> None:
         self.sc, self.text, self.mode, self.command, self.force = sc, text, mode, command, force
+        self.attach = attach  # fleet.attach.Attach: an external hub, robots already on it
         self.state = RunState(run_id or f"{sc.name}-{secrets.token_hex(4)}", out_dir)
         self.progress = progress or Progress(quiet=quiet)
         self.driver = driver
@@ -115,8 +117,10 @@ class FleetRun(RequestServices):
             if self.on_start is not None:
                 self.on_start()
             self.watchdog = Watchdog(self.sc.timeouts.shutdown_s, self.out_dir / "watchdog.log")
-            self.hub = open_hub(self.run_id, SUPERVISOR, self.robots_dir)
+            self.hub = (open_hub(self.run_id, SUPERVISOR, self.robots_dir)
+                        if self.attach is None else self.attach.hub(self))
             self.groups = self.mode.groups(self)
+            assign_members(self.groups)
             self.progress.plan(self.sc, [r for g in self.groups for r in g.robots])
             self.progress.start(self.run_id, [r.robot for g in self.groups for r in g.robots],
                                 stages=self.mode.total_stages(self.groups))
@@ -183,7 +187,8 @@ class FleetRun(RequestServices):
         """Spawn the robots of these groups, wait until they are ready, drive each group."""
         assert self.hub is not None
         for g in wave:
-            g.procs = [self.spawn(c) for c in g.robots]
+            g.procs = [self.spawn(c) if self.attach is None else self.attach.start(self, c)
+                       for c in g.robots]
         self.wait_ready([p for g in wave for p in g.procs])
         buses = {}
         for g in wave:

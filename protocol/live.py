@@ -1,9 +1,9 @@
-"""Living-fleet messages: the world clock's ticks, every robot's pose and its status per tick.
+"""Living-fleet messages: the world clock's ticks, every robot's pose and its report per tick.
 
 All three are publications (docs/protocol.md, "Publications"): the clock puts a `clock.tick`
 on `fleet/<run>/clock/clock`; each robot puts its `pose.report` on `fleet/<run>/<robot>/pose`
 and, once its own exchanges of the tick are answered, its `status.report` on
-`fleet/<run>/<robot>/status`. Knowledge itself still travels as queries (`program.query`,
+`fleet/<run>/<robot>/report`. Knowledge itself still travels as queries (`program.query`,
 `cpm.query`) between the two robots of an encounter. Positions are metres in the NCLT local
 frame (x north, y east), virtual time is seconds since the simulation started.
 """
@@ -15,7 +15,7 @@ import math
 import msgspec
 
 from protocol.keys import check_id
-from protocol.messages import MAX_CLASSES, Body, register
+from protocol.messages import MAX_CLASSES, Body, Count, register
 
 CLOCK_ROBOT = "clock"  # the sender id of the world clock's ticks
 
@@ -44,10 +44,10 @@ def _classes(classes: list[int], num_classes: int) -> None:
 class Tick(Body):
     """Clock -> everyone: virtual time `t_s` (tick `t`) has come for the robots of `roster`."""
 
-    t: int
+    t: Count
     t_s: float
     roster: list[str]  # robots taking part in this tick (alive and joined), sorted
-    last: bool = False  # the final tick: every open encounter ends with it
+    last: bool  # the final tick: every open encounter ends with it
 
     def __post_init__(self) -> None:
         if self.t < 0:
@@ -63,7 +63,7 @@ class PoseReport(Body):
     """Robot -> everyone: where it is at tick `t`, how it moves, and which classes it knows
     (what a `classes.query` would answer, so an encounter needs no classes round trip)."""
 
-    t: int
+    t: Count
     x: float  # north, m
     y: float  # east, m
     heading: float  # rad, NED yaw (0 = north, pi/2 = east)
@@ -123,15 +123,15 @@ class StatusReport(Body):
     """Robot -> everyone (the clock listens): done with tick `t`; its model's accuracy on the
     test session, what it knows, its bytes so far, and what ended this tick."""
 
-    t: int
+    t: Count
     accuracy: float
     macro_accuracy: float
     classes: list[int]
     num_classes: int
-    kt_bytes: int  # cumulative bytes of the exchanges this robot asked for
-    sent_bytes: int  # cumulative bytes of everything this robot sent
-    exchanges: list[ExchangeRecord] = msgspec.field(default_factory=list)
-    encounters: list[EncounterRecord] = msgspec.field(default_factory=list)
+    kt_bytes: Count  # cumulative bytes of the exchanges this robot asked for
+    sent_bytes: Count  # cumulative bytes of everything this robot sent
+    exchanges: list[ExchangeRecord]  # exchanges that ended this tick
+    encounters: list[EncounterRecord]  # encounters that ended this tick
 
     def __post_init__(self) -> None:
         for name in ("accuracy", "macro_accuracy"):

@@ -88,7 +88,7 @@ def test_no_peer_is_unavailable_and_an_error_reply_is_a_remote_error():
     a.ask("b", keys.CPM, m.ClassesQuery(), timeout=1, on_done=got.append)  # b serves no cpm
     spin([a], lambda: len(got) == 2)
     assert isinstance(got[1].error, BusUnavailable)
-    a.ask("b", keys.CLASSES, m.Shutdown(), timeout=5, on_done=got.append)  # refused kind
+    a.ask("b", keys.CLASSES, m.Shutdown(reason=""), timeout=5, on_done=got.append)  # refused kind
     spin([a, b], lambda: len(got) == 3)
     assert isinstance(got[2].error, RemoteError) and got[2].error.code == "unexpected_kind"
     a.close()
@@ -99,11 +99,11 @@ def test_a_replay_feeds_the_answer_where_the_robot_handled_it(tmp_path):
     live = tmp_path / "live"
     a, b = pair(live)
     order: list[str] = []
-    a.subscribe(keys.STATUS, lambda env, body: order.append(f"pub {body.reason}"),
+    a.subscribe(keys.REPORT, lambda env, body: order.append(f"pub {body.reason}"),
                 {m.SHUTDOWN}, robot="b")
     a.ask("b", keys.CLASSES, m.ClassesQuery(), timeout=5,
           on_done=lambda r: order.append(f"answer {r.body.classes}"))
-    b.publish(keys.STATUS, m.Shutdown(reason="first"))
+    b.publish(keys.REPORT, m.Shutdown(reason="first"))
     spin([a, b], lambda: len(order) == 2)
     a.close()
     b.close()
@@ -112,7 +112,7 @@ def test_a_replay_feeds_the_answer_where_the_robot_handled_it(tmp_path):
     again: list[str] = []
     bus = ReplayBus(RUN, "a", Ledger("a", RUN, tmp_path / "replay"),
                     Scripts(msgs, meta).script("a"))
-    bus.subscribe(keys.STATUS, lambda env, body: again.append(f"pub {body.reason}"),
+    bus.subscribe(keys.REPORT, lambda env, body: again.append(f"pub {body.reason}"),
                   {m.SHUTDOWN}, robot="b")
     bus.ask("b", keys.CLASSES, m.ClassesQuery(), timeout=5,
             on_done=lambda r: again.append(f"answer {r.body.classes}"))

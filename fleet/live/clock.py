@@ -67,7 +67,7 @@ class Clock:
             self.roster = sorted([*self.roster, robot])
 
     def run(self) -> Book:
-        self.bus.subscribe(keys.STATUS, self._on_status, {lv.STATUS})
+        self.bus.subscribe(keys.REPORT, self._on_status, {lv.STATUS})
         self.bus.watch_alive(self._on_alive)
         f = self.f
         wall0 = time.monotonic()

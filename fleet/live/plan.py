@@ -76,4 +76,5 @@ def plan_group(run: FleetRun) -> Group:
     for e in f.events:
         (plan.joins if e.kind == "join" else plan.kills)[e.robot] = e.at_s
     first = [c for r, c in plan.configs.items() if r not in plan.joins]
-    return Group(CLOCK_ROBOT, first, plan)
+    later = [c for r, c in plan.configs.items() if r in plan.joins]
+    return Group(CLOCK_ROBOT, first, plan, later=later)
