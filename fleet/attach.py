@@ -161,38 +161,52 @@ class Attach:
         if not run.hub.bus.peer_alive(cfg.robot):
             return run.spawn(cfg)
         status = self._status(run, cfg.robot)
-        if status.plan != cfg.plan_digest() or status.role != cfg.role:
-            raise RunFailed(
-                f"{cfg.robot} is alive in run {run.run_id} but serves another plan (role "
-                f"{status.role}, session {status.session}, seed {status.seed}; plan digest "
-                f"{status.plan}, ours {cfg.plan_digest()}): start it with this scenario, or "
-                "stop it first (fleet down)")
+        check_plan(run, cfg, status)
         for f in run.sc.faults:
             default = "aggregator" if f.kind == "restart" else f"teacher{f.stage}"
             target = f.robot == cfg.robot or (f.robot is None and cfg.robot.endswith(default))
             if f.kind in ("kill", "stop", "restart") and not f.mid_transfer and target:
                 raise RunFailed(f"fault {f.kind} at stage {f.stage} needs its target as a "
                                 f"process of this supervisor; {cfg.robot} is adopted")
-        robot = AdoptedRobot(cfg, RemoteHandle(run, cfg.robot, status),  # type: ignore[arg-type]
-                             run.robots_dir / f"{cfg.robot}.log")
-        run.state.adopted.append(robot)
-        run.progress.console.log(f"{cfg.robot} adopted: serving on {status.host} "
-                                 f"(pid {status.pid})")
-        return robot
+        return adopt(run, cfg, status)
 
     def _status(self, run: FleetRun, robot: str) -> StatusReply:
-        """The robot's status reply, asked as the supervisor but apart from the books."""
-        assert run.hub is not None
-        session = run.hub.bus.session
-        payload = encode(StatusQuery(), run=run.run_id, src="fleet-up", dst=robot, seq=0,
-                         stage=0, t=time.time_ns())
-        for _ in range(3):
-            for reply in session.get(keys.key(run.run_id, robot, keys.STATUS),
-                                     payload=payload, timeout=5.0):
-                if reply.ok is not None:
-                    _, body = decode(reply.ok.payload.to_bytes(), run=run.run_id,
-                                     dst="fleet-up")
-                    if isinstance(body, StatusReply):
-                        return body
-        raise RunFailed(f"{robot} is alive in run {run.run_id} but does not say who it is "
-                        "(no status reply)")
+        return status_of(run, robot)
+
+
+def check_plan(run: FleetRun, cfg: RobotConfig, status: StatusReply) -> None:
+    """RunFailed unless the live robot runs this very plan (its status reply's digest)."""
+    if status.plan != cfg.plan_digest() or status.role != cfg.role:
+        raise RunFailed(
+            f"{cfg.robot} is alive in run {run.run_id} but serves another plan (role "
+            f"{status.role}, session {status.session}, seed {status.seed}; plan digest "
+            f"{status.plan}, ours {cfg.plan_digest()}): start it with this scenario, or "
+            "stop it first (fleet down)")
+
+
+def adopt(run: FleetRun, cfg: RobotConfig, status: StatusReply) -> AdoptedRobot:
+    """Drive `cfg.robot`, alive on the hub and serving this plan, as a robot of the run."""
+    robot = AdoptedRobot(cfg, RemoteHandle(run, cfg.robot, status),  # type: ignore[arg-type]
+                         run.robots_dir / f"{cfg.robot}.log")
+    run.state.adopted.append(robot)
+    run.progress.console.log(f"{cfg.robot} adopted: serving on {status.host} "
+                             f"(pid {status.pid})")
+    return robot
+
+
+def status_of(run: FleetRun, robot: str) -> StatusReply:
+    """The robot's status reply, asked as the supervisor but apart from the books."""
+    assert run.hub is not None
+    session = run.hub.bus.session
+    payload = encode(StatusQuery(), run=run.run_id, src="fleet-up", dst=robot, seq=0,
+                     stage=0, t=time.time_ns())
+    for _ in range(3):
+        for reply in session.get(keys.key(run.run_id, robot, keys.STATUS),
+                                 payload=payload, timeout=5.0):
+            if reply.ok is not None:
+                _, body = decode(reply.ok.payload.to_bytes(), run=run.run_id,
+                                 dst="fleet-up")
+                if isinstance(body, StatusReply):
+                    return body
+    raise RunFailed(f"{robot} is alive in run {run.run_id} but does not say who it is "
+                    "(no status reply)")

@@ -18,6 +18,16 @@ class FleetEvent(BaseModel):
                                           "is published; join: start it only then")
     robot: str = Field(description="robot id, r00 ... (see docs/fleet.md)")
     at_s: float = Field(ge=0, le=1e7, description="virtual time (the first tick at or after)")
+    by: Literal["fleet", "outside"] = Field(
+        "fleet", description="join: the fleet starts the robot (forked from the zygote), or "
+        "someone else does (`fleet robot ... --connect`) and virtual time waits for it")
+
+    @model_validator(mode="after")
+    def _outside_joins_only(self) -> FleetEvent:
+        if self.by == "outside" and self.kind != "join":
+            raise ValueError(f"events: by = \"outside\" is for joins; a {self.kind} is the "
+                             "fleet's own doing")
+        return self
 
 
 class FleetConfig(BaseModel):

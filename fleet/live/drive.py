@@ -8,9 +8,11 @@ import signal
 import time
 from typing import TYPE_CHECKING, Protocol
 
+from fleet.attach import adopt, check_plan, status_of
+from fleet.launcher import RobotProcess
 from fleet.live.clock import Clock
 from fleet.live.plan import LivePlan
-from fleet.run_types import Group
+from fleet.run_types import Group, RunFailed
 
 if TYPE_CHECKING:
     from bus_sim.zenoh_bus import ZenohBus
@@ -39,17 +41,37 @@ class Events:
         while self.joins and self.joins[0][0] <= t_s:
             _, robot = self.joins.pop(0)
             cfg = self.group.plan.configs[robot]
-            proc = self.run.spawn(cfg)
+            clock = self.mode.clock
+            assert clock is not None
+            outside = robot in self.group.plan.outside
+            if outside:
+                self._await_outside(robot, clock, t_s)
+                status = status_of(self.run, robot)
+                check_plan(self.run, cfg, status)  # the robot of our plan, not another
+                proc: RobotProcess = adopt(self.run, cfg, status)
+            else:
+                proc = self.run.spawn(cfg)
             self.group.robots.append(cfg)
             self.group.procs.append(proc)
             self.run.wait_ready([proc])
-            clock = self.mode.clock
-            assert clock is not None
             deadline = time.monotonic() + 30
             while robot not in clock.alive() and time.monotonic() < deadline:
                 clock.bus.spin_once(timeout=0.05)  # the clock's own view of its token
             clock.admit(robot)
-            self._note("join", robot, t, t_s, pid=proc.pid)
+            self._note("join", robot, t, t_s, pid=proc.pid,
+                       **({"by": "outside"} if outside else {}))
+
+    def _await_outside(self, robot: str, clock: Clock, t_s: float) -> None:
+        """Virtual time waits (up to timeouts.ready_s) for a robot someone else starts."""
+        wait_s = self.run.sc.timeouts.ready_s
+        deadline = time.monotonic() + wait_s
+        while robot not in clock.alive():
+            if time.monotonic() > deadline:
+                raise RunFailed(
+                    f"{robot} joins from outside at {t_s:g} s of virtual time but its token "
+                    f"did not come up within {wait_s:g} s: start it with `fleet robot "
+                    f"SCENARIO --id {robot} --run {self.run.run_id} --connect HUB`")
+            clock.bus.spin_once(timeout=0.05)
 
     def after(self, t: int, t_s: float) -> None:
         while self.kills and self.kills[0][0] <= t_s:

@@ -37,6 +37,7 @@ class LivePlan:
     configs: dict[str, RobotConfig] = field(default_factory=dict)
     joins: dict[str, float] = field(default_factory=dict)  # robot -> virtual time
     kills: dict[str, float] = field(default_factory=dict)
+    outside: set[str] = field(default_factory=set)  # joiners someone else starts
 
 
 def planned_peers(f: FleetConfig, training_dates: list[str]) -> list[PlannedPeer]:
@@ -75,6 +76,8 @@ def plan_group(run: FleetRun) -> Group:
                                                  params=peer_params(f, p))
     for e in f.events:
         (plan.joins if e.kind == "join" else plan.kills)[e.robot] = e.at_s
+        if e.by == "outside":
+            plan.outside.add(e.robot)
     first = [c for r, c in plan.configs.items() if r not in plan.joins]
     later = [c for r, c in plan.configs.items() if r in plan.joins]
     return Group(CLOCK_ROBOT, first, plan, later=later)
