@@ -70,10 +70,24 @@ def test_fleet_table_is_validated_with_the_key_named(tmp_path):
     for bad, where in (("robots = 4\nrobots = 5\n", "TOML"), ('policy = "chaos"\n', "policy"),
                        ('events = [{kind = "kill", robot = "r09", at_s = 1}]\n',
                         "events: robot 'r09'"),
+                       ('events = [{kind = "kill", robot = "r01", at_s = 1, by = "outside"}]\n',
+                        "by = .outside. is for joins"),
                        ("range_m = -1\n", "range_m"), ("colour = 1\n", "colour")):
         with pytest.raises(scenario.ScenarioError, match=where):
             scenario.parse(base.replace("robots = 4\n", "") + bad if "robots" in bad
                            else base + bad)
+
+
+def test_robots_that_join_later_are_planned_and_members_of_the_run(tmp_path):
+    """`fleet robot --id r03` finds a joiner in the plan; every robot counts it a member (its
+    requests are in the run's books), and the clock too."""
+    from fleet.up import planned_configs
+
+    text = ('name = "f"\nmode = "fleet"\n[fleet]\nrobots = 4\nevents = [{kind = "join", '
+            'robot = "r03", at_s = 10, by = "outside"}]\n')
+    cfgs = planned_configs(scenario.parse(text), text, "run-1", tmp_path)
+    assert [c.robot for c in cfgs] == ["r00", "r01", "r02", "r03"]
+    assert all(c.members == ["clock", "r00", "r01", "r02", "r03"] for c in cfgs)
 
 
 def test_sessions_and_offsets_of_a_large_fleet():
