@@ -96,6 +96,25 @@ class ACILReg:
             self._W, self.lambdas, _ = gcv_solve(self.stats, self.classes, self.rel_grid)
         return self._W
 
+    @property
+    def expansion(self) -> int:
+        """E, the buffer layer's width (E > dim is a real expansion)."""
+        return int(self.buffer.B.shape[1])
+
+    def lambda_report(self) -> list[dict[str, float | int | bool]]:
+        """Per head, the lambda GCV chose for the current statistics: its value, its value
+        relative to trace(R) / E (the grid's unit), its grid index, and whether it sits on
+        the grid's edge (then the grid, not GCV, decided it)."""
+        _ = self.W  # solve (and choose lambda) if the statistics changed
+        assert self.lambdas is not None
+        unit = max(float(np.trace(self.stats.R)) / self.expansion, 1e-300)
+        out = []
+        for lam in self.lambdas:
+            j = int(np.argmin(np.abs(self.rel_grid * unit - lam)))
+            out.append({"lambda": float(lam), "relative": float(lam / unit), "grid_index": j,
+                        "at_edge": j in (0, len(self.rel_grid) - 1)})
+        return out
+
     def predict(self, X: np.ndarray) -> np.ndarray:
         scores = self.buffer(X).astype(np.float64) @ self.W
         return squeeze_heads(heads_argmax(scores, self.classes), self.classes)

@@ -19,7 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from agents.learning.analytic.splits import cut_session
+from agents.learning.analytic.splits import (
+    cut_region_session,
+    cut_session,
+    group_classes_along_axis,
+)
 from agents.learning.metrics import macro_accuracy
 
 from .acil import ACIL
@@ -33,13 +37,16 @@ METHOD_ORDER = ("FT", "Replay", "ACIL", "ACIL-REG")
 
 @dataclass(frozen=True)
 class Task:
-    """One session: train and test features with labels int64 [n, H] (one column per head)."""
+    """One session: train and test features with labels int64 [n, H] (one column per head).
+    ``task_id``: the learning task the session belongs to (class-incremental protocol: its
+    district); None means the session is its own task."""
 
     name: str
     X_train: np.ndarray
     y_train: np.ndarray
     X_test: np.ndarray
     y_test: np.ndarray
+    task_id: int | None = None
 
 
 @dataclass
@@ -159,13 +166,88 @@ def world_tasks(
     return tasks, classes
 
 
+def class_incremental_tasks(
+    world: Any,
+    backbone: str,
+    *,
+    patterns: Sequence[int] = (1, 2, 3, 4, 5),
+    districts: int = 5,
+    district_pattern: int = 1,
+    sessions: int | None = None,
+    train_per_session: int = 200,
+    test_per_session: int = 80,
+    test_frac: float = 0.25,
+    block: int = 30,
+    seed: int = 0,
+) -> tuple[list[Task], tuple[int, ...]]:
+    """Class-incremental tasks from a ``bus_sim.world.World``: the campus is cut into
+    ``districts`` districts (groups of Pattern ``district_pattern``'s classes along the
+    campus's long axis, `splits.group_classes_along_axis`); the training sessions in date
+    order are dealt to the districts in consecutive runs (25 sessions, 5 districts: sessions
+    1-5 -> district 0, 6-10 -> district 1, ...), and a session keeps only its frames inside its
+    district, cut as `world_tasks` cuts it. Each district's first session brings classes no
+    earlier task had (up to classes that straddle a border at finer Patterns); the later
+    sessions of a district re-teach its classes under new conditions. Test sets follow the
+    same rule, so "earlier sessions" are earlier districts' places."""
+    dates = list(world.training_dates)[: sessions or None]
+    if not 1 <= districts <= len(dates):
+        raise ValueError(f"districts must be in 1..{len(dates)} (the sessions), got {districts}")
+    classes = tuple(int(world.s2_num_classes(p)) for p in patterns)
+    coarse = [world.s2_labels(d, district_pattern) for d in dates]
+    xy = np.concatenate([np.c_[world.session(d).x, world.session(d).y] for d in dates])
+    group = group_classes_along_axis(xy, np.concatenate(coarse),
+                                     int(world.s2_num_classes(district_pattern)), districts)
+    if np.unique(group).size != districts:
+        raise ValueError(f"Pattern {district_pattern} cannot be cut into {districts} districts "
+                         "of frames (one class holds too many); use fewer districts")
+    tasks = []
+    for i, date in enumerate(dates):
+        district = i * districts // len(dates)
+        X = world.descriptors(date, backbone)
+        y = np.stack([world.s2_labels(date, p) for p in patterns], axis=1).astype(np.int64)
+        tr, te = cut_region_session(X.shape[0], i, group[coarse[i]] == district, seed=seed,
+                                    train_per_session=train_per_session,
+                                    test_per_session=test_per_session, test_frac=test_frac,
+                                    block=block)
+        if tr.size == 0 or te.size == 0:
+            raise ValueError(f"session {date} has no train or test frames in district {district}")
+        tasks.append(Task(date, X[tr].copy(), y[tr], X[te].copy(), y[te], task_id=district))
+    return tasks, classes
+
+
+def new_class_fraction(tasks: Sequence[Task]) -> np.ndarray:
+    """[tasks, H]: per learning task (consecutive sessions sharing a task_id; a session alone
+    when task_id is None), the share of its training classes that no earlier task trained.
+    1.0 everywhere is a purely class-incremental protocol; near 0 after the first task is a
+    domain-incremental one."""
+    runs: list[list[Task]] = []
+    for i, t in enumerate(tasks):
+        if i > 0 and t.task_id is not None and t.task_id == tasks[i - 1].task_id:
+            runs[-1].append(t)
+        else:
+            runs.append([t])
+    H = tasks[0].y_train.shape[1]
+    seen: list[set[int]] = [set() for _ in range(H)]
+    out = np.zeros((len(runs), H))
+    for k, run in enumerate(runs):
+        y = np.concatenate([t.y_train for t in run])
+        for h in range(H):
+            cl = set(np.unique(y[:, h]).tolist())
+            out[k, h] = len(cl - seen[h]) / max(len(cl), 1)
+            seen[h] |= cl
+    return out
+
+
 # ---------------------------------------------------------------------- report
 
 
-def table_markdown(summary: dict[str, dict[str, dict[str, list[float]]]], metric: str) -> str:
-    """Rows = methods, columns = backbones; cells 'mean ± sd' over the Patterns, in %."""
+def table_markdown(summary: dict[str, dict[str, dict[str, list[float]]]], metric: str,
+                   labels: dict[str, str] | None = None) -> str:
+    """Rows = methods, columns = backbones (headed by ``labels[b]`` if given); cells
+    'mean ± sd' over the Patterns (or whatever runs the lists hold), in %."""
     backbones = list(summary)
-    head = "| Method | " + " | ".join(backbones) + " | Average |"
+    head = ("| Method | " + " | ".join((labels or {}).get(b, b) for b in backbones)
+            + " | Average |")
     lines = [head, "|" + "---|" * (len(backbones) + 2)]
     for m in METHOD_ORDER:
         if m not in summary[backbones[0]]:
