@@ -136,6 +136,10 @@ def test_task_split_accuracy_and_one_curve_point_per_session(tmp_path) -> None:
     assert len(cell["methods"]["FT"]["epochs"]) == 5
     lam = cell["methods"]["ACIL-REG"]["lambda"]
     assert cell["methods"]["ACIL-REG"]["expansion"] == 48 and len(lam) == 1
+    final_only = run_cell(tasks, (10,), {"ACIL": methods["ACIL"]}, seed=0, eval_every=0)
+    assert final_only["methods"]["ACIL"]["session"] == [5]
+    np.testing.assert_allclose(final_only["methods"]["ACIL"]["avg_acc"][-1],
+                               cell["methods"]["ACIL"]["avg_acc"][-1])
     plot_curves({"class/netvlad": [cell]}, tmp_path / "c.png", ["netvlad"])
     assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

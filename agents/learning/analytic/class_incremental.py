@@ -75,10 +75,16 @@ def _capturing(methods: dict[str, MethodFactory], store: dict[str, Any]
 
 
 def run_cell(tasks: list[Task], classes: tuple[int, ...], methods: dict[str, MethodFactory],
-             seed: int, log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """One (protocol, backbone, seed) run, evaluated after every session (eval_every = 1)."""
+             seed: int, log: Callable[[str], None] | None = None, eval_every: int = 1
+             ) -> dict[str, Any]:
+    """One (protocol, backbone, seed) run, evaluated after every ``eval_every``-th session and
+    the last (1: every session, the curves; 0: the last only)."""
+    last = len(tasks) - 1
+    steps = sorted({t for t in range(len(tasks)) if eval_every > 0 and (t + 1) % eval_every == 0}
+                   | {last})
     learners: dict[str, Any] = {}
-    res = run_protocol(tasks, classes, _capturing(methods, learners), seed=seed, log=log)
+    res = run_protocol(tasks, classes, _capturing(methods, learners), seed=seed, log=log,
+                       eval_at=steps)
     out: dict[str, Any] = {"new_class_fraction": new_class_fraction(tasks).tolist(),
                            "methods": {}}
     for name, r in res.items():
@@ -154,6 +160,10 @@ def report_markdown(cells: dict[str, list[dict[str, Any]]], args: dict[str, Any]
                     command: str, wall: float, prov: str) -> str:
     summ = summarise(cells)
     pats = args["patterns"]
+    every = int(args.get("eval_every", 1))
+    evaluated = ("Evaluated after every session." if every == 1 else
+                 "Evaluated after the last session only." if every <= 0 else
+                 f"Evaluated after every {every}-th session and the last.")
     runs_note = (f"mean ± sd over the {len(pats)} S2 Patterns"
                  + (f" × {len(args['seeds'])} seeds" if len(args["seeds"]) > 1 else ""))
     parts = [
@@ -163,12 +173,12 @@ def report_markdown(cells: dict[str, list[dict[str, Any]]], args: dict[str, Any]
         "backbones, not datasets — no real NCLT images, and no Oxford RobotCar or MCD data at "
         f"all). {args['sessions']} training sessions, {args['train_per_session']} train / "
         f"{args['test_per_session']} test frames per session, descriptors "
-        f"{args['descriptor_dim']}-d, S2 Patterns {pats}, experiment seeds {args['seeds']}; "
-        f"evaluated after every session. FT and Replay: SGD to convergence on every task "
-        f"(stop when the mean training cross-entropy is <= {args['until_loss']}, at most "
-        f"{args['max_epochs']} passes); ACIL: gamma = 1; ACIL-REG: buffer E = "
-        f"{args['expansion']} > D = {args['descriptor_dim']}, lambda by GCV per Pattern. "
-        f"Wall time {wall:.0f} s on one thread (shared machine); code at {prov}.\n",
+        f"{args['descriptor_dim']}-d, S2 Patterns {pats}, experiment seeds {args['seeds']}. "
+        "FT and Replay: SGD to convergence on every task (stop when the mean training "
+        f"cross-entropy is <= {args['until_loss']}, at most {args['max_epochs']} passes); "
+        f"ACIL: gamma = 1; ACIL-REG: buffer E = {args['expansion']} > D = "
+        f"{args['descriptor_dim']}, lambda by GCV per Pattern. " + evaluated
+        + f" Wall time {wall:.0f} s on one thread (shared machine); code at {prov}.\n",
     ]
     for proto in PROTOCOLS:
         if proto not in summ:
@@ -262,6 +272,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--until-loss", type=float, default=0.01)
     p.add_argument("--max-epochs", type=int, default=300)
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
+    p.add_argument("--eval-every", type=int, default=1,
+                   help="evaluate after every k-th session and the last (0: the last only)")
     p.add_argument("--world-seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args(argv)
@@ -303,7 +315,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                        test_per_session=a.test_per_session, seed=seed, **extra)
                 print(f"{proto}/{b} seed {seed}: {len(tasks)} sessions, data "
                       f"{time.perf_counter() - t0:.1f} s", flush=True)
-                cell = run_cell(tasks, classes, methods, seed)
+                cell = run_cell(tasks, classes, methods, seed, eval_every=a.eval_every)
                 cells.setdefault(f"{proto}/{b}", []).append(cell)
                 print("  final avg acc " + ", ".join(
                     f"{m} {100 * np.mean(v['avg_acc'][-1]):.1f}" for m, v in
