@@ -9,7 +9,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Role = Literal["student", "teacher", "dsi", "aggregator"]
+Role = Literal["student", "teacher", "dsi", "aggregator", "peer"]
 
 
 MAX_WAIT_S = 86_400.0  # a day: longer waits are typos (and overflow some timers)

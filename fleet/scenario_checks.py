@@ -28,6 +28,12 @@ def does_nothing(sc: Scenario) -> list[Problem]:
     """Every setting of `sc` that the run would ignore, with its key path."""
     problems: list[Problem] = []
     given = sc.model_fields_set
+    if sc.mode == "fleet":  # a living fleet reads [fleet] (and [learning], [world], ...)
+        return [((t,), f"[{t}] does nothing in a living fleet (mode = 'fleet'); its events "
+                 "are [fleet] events") for t in (*CCL_ONLY, "ccl", "dsi", "faults")
+                if t in given and getattr(sc, t)]
+    if "fleet" in given:
+        problems.append((("fleet",), "[fleet] does nothing unless mode = 'fleet'"))
     if sc.mode == "dsi":
         problems += [((t,), f"[{t}] does nothing in a DSI run (mode = 'dsi')")
                      for t in CCL_ONLY if t in given and getattr(sc, t)]

@@ -24,6 +24,10 @@ def make_mode(sc: Scenario, only: list[Condition] | None = None) -> Mode:
         from fleet.dsi.mode import DsiMode
 
         return DsiMode()
+    if sc.mode == "fleet":
+        from fleet.live.mode import LiveMode
+
+        return LiveMode()
     from fleet.ccl.mode import CclMode
 
     return CclMode(only if only is not None else conditions(sc))

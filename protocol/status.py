@@ -18,7 +18,7 @@ from protocol.messages import Body, register
 STATUS_QUERY = "status.query"
 STATUS_REPLY = "status.reply"
 
-ROLES = ("student", "teacher", "dsi", "aggregator")
+ROLES = ("student", "teacher", "dsi", "aggregator", "peer")  # peer: a living-fleet robot
 
 ShortText = Annotated[str, Meta(max_length=64)]
 
@@ -32,7 +32,7 @@ class StatusReply(Body):
 
     robot: ShortText
     run: ShortText
-    role: ShortText  # student, teacher, dsi, aggregator
+    role: ShortText  # student, teacher, dsi, aggregator, peer
     index: Annotated[int, Meta(ge=0, le=100_000)]  # model id i of the paper (0 = student)
     session: ShortText  # the NCLT date this robot experienced ("" for an aggregator)
     scenario: Annotated[int, Meta(ge=0, le=100_000)]  # j of the paper's protocol
