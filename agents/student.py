@@ -18,7 +18,7 @@ from agents.learning.ccl.experiment import build_student
 from agents.learning.ccl.pipeline import StudentState
 from agents.learning.ccl.registry import get_strategy
 from agents.learning.ccl.wire import WireEncoding
-from agents.learning.mlp import evaluate
+from agents.learning.mlp import evaluate_retention
 from agents.robot import Robot
 from bus_sim.bus import BusUnavailable
 from bus_sim.link import LinkSession, Lost, WindowClosed
@@ -49,6 +49,7 @@ class StudentRobot(Robot):
         self._stage0_eval: tuple[object, tuple[float, float]] | None = None
         self.strategy = "rr"
         self.student = self._stage0("rr")
+        self.original = self.student.known.copy()  # stage-0 classes: what retention measures
         self.log(f"trained on its session {c.session}, classes {self.student.known.tolist()}")
 
     def _stage0(self, strategy: str) -> StudentState:
@@ -75,17 +76,17 @@ class StudentRobot(Robot):
         return super().control(env, body)
 
     def _report(self, stage: int, teacher: str, **extra: int) -> m.StageReport:
-        acc, macro = self._evaluate(stage)
+        acc, macro, kept = self._evaluate(stage)
         return m.stage_report(stage, teacher, float(acc), float(macro),
-                              self.student.known.tolist(), **extra)
+                              self.student.known.tolist(), retention=float(kept), **extra)
 
-    def _evaluate(self, stage: int) -> tuple[float, float]:
+    def _evaluate(self, stage: int) -> tuple[float, float, float]:
         """Accuracy on the test session; the stage-0 model is the same object in every
         condition of a sweep (cached), so its accuracy is computed once."""
         model = self.student.model
         if stage == 0 and self._stage0_eval is not None and self._stage0_eval[0] is model:
             return self._stage0_eval[1]
-        acc = evaluate(model, self.test_X, self.test_y)
+        acc = evaluate_retention(model, self.test_X, self.test_y, self.original)
         if stage == 0:
             self._stage0_eval = (model, acc)
         return acc
@@ -170,11 +171,11 @@ def fit_budget(link: LinkSession, strategy: str, n: int, p_enc: str, teacher_cla
         p_row = pseudo.p_row_bytes(enc, C, e.p_k)
         if strategy in ("us", "replay"):
             row = pseudo.x_row_bytes(e.x_dense, C, k) + p_row
-        elif strategy == "prior":  # our own rows go out, CPMs come back
+        elif strategy.startswith("prior"):  # our own rows go out, CPMs come back
             row = pseudo.x_row_bytes(e.x_dense, C, k) + p_row
         else:
             row = pseudo.khot_row_bytes(k, C) + p_row
-        classes = own_classes if strategy == "prior" else teacher_classes
+        classes = own_classes if strategy.startswith("prior") else teacher_classes
         fit = int(left // max(1, row * classes))
         if fit >= 1:
             return min(n, fit), enc

@@ -19,11 +19,12 @@ from fleet.ccl_summary import (  # noqa: F401 - the sweep's summary writers, cal
 )
 from fleet.scenario import Scenario
 
-CSV_COLUMNS = ("strategy", "n", "scenario", "stage", "accuracy", "macro_accuracy",
-               "pseudo_samples", "bytes", "message_bytes", "query_bytes", "self_samples",
+CSV_COLUMNS = ("strategy", "n", "scenario", "seed", "stage", "accuracy", "macro_accuracy",
+               "retention", "pseudo_samples", "bytes", "message_bytes", "query_bytes", "self_samples",
                "teacher_queries")
 BUDGET_COLUMNS = ("budget", "n_used", "p_enc_used", "outcome")
 ENCODING_COLUMNS = ("p_enc",)
+FLOAT_COLUMNS = ("accuracy", "macro_accuracy", "retention")
 
 
 def write_csv(rows: list[dict], path: Path, fingerprint: str = "") -> None:
@@ -35,19 +36,20 @@ def write_csv(rows: list[dict], path: Path, fingerprint: str = "") -> None:
             + (ENCODING_COLUMNS if encodings else ()) + (("fingerprint",) if fingerprint else ()))
     rows = [{**r, "fingerprint": fingerprint} for r in rows]
     ordered = sorted(rows, key=lambda r: (r["strategy"], r["n"], r.get("budget", 0),
-                                          r.get("p_enc", ""), r["scenario"], r["stage"]))
+                                          r.get("p_enc", ""), r.get("seed", 0), r["scenario"],
+                                          r["stage"]))
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
         for r in ordered:
-            w.writerow({k: (repr(float(r[k])) if k.endswith("accuracy") else r[k])
+            w.writerow({k: (repr(float(r[k])) if k in FLOAT_COLUMNS else r.get(k, 0))
                         for k in cols})
 
 
 def read_csv(path: Path) -> list[dict]:
-    text = ("strategy", "p_enc_used", "outcome", "p_enc", "fingerprint")
+    text = ("strategy", "p_enc_used", "outcome", "p_enc", "fingerprint", "level")
     with open(path) as fh:
-        return [{k: (v if k in text else float(v) if k.endswith("accuracy") else int(v))
+        return [{k: (v if k in text else float(v) if k in FLOAT_COLUMNS else int(v))
                  for k, v in r.items()} for r in csv.DictReader(fh)]
 
 

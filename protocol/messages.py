@@ -165,6 +165,7 @@ class StageReport(Body):
     teacher: str  # "" for stage 0
     accuracy: float
     macro_accuracy: float
+    retention: float  # top-1 on the test frames of the student's stage-0 classes (forgetting)
     pseudo_samples: Count  # received from the teacher this stage
     known_classes: list[Annotated[int, Meta(ge=0, lt=MAX_CLASSES)]]
     payload_bytes: Count  # pseudo-sample x and p bytes in the teacher's answer
@@ -178,7 +179,7 @@ class StageReport(Body):
     link: dict[str, float | int | bool | None]  # the encounter's link report ({} = none)
 
     def __post_init__(self) -> None:
-        for name in ("accuracy", "macro_accuracy"):
+        for name in ("accuracy", "macro_accuracy", "retention"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ValueError(f"{name} must be a finite number in [0, 1]")
@@ -191,7 +192,8 @@ def stage_report(stage: int, teacher: str, accuracy: float, macro_accuracy: floa
     """A stage report with the fields an encounter did not reach at zero / ok / empty."""
     base: dict[str, object] = dict(pseudo_samples=0, payload_bytes=0, query_bytes=0,
                                    self_samples=0, teacher_queries=0, message_bytes=0,
-                                   outcome="ok", n_used=0, p_enc_used="", link={})
+                                   outcome="ok", n_used=0, p_enc_used="", link={},
+                                   retention=0.0)
     return StageReport(stage=stage, teacher=teacher, accuracy=accuracy,
                        macro_accuracy=macro_accuracy, known_classes=known_classes,
                        **{**base, **fields})  # type: ignore[arg-type]

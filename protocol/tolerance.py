@@ -113,7 +113,8 @@ def float_fields(kind: str, body: Any) -> dict[str, Rule]:
         return _blocks("queries", body.get("queries"), x=True, p=False)
     if kind == "control.stage_report":
         return {"accuracy": FloatScalar(ACCURACY_ATOL),
-                "macro_accuracy": FloatScalar(ACCURACY_ATOL)}
+                "macro_accuracy": FloatScalar(ACCURACY_ATOL),
+                "retention": FloatScalar(ACCURACY_ATOL)}
     if kind == "stats.dense":
         return {name: FloatBlock("<f8", STATS_RTOL) for name in ("R", "Q", "yy")}
     if kind == "stats.raw":

@@ -52,7 +52,7 @@ def test_generative_strategies_reach_n_per_class(teacher_parts, name: str) -> No
 
 def test_programs_are_deterministic_given_seed(teacher_parts) -> None:
     for name in REGISTRY:
-        if name == "prior":
+        if REGISTRY[name].student_side:  # the prior family: the student's queries, no program
             continue
         a = run_program(ProgramRequest(name, 5, seed=11), _teacher(teacher_parts))
         b = run_program(ProgramRequest(name, 5, seed=11), _teacher(teacher_parts))

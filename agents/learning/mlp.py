@@ -217,6 +217,19 @@ def evaluate(model: MLP, X: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return float(np.mean(pred == y)), macro_accuracy(pred, y)
 
 
+def evaluate_retention(model: MLP, X: np.ndarray, y: np.ndarray, original: np.ndarray
+                       ) -> tuple[float, float, float]:
+    """(top-1, macro, retention): retention = top-1 on the rows whose label is one of the
+    `original` classes (0.0 if none is), i.e. what is left of what the model knew first."""
+    y = np.asarray(y)
+    pred = predict_proba(model, X).argmax(axis=1)
+    if y.shape != pred.shape:
+        raise ValueError(f"y must have shape {pred.shape}, got {y.shape}")
+    mine = np.isin(y, np.asarray(original))
+    kept = float(np.mean(pred[mine] == y[mine])) if mine.any() else 0.0
+    return float(np.mean(pred == y)), macro_accuracy(pred, y), kept
+
+
 def state_digest(model: MLP) -> str:
     """SHA-256 of all parameters, to check determinism and identify models in logs."""
     import hashlib

@@ -98,27 +98,28 @@ class AppearanceModel:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Return (obs, scene) float32 arrays [n, obs_dim]."""
         c = self.cfg
+        k = c.nuisance_scale  # difficulty: every appearance change scaled (1.0: unchanged)
         n = len(x)
         L = c.look_ahead_m
         pv = np.c_[x + L * np.cos(heading), y + L * np.sin(heading)]
         scene = self.scene(x, y, heading)
         content = (
             scene
-            + c.foliage_amp * cond.foliage * self.foliage(pv)
-            + c.snow_amp * cond.snow * self.snowf(pv)
+            + c.foliage_amp * k * cond.foliage * self.foliage(pv)
+            + c.snow_amp * k * cond.snow * self.snowf(pv)
         )
         # Lighting from the sun's elevation at each frame's hour, dimmed by clouds.
         elev = sun_elevation_deg(cond.date, hours)
         sun = np.sin(np.deg2rad(np.clip(elev, 0.0, 90.0))) * (1.0 - 0.6 * cond.cloud)
         level = sun - 0.35  # ~0 for an overcast mid-latitude noon
-        gain = 1.0 + c.lighting_amp * level
-        bias = c.lighting_amp * level
+        gain = 1.0 + c.lighting_amp * k * level
+        bias = c.lighting_amp * k * level
         obs = gain[:, None] * content + bias[:, None] * self.light_dir[None, :]
-        obs = obs + c.weather_amp * cond.cloud * cond.weather_vec[None, :]
+        obs = obs + c.weather_amp * k * cond.cloud * cond.weather_vec[None, :]
         # Dynamic objects: a share u of the view replaced by an unrelated object.
-        occl = rng.random(n) < c.dynamic_rate * cond.activity
-        u = np.where(occl, rng.uniform(0.0, c.dynamic_strength, n), 0.0)
+        occl = rng.random(n) < min(1.0, c.dynamic_rate * k) * cond.activity
+        u = np.where(occl, rng.uniform(0.0, min(1.0, c.dynamic_strength * k), n), 0.0)
         r = rng.standard_normal((n, c.obs_dim))
         obs = (1.0 - u)[:, None] * obs + u[:, None] * r
-        obs = obs + c.sensor_noise * rng.standard_normal((n, c.obs_dim))
+        obs = obs + c.sensor_noise * k * rng.standard_normal((n, c.obs_dim))
         return obs.astype(np.float32), scene.astype(np.float32)

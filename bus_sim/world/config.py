@@ -45,10 +45,18 @@ class WorldConfig(BaseModel):
     speed_jitter: float = Field(default=0.15, ge=0.0, le=0.5)  # per-session speed factor spread
     pose_noise_m: float = Field(default=1.0, ge=0.0, le=10.0)  # lateral path offset (OU), std
     heading_noise_deg: float = Field(default=5.0, ge=0.0, le=45.0)  # camera yaw jitter, std
+    # Difficulty knob, route overlap between sessions (docs/world.md "Difficulty"): each session
+    # drives only a contiguous district holding this share of the track's segments (1 = the
+    # whole campus, today's world); smaller districts share fewer places between sessions.
+    route_region: float = Field(default=1.0, ge=0.1, le=1.0)
 
     # --- place classes --------------------------------------------------------------------
     grid_size: int = Field(default=10, ge=2, le=50)  # paper: 10 x 10 grid (Sec. III)
     grid_margin_m: float = Field(default=1.0, ge=0.0, le=100.0)  # workspace bbox padding
+    # "populated": only cells the road crosses are classes (64 at 10 x 10); "all": every cell
+    # of the grid is a class (the paper's 10 x 10 = 100-dimensional k-hot input), empty cells
+    # being classes nobody sees.
+    grid_classes: Literal["populated", "all"] = "populated"
     s2_patterns: tuple[S2Pattern, ...] = DEFAULT_S2_PATTERNS  # Patterns 1..5
     cplanet_level: int = Field(default=17, ge=10, le=22)
     cplanet_partitions: int = Field(default=5, ge=1, le=32)  # M shifted partitions
@@ -65,6 +73,9 @@ class WorldConfig(BaseModel):
     dynamic_rate: float = Field(default=0.1, ge=0.0, le=1.0)  # P(frame occluded by object)
     dynamic_strength: float = Field(default=0.6, ge=0.0, le=1.0)  # max occluded share
     sensor_noise: float = Field(default=0.3, ge=0.0, le=5.0)  # white noise per frame
+    # Difficulty knob, appearance nuisance: one factor on every appearance change above
+    # (season, weather, lighting, dynamic objects, sensor noise); 1 = today's world.
+    nuisance_scale: float = Field(default=1.0, ge=0.0, le=5.0)
 
     # --- generic embedding model (paper Sec. IV-A) ------------------------------------------
     embed_hidden: int = Field(default=64, ge=8, le=4096)
@@ -72,6 +83,10 @@ class WorldConfig(BaseModel):
     embed_lr: float = Field(default=0.01, gt=0.0, le=1.0)
     embed_weight_decay: float = Field(default=1e-4, ge=0.0, le=1.0)
     embed_temperature: float = Field(default=1.0, gt=0.0, le=100.0)  # CPM softmax temperature
+    # Difficulty knob, embedding quality: the share of the embedding session's frames whose
+    # training label is a random place (a generic classifier trained with poor place
+    # supervision); 0 = today's world.
+    embed_label_noise: float = Field(default=0.0, ge=0.0, le=0.95)
 
     # --- simulated 4,096-d VPR descriptors (Appendix A) -------------------------------------
     descriptor_dim: int = Field(default=4096, ge=16, le=16384)

@@ -28,10 +28,15 @@ class Grid:
     cell_to_class: np.ndarray  # int64 [size*size], -1 for empty cells
 
     @classmethod
-    def from_points(cls, pts: np.ndarray, size: int, margin: float) -> Grid:
+    def from_points(cls, pts: np.ndarray, size: int, margin: float, *,
+                    all_cells: bool = False) -> Grid:
+        """`all_cells`: every cell is a class, id = cell index (the paper's size x size k-hot
+        input); classes of cells no road crosses are never seen in any session."""
         x0, y0 = pts.min(0) - margin
         x1, y1 = pts.max(0) + margin
         g = cls(size, float(x0), float(x1), float(y0), float(y1), np.full(size * size, -1))
+        if all_cells:
+            return cls(size, g.x0, g.x1, g.y0, g.y1, np.arange(size * size, dtype=np.int64))
         occupied = np.unique(g.cell_index(pts[:, 0], pts[:, 1]))
         table = np.full(size * size, -1, dtype=np.int64)
         table[occupied] = np.arange(len(occupied))

@@ -39,12 +39,24 @@ def _ou(rng: np.random.Generator, n: int, std: float, dt: float) -> np.ndarray:
 
 
 def build_trajectory(
-    campus: Campus, cfg: WorldConfig, date: str, start_hour: float, rng: np.random.Generator
+    campus: Campus, cfg: WorldConfig, date: str, start_hour: float, rng: np.random.Generator,
+    *, district_only: bool = True,
 ) -> Trajectory:
+    """`district_only`: whether `route_region` applies (training sessions; the embedding and
+    test sessions always drive the whole campus)."""
     nseg = len(campus.segments)
-    keep = rng.random(nseg) < cfg.route_keep
+    district = np.ones(nseg, bool)
+    if district_only and cfg.route_region < 1.0:  # difficulty knob; the default world draws nothing here
+        # A contiguous run of segments in track order (cyclic): the district this session
+        # patrols. Two sessions then share only the overlap of their districts.
+        width = max(1, int(np.ceil(cfg.route_region * nseg)))
+        first = int(rng.integers(nseg))
+        district[:] = False
+        district[(first + np.arange(width)) % nseg] = True
+    keep = (rng.random(nseg) < cfg.route_keep) & district
     if not keep.any():
-        keep[rng.integers(nseg)] = True
+        inside = np.flatnonzero(district)
+        keep[inside[rng.integers(len(inside))]] = True
     reverse = rng.random(nseg) < cfg.reverse_prob
     speed = 1.0 + cfg.speed_jitter * rng.uniform(-1.0, 1.0)
     step = cfg.frame_period_s * speed  # base-track seconds advanced per frame

@@ -18,7 +18,7 @@ from .threads import single_thread
 from .trajectory import build_trajectory
 
 # Purpose tags mixed into per-session seeds, so each stream is independent.
-_TRAJ, _COND, _RENDER, _DESC = 1, 2, 3, 4
+_TRAJ, _COND, _RENDER, _DESC, _EMBED_NOISE = 1, 2, 3, 4, 5
 
 
 class World:
@@ -33,7 +33,8 @@ class World:
         self.cfg = cfg
         self.seed = int(seed)
         self.campus: Campus = default_campus(cfg.segment_duration_s)
-        self.grid = Grid.from_points(self.campus.dense_points(), cfg.grid_size, cfg.grid_margin_m)
+        self.grid = Grid.from_points(self.campus.dense_points(), cfg.grid_size, cfg.grid_margin_m,
+                                     all_cells=cfg.grid_classes == "all")
         self.dates: list[str] = list(NCLT_DATES)
         self.embedding_date: str = EMBEDDING_DATE
         self.test_date: str = TEST_DATE
@@ -54,7 +55,8 @@ class World:
     # ------------------------------------------------------------------ basics
     @property
     def num_classes(self) -> int:
-        """|C|: non-empty cells of the grid_size x grid_size grid."""
+        """|C|: non-empty cells of the grid_size x grid_size grid (every cell with
+        grid_classes = "all")."""
         return self.grid.num_classes
 
     @property
@@ -99,7 +101,8 @@ class World:
 
     def _simulated_session(self, date: str) -> Session:
         cond = draw_conditions(date, self._rng(date, _COND), self.cfg.obs_dim)
-        tr = build_trajectory(self.campus, self.cfg, date, cond.start_hour, self._rng(date, _TRAJ))
+        tr = build_trajectory(self.campus, self.cfg, date, cond.start_hour, self._rng(date, _TRAJ),
+                              district_only=date in self.training_dates)
         obs, scene = self._appearance.render(
             tr.x, tr.y, tr.heading, tr.hours, cond, self._rng(date, _RENDER)
         )
@@ -126,9 +129,15 @@ class World:
     def embedding_model(self) -> EmbeddingModel:
         s = self.session(self.embedding_date)
         c = self.cfg
+        labels = s.label
+        if c.embed_label_noise > 0.0:  # difficulty knob: poor place supervision of the embedding
+            rng = self._rng(self.embedding_date, _EMBED_NOISE)
+            wrong = rng.random(len(labels)) < c.embed_label_noise
+            labels = labels.copy()
+            labels[wrong] = rng.integers(self.num_classes, size=int(wrong.sum()))
         with single_thread():
             return EmbeddingModel(
-                s.obs, s.label, self.num_classes, hidden=c.embed_hidden, epochs=c.embed_epochs,
+                s.obs, labels, self.num_classes, hidden=c.embed_hidden, epochs=c.embed_epochs,
                 lr=c.embed_lr, weight_decay=c.embed_weight_decay,
                 temperature=c.embed_temperature, seed=self.seed,
             )

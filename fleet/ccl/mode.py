@@ -94,7 +94,7 @@ def sweep_outputs(run: FleetRun, background: ReferenceLevels | None = None) -> N
     from fleet import ccl_report
 
     sc, out, con = run.sc, run.out_dir, run.progress.console
-    rows = [r for r in run.state.stages if "strategy" in r]
+    rows = [{**r, "seed": sc.seed} for r in run.state.stages if "strategy" in r]
     ccl_report.write_csv(rows, out / "results.csv",
                          fingerprint=fingerprint_id(numeric_fingerprint()))
     con.print("chance level and the supervised upper bound ...")

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
 from msgspec.structs import replace
 
 from protocol.ccl import CpmReply, ProgramRequest, PseudoReply
@@ -31,6 +32,7 @@ from .pipeline import (
     teacher_answer,
     teacher_serve,
 )
+from .registry import PRIOR_FAMILY, get_strategy
 from .wire import WireEncoding, wire_bytes
 
 
@@ -104,8 +106,10 @@ def meet(student: StudentState, teacher: TeacherPort, spec: EncounterSpec,
          cfg: ExperimentConfig, *, fit: FitBudget | None = None) -> EncounterResult:
     """The student meets one teacher: ask its classes, query it, distil -> the new student.
 
-    Prior (an oracle) sends the student's own samples as explicit queries and is distilled
-    as Replay on the student's side; every other strategy is a declarative program the
+    Prior (an oracle) sends the student's own samples as explicit queries — instead of any
+    generated query (`prior`) or next to the teacher's RR / Entropy pseudo-samples
+    (`prior-rr`, `prior-entropy`, the paper's "additional samples") — and is distilled as
+    Replay on the student's side; every other strategy is a declarative program the
     teacher runs. `fit` lets a budget-aware student shrink N and the encoding once it knows
     the teacher's classes. Raises TeacherMismatch or BadAnswer (both ValueError) when the
     teacher's answers cannot be used; transport errors pass through.
@@ -118,27 +122,35 @@ def meet(student: StudentState, teacher: TeacherPort, spec: EncounterSpec,
     if fit is not None:
         n, p_enc = fit(n, enc.p, len(cls.classes))
         enc = WireEncoding(x_dense=enc.x_dense, p=p_enc, p_k=enc.p_k)
-    prior = spec.strategy == "prior"
+    strategy = get_strategy(spec.strategy)
+    prior = spec.strategy in PRIOR_FAMILY
+    generated = getattr(strategy, "base", "") if prior else spec.strategy  # "" = no program
     # Prior's own program request only parameterises the student's self-inversion (Replay).
-    req = make_request("rr" if prior else spec.strategy, n, student,
+    req = make_request(generated or "rr", n, student,
                        seed=spec.seed_of("program"), k=cfg.rr_k, oversample=cfg.oversample,
                        r=cfg.r, base=cfg.base, mix=cfg.mix)
-    if prior:  # oracle: our own samples are the queries
-        X, block = prior_queries(student, n, enc=enc, seed=spec.seed_of("queries"))
-        answer = teacher.cpm(block, enc)
-        try:
-            pseudo, tc = prior_receive(X, answer, student.num_classes)
-        except ValueError as e:
-            raise BadAnswer(str(e)) from None
-        sent, qbytes, queries = len(answer.cpms.p), len(block.x), pseudo.n
-        req = replace(req, strategy="prior")
-    else:
+    sent = qbytes = queries = 0
+    pseudo, tc = None, None
+    if generated:  # a declarative program the teacher runs (prior-rr/-entropy: its base part)
         reply = teacher.program(req, enc)
         try:
             pseudo, tc = student_receive(reply)
         except ValueError as e:
             raise BadAnswer(str(e)) from None
-        sent, qbytes, queries = wire_bytes(reply.pseudo), 0, int(reply.queries)
+        sent, queries = wire_bytes(reply.pseudo), int(reply.queries)
+    if prior:  # oracle: our own samples are the queries (instead of, or next to, the program)
+        X, block = prior_queries(student, n, enc=enc, seed=spec.seed_of("queries"))
+        answer = teacher.cpm(block, enc)
+        try:
+            own, tc_own = prior_receive(X, answer, student.num_classes)
+        except ValueError as e:
+            raise BadAnswer(str(e)) from None
+        if tc is not None and not np.array_equal(np.sort(tc), np.sort(tc_own)):
+            raise BadAnswer("the teacher's classes differ between its two answers")
+        pseudo = own if pseudo is None else pseudo.concat(own)
+        tc = tc_own
+        sent, qbytes, queries = sent + len(answer.cpms.p), len(block.x), queries + own.n
+        req = replace(req, strategy=spec.strategy)
     res = ccl_stage(student, pseudo, tc, strategy_req=req, seed=spec.seed_of("distill"),
                     config=cfg.train)
     return EncounterResult(res.student, pseudo.n, sent, qbytes, res.self_pseudo.n, queries)

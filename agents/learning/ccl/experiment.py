@@ -19,19 +19,20 @@ from typing import Any
 
 import numpy as np
 
-from agents.learning.mlp import evaluate, train_supervised
+from agents.learning.mlp import evaluate_retention, train_supervised
 
 from .base import TeacherState
 from .config import SEED_ROLES, ExperimentConfig, derive_seed, model_inputs, session_index
 from .encounter import EncounterSpec, LocalTeacher, meet
 from .pipeline import StudentState
-from .registry import get_strategy
+from .registry import PRIOR_FAMILY, REPLAY_FAMILY, get_strategy
 from .wire import WireEncoding
 
 __all__ = ["SEED_ROLES", "ExperimentConfig", "build_student", "build_teacher", "derive_seed",
            "model_data", "model_inputs", "run_condition", "session_index"]
 
-BUFFER_STRATEGIES = ("replay", "prior", "mixup")  # training sets are retained (Sec. V-A (1))
+# Training sets are retained (Sec. V-A (1)) for the oracles: Replay, Prior and Mixup (variants).
+BUFFER_STRATEGIES = REPLAY_FAMILY + PRIOR_FAMILY
 
 
 class _ByDate(Sequence):
@@ -94,7 +95,7 @@ def build_teacher(features_by_date, teacher_id: int, scenario: int, num_classes:
         raise ValueError(f"teacher_id must be 1..3, got {teacher_id}")
     model, classes, X, y = _trained(features_by_date, teacher_id, scenario, num_classes, seed,
                                     cfg, cache)
-    keep = strategy in ("replay", "mixup")
+    keep = strategy in REPLAY_FAMILY
     return TeacherState(model, classes, num_classes, X if keep else None, y if keep else None)
 
 
@@ -109,15 +110,15 @@ def build_student(features_by_date, scenario: int, num_classes: int, *, seed: in
 
 
 def _stage0_accuracy(student: StudentState, Xt: np.ndarray, yt: np.ndarray,
-                     cache: dict | None) -> tuple[float, float]:
+                     cache: dict | None) -> tuple[float, float, float]:
     """The stage-0 student is shared by every condition (cached): evaluate it once per test
     set (keyed by the model object, which the cache keeps alive, and the test set's bytes)."""
     if cache is None:
-        return evaluate(student.model, Xt, yt)
+        return evaluate_retention(student.model, Xt, yt, student.known)
     key = ("stage0-accuracy", id(student.model),
            hashlib.sha256(Xt.tobytes()).hexdigest(), hashlib.sha256(yt.tobytes()).hexdigest())
     if key not in cache:
-        cache[key] = evaluate(student.model, Xt, yt)
+        cache[key] = evaluate_retention(student.model, Xt, yt, student.known)
     return cache[key]
 
 
@@ -150,9 +151,11 @@ def run_condition(
     t0 = time.perf_counter()
     student = build_student(features_by_date, scenario, num_classes, seed=seed,
                             strategy=strategy, cfg=cfg, cache=cache)
-    acc, macro = _stage0_accuracy(student, Xt, yt, cache)
+    acc, macro, kept = _stage0_accuracy(student, Xt, yt, cache)
+    original = student.known.copy()
     base = {"strategy": strategy, "n": n, "scenario": scenario, "seed": seed}
-    rows = [{**base, "stage": 0, "accuracy": acc, "macro_accuracy": macro, "pseudo_samples": 0,
+    rows = [{**base, "stage": 0, "accuracy": acc, "macro_accuracy": macro, "retention": kept,
+             "pseudo_samples": 0,
              "bytes": 0, "query_bytes": 0, "self_samples": 0, "teacher_queries": 0,
              "known_classes": int(student.known.size), "seconds": time.perf_counter() - t0}]
     for stage in range(1, cfg.num_teachers + 1):
@@ -162,8 +165,9 @@ def run_condition(
         spec = EncounterSpec(strategy, n, enc, seed=seed, scenario=scenario, stage=stage)
         res = meet(student, LocalTeacher(teacher), spec, cfg)
         student = res.student
-        acc, macro = evaluate(student.model, Xt, yt)
+        acc, macro, kept = evaluate_retention(student.model, Xt, yt, original)
         rows.append({**base, "stage": stage, "accuracy": acc, "macro_accuracy": macro,
+                     "retention": kept,
                      "pseudo_samples": res.pseudo_samples, "bytes": res.payload_bytes,
                      "query_bytes": res.query_bytes, "self_samples": res.self_samples,
                      "teacher_queries": res.teacher_queries,

@@ -18,8 +18,9 @@ class MixupStrategy(Strategy):
     by the base strategy too, so the class still reaches N.
     """
 
-    name = "mixup"
+    name = "mixup"  # the base comes from the request (`base`, default "rr")
     oracle = True
+    fixed_base: str = ""  # the named variants below fix their base whatever the request says
 
     def run(self, req: ProgramRequest, teacher: TeacherState) -> PseudoSet:
         rng = np.random.default_rng(req.seed)
@@ -31,11 +32,12 @@ class MixupStrategy(Strategy):
         rep = finish(teacher, Xr, Pr, np.arange(Xr.shape[0]), lr, r, False, 0)
         # The base strategy runs per class count n - (replay rows actually found for the class).
         have = {int(c): int((lr == c).sum()) for c in teacher.classes}
-        base = EntropyStrategy() if req.base == "entropy" else RRStrategy()
+        base_name = self.fixed_base or req.base
+        base = EntropyStrategy() if base_name == "entropy" else RRStrategy()
         need = req.n - min(have.values())
         out = rep
         if need > 0:
-            sub = base.run(replace(req, strategy=req.base, n=need,
+            sub = base.run(replace(req, strategy=base_name, n=need,
                                    seed=int(rng.integers(2**63))), teacher)
             keep = np.concatenate([
                 np.flatnonzero(sub.labels == c)[: req.n - have[int(c)]] for c in teacher.classes
@@ -47,3 +49,17 @@ class MixupStrategy(Strategy):
         out.shortfall = {c: req.n - m for c, m in cnt.items() if m < req.n}
         out.queries = teacher.queries - q0
         return out
+
+
+class MixupRR(MixupStrategy):
+    """Mixup on the RR base: R replay + N - R RR samples per class."""
+
+    name = "mixup-rr"
+    fixed_base = "rr"
+
+
+class MixupEntropy(MixupStrategy):
+    """Mixup on the Entropy base: R replay + N - R Entropy samples per class."""
+
+    name = "mixup-entropy"
+    fixed_base = "entropy"

@@ -25,7 +25,7 @@ from protocol.pseudo import (
 
 from .base import PseudoSet, TeacherState
 from .prior import answer_queries, assemble, make_queries
-from .registry import get_strategy, run_program
+from .registry import PRIOR_FAMILY, REPLAY_FAMILY, get_strategy, run_program
 from .wire import WireEncoding, pseudo_from_wire, pseudo_to_wire
 
 
@@ -131,9 +131,9 @@ def self_request(strategy_req: ProgramRequest, teacher_classes: np.ndarray,
     is bundled with them); oracle strategies without a buffer fall back to RR.
     """
     s = strategy_req.strategy
-    if s == "prior":
+    if s in PRIOR_FAMILY:
         s = "replay"
-    if s in ("replay", "mixup") and not has_buffer:
+    if s in REPLAY_FAMILY and not has_buffer:
         s = "rr"
     sc = tuple(int(c) for c in teacher_classes) if s == "boundary" else ()
     return replace(strategy_req, strategy=s, seed=seed, student_classes=sc)
@@ -189,7 +189,7 @@ def ccl_stage(
         raise ValueError("nothing to distil: empty I(M) and I*(teacher)")
     model = distill(union.X(), union.P, student.num_classes, seed=seed, config=config)
     bx, by = student.buffer_X, student.buffer_y
-    if bx is not None and by is not None and strategy_req.strategy in ("replay", "mixup"):
+    if bx is not None and by is not None and strategy_req.strategy in REPLAY_FAMILY:
         # Received replay rows are real samples of the teacher: the student keeps them.
         (_, _), (_, dl) = teacher_pseudo.split_rows()
         bx = np.concatenate([bx, teacher_pseudo.x_dense.astype(np.float32)])

@@ -40,7 +40,8 @@ def assemble(X: np.ndarray, P: np.ndarray, teacher_classes: np.ndarray, num_clas
 
 
 class PriorStrategy(Strategy):
-    """Student-side: N per *student* class are sent; the teacher only answers CPMs.
+    """Student-side, the replacing reading: N per *student* class are sent *instead of* any
+    generated query; the teacher only answers CPMs.
 
     Per-teacher-class counts are whatever the teacher's argmax makes of the student's samples
     (the paper's explanation of Prior's weak results); `run` is refused.
@@ -49,6 +50,22 @@ class PriorStrategy(Strategy):
     name = "prior"
     oracle = True
     student_side = True
+    base: str = ""  # "": the student's samples are the only queries (today's reading)
 
     def run(self, req: ProgramRequest, teacher: TeacherState) -> PseudoSet:
         raise ValueError("'prior' is student-side: send make_queries(...) and call answer_queries")
+
+
+class PriorAdditionalRR(PriorStrategy):
+    """The paper's wording (Sec. IV-B): the student's samples are *additional* queries, next to
+    the teacher's N RR pseudo-samples per teacher class."""
+
+    name = "prior-rr"
+    base = "rr"
+
+
+class PriorAdditionalEntropy(PriorStrategy):
+    """As `prior-rr`, with Entropy as the generated part."""
+
+    name = "prior-entropy"
+    base = "entropy"

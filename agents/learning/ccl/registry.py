@@ -5,8 +5,8 @@ from __future__ import annotations
 from .base import ProgramRequest, PseudoSet, Strategy, TeacherState
 from .boundary import BoundaryStrategy, ClassConditionalRR
 from .entropy import EntropyStrategy
-from .mixup import MixupStrategy
-from .prior import PriorStrategy
+from .mixup import MixupEntropy, MixupRR, MixupStrategy
+from .prior import PriorAdditionalEntropy, PriorAdditionalRR, PriorStrategy
 from .replay import ReplayStrategy
 from .rr import RRStrategy
 from .us import UniformStrategy
@@ -14,8 +14,14 @@ from .us import UniformStrategy
 REGISTRY: dict[str, Strategy] = {
     s.name: s
     for s in (UniformStrategy(), RRStrategy(), EntropyStrategy(), ReplayStrategy(),
-              PriorStrategy(), MixupStrategy(), BoundaryStrategy(), ClassConditionalRR())
+              PriorStrategy(), MixupStrategy(), BoundaryStrategy(), ClassConditionalRR(),
+              MixupRR(), MixupEntropy(), PriorAdditionalRR(), PriorAdditionalEntropy())
 }
+# Families: the strategies that send the student's own samples, and those that read the
+# teacher's retained samples (their named variants included).
+PRIOR_FAMILY = ("prior", "prior-rr", "prior-entropy")
+MIXUP_FAMILY = ("mixup", "mixup-rr", "mixup-entropy")
+REPLAY_FAMILY = ("replay",) + MIXUP_FAMILY  # the student keeps received replay rows
 PAPER_STRATEGIES = ("us", "rr", "entropy", "replay", "prior", "mixup")  # Sec. IV-B; the rest ours
 
 
