@@ -20,8 +20,8 @@ from fleet.ccl_summary import (  # noqa: F401 - the sweep's summary writers, cal
 from fleet.scenario import Scenario
 
 CSV_COLUMNS = ("strategy", "n", "scenario", "seed", "stage", "accuracy", "macro_accuracy",
-               "retention", "pseudo_samples", "bytes", "message_bytes", "query_bytes", "self_samples",
-               "teacher_queries")
+               "retention", "pseudo_samples", "bytes", "message_bytes", "query_bytes",
+               "self_samples", "teacher_queries")
 BUDGET_COLUMNS = ("budget", "n_used", "p_enc_used", "outcome")
 ENCODING_COLUMNS = ("p_enc",)
 FLOAT_COLUMNS = ("accuracy", "macro_accuracy", "retention")

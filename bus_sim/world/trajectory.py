@@ -46,7 +46,7 @@ def build_trajectory(
     test sessions always drive the whole campus)."""
     nseg = len(campus.segments)
     district = np.ones(nseg, bool)
-    if district_only and cfg.route_region < 1.0:  # difficulty knob; the default world draws nothing here
+    if district_only and cfg.route_region < 1.0:  # difficulty knob (default: no draw here)
         # A contiguous run of segments in track order (cyclic): the district this session
         # patrols. Two sessions then share only the overlap of their districts.
         width = max(1, int(np.ceil(cfg.route_region * nseg)))
