@@ -1,0 +1,222 @@
+"""Reports of the CCL science run: results.csv/json, summary.md, difficulty.md and the plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+from statistics import mean
+from typing import Any
+
+from fleet.ccl_claims import claims, mean_bytes, sd, stats
+from fleet.ccl_report import CSV_COLUMNS, read_csv
+from fleet.ccl_summary import markdown_table
+
+MAIN = ("default", "rrf-100")
+WORLD_NOTE = ("The world is simulated (the real NCLT campus geometry, simulated appearance and "
+              "embedding; docs/world.md): these are numbers about that world, not the paper's.")
+
+
+def load(out: Path, specs: list) -> tuple[list[dict], dict[str, dict], dict[str, dict]]:
+    """Rows of every finished run (with level and variant), levels.json and stage_refs.json."""
+    rows, levels, refs = [], {}, {}
+    for s in specs:
+        d = out / "runs" / s.name
+        if not (d / "stage_refs.json").exists():
+            continue
+        rows += [{**r, "level": s.level, "variant": s.variant} for r in read_csv(d / "results.csv")]
+        levels[s.name] = json.loads((d / "levels.json").read_text())
+        refs[s.name] = json.loads((d / "stage_refs.json").read_text())
+    return rows, levels, refs
+
+
+def select(rows: list[dict], level: str, variant: str) -> list[dict]:
+    return [r for r in rows if r["level"] == level and r["variant"] == variant]
+
+
+def _ms(xs: list[float]) -> str:
+    return f"{mean(xs):.3f} ± {sd(xs):.3f}" if xs else "-"
+
+
+def stage_table(rows: list[dict], refs: list[dict], top: int) -> list[str]:
+    """Per stage: known classes, coverage ceiling, joint supervised; each strategy at N=top
+    (top-1 and retention), mean ± sd over seeds x scenarios."""
+    stages = sorted({r["stage"] for r in rows})
+    ref = {s: [x for x in refs if x["stage"] == s] for s in stages}
+    body = [["known classes"] + [_ms([x["known"] for x in ref[s]]) for s in stages],
+            ["**coverage ceiling**"] + [_ms([x["coverage"] for x in ref[s]]) for s in stages],
+            ["**joint supervised**"] + [_ms([x["joint_accuracy"] for x in ref[s]])
+                                        for s in stages]]
+    strategies = sorted({r["strategy"] for r in rows})
+    for key, label in (("accuracy", "top-1"), ("retention", "retention")):
+        for strat in strategies:
+            cells = []
+            for s in stages:
+                xs = [float(r[key]) for r in rows
+                      if r["strategy"] == strat and r["n"] == top and r["stage"] == s]
+                cells.append(_ms(xs))
+            body.append([f"{strat} {label}"] + cells)
+    return markdown_table([f"N = {top}"] + [f"stage {s}" for s in stages], body)
+
+
+def grid_tables(rows: list[dict]) -> list[str]:
+    st, ret, byt = stats(rows), stats(rows, "retention"), mean_bytes(rows)
+    ns = sorted({n for _, n in st})
+    strategies = sorted({s for s, _ in st})
+    head = ["strategy"] + [f"N={n}" for n in ns]
+    lines = []
+    for title, cell in (
+            ("Top-1 after the third teacher", lambda s, n: f"{st[(s, n)][0]:.3f} ± "
+                                                           f"{st[(s, n)][1]:.3f}"),
+            ("Retention after the third teacher (top-1 on the student's stage-0 classes)",
+             lambda s, n: f"{ret[(s, n)][0]:.3f} ± {ret[(s, n)][1]:.3f}"),
+            ("Pseudo-sample bytes per encounter (x and P, plus explicit queries)",
+             lambda s, n: f"{byt[(s, n)]:.0f}")):
+        body = [[s] + [cell(s, n) if (s, n) in st else "-" for n in ns] for s in strategies]
+        lines += ["", f"### {title}", "", *markdown_table(head, body)]
+    return lines
+
+
+def claims_table(rows: list[dict]) -> list[str]:
+    body = [[t, rule, "**" + ("not run" if ok is None else
+                               "supported" if ok else "not supported") + "**", d]
+            for t, rule, ok, d in claims(rows)]
+    return markdown_table(["claim", "our test", "verdict", "numbers"], body)
+
+
+def _what_ran(rows: list[dict]) -> str:
+    if not rows:
+        return "nothing finished"
+    seeds = sorted({r["seed"] for r in rows})
+    scen = sorted({r["scenario"] for r in rows})
+    ns = sorted({r["n"] for r in rows})
+    return (f"seeds {seeds} × scenarios j ∈ {scen} ({len(seeds) * len(scen)} students per "
+            f"cell), N ∈ {ns}, {len({r['strategy'] for r in rows})} strategies")
+
+
+def write_all(out: Path, specs: list, meta: dict[str, Any]) -> None:
+    rows, levels, refs = load(out, specs)
+    _write_csv(rows, out / "results.csv")
+    runs = meta["runs"]
+    meta.update(seeds=sorted({r["seed"] for r in rows}),
+                wall_seconds=round(sum(r["wall_seconds"] for r in runs), 1),
+                levels={k: v for k, v in levels.items()}, stage_references=refs)
+    (out / "results.json").write_text(json.dumps(meta, indent=1))
+    main = select(rows, *MAIN)
+    main_refs = [x for s in specs if (s.level, s.variant) == MAIN and s.name in refs
+                 for xs in refs[s.name].values() for x in xs]
+    if main:
+        from fleet.ccl_science_plots import plot_fig_c, plot_stages
+
+        plot_fig_c(main, main_refs, levels, out / "fig_c.png")
+        plot_stages(main, main_refs, out / "fig_c_stages.png")
+    _write_summary(out, specs, meta, rows, levels, main_refs)
+    _write_difficulty(out, specs, meta, rows, refs)
+
+
+def _write_csv(rows: list[dict], path: Path) -> None:
+    cols = ("level", "variant") + CSV_COLUMNS + ("fingerprint",)
+    key = lambda r: (r["level"], r["variant"], r["strategy"], r["n"], r["seed"],  # noqa: E731
+                     r["scenario"], r["stage"])
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        for r in sorted(rows, key=key):
+            w.writerow(r)
+
+
+def _runs_table(meta: dict) -> list[str]:
+    body = [[r["name"], str(r["seed"]), str(r["conditions"]), r["status"],
+             f"{r['wall_seconds'] / 60:.1f} min" if r["wall_seconds"] else "-"]
+            for r in meta["runs"]]
+    return markdown_table(["run (level-input-classes-seed)", "seed", "conditions", "status",
+                           "wall"], body)
+
+
+def _write_summary(out: Path, specs, meta, rows, levels, main_refs) -> None:
+    main = select(rows, *MAIN)
+    lines = ["# CCL sweep: seeds × strategies × N (default world, 100-class grid, RRF input)",
+             "", f"Made by `{meta['command']}` (plan `{meta['plan']}`; docs/ccl.md says what "
+             "the plans hold and why the reduced one ran). " + WORLD_NOTE, "",
+             f"What ran: {_what_ran(main)}. Mean ± sd over seeds × scenarios; top-1 on the "
+             "test session 2012-08-04 (every frame, every class).", ""]
+    lv = levels.get(next((s.name for s in specs if (s.level, s.variant) == MAIN
+                          and s.name in levels), ""), {})
+    if lv:
+        lines += [f"- |C| = {int(lv['num_classes'])}; chance {lv['chance_uniform']:.3f} "
+                  f"(uniform), {lv['chance_majority']:.3f} (majority class)"]
+        if "upper_accuracy" in lv:
+            lines += [f"- supervised upper bound, every class of all 25 training sessions "
+                      f"(seed 0): top-1 {lv['upper_accuracy']:.3f}"]
+    if main:
+        top = max(r["n"] for r in main)
+        lines += ["", "## Per stage: ceilings, accuracy and retention (companion to Fig. C: "
+                  "fig_c_stages.png)", "", "Coverage ceiling = share of test frames in classes "
+                  "the student knows after the stage; joint supervised = one MLP trained with "
+                  "labels on the pooled data of the robots met so far (fleet/ccl_ceilings.py); "
+                  "retention = top-1 on the test frames of the student's stage-0 classes.", "",
+                  *stage_table(main, main_refs, top), "", "## Fig. C (fig_c.png)", ""]
+        lines += grid_tables(main)
+        lines += ["", "## The paper's claims against this run", "", *claims_table(main)]
+        lines += _ours(main)
+    for variant, what in (("cpm-100", "model input CPM instead of the k-hot RRF"),
+                          ("rrf-64", "today's 64 populated cells instead of the 100-class "
+                                     "grid")):
+        abl = select(rows, "default", variant)
+        if abl:
+            ref = [r for r in main if r["seed"] in {a["seed"] for a in abl}
+                   and r["strategy"] in {a["strategy"] for a in abl}
+                   and r["n"] in {a["n"] for a in abl}]
+            lines += ["", f"## Ablation: {what}", "", f"What ran: {_what_ran(abl)}; beside it "
+                      "the same cells of the default run.", ""]
+            for name, rs in ((variant, abl), ("rrf-100 (default)", ref)):
+                lines += [f"**{name}**", *grid_tables(rs)[1:6], ""]
+    lines += ["", "## Runs and wall times", "", *_runs_table(meta), "",
+              f"Sum of run wall times: {meta['wall_seconds'] / 60:.1f} min (two runs at a "
+              "time on the shared 2-core machine)."]
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+
+
+def _ours(main: list[dict]) -> list[str]:
+    st = stats(main)
+    ns = sorted({n for _, n in st})
+    body = []
+    for a, b in (("boundary", "entropy"), ("boundary", "ccrr"), ("ccrr", "entropy")):
+        if all((s, n) in st for s in (a, b) for n in ns):
+            body.append([f"{a} − {b}"] + [f"{st[(a, n)][0] - st[(b, n)][0]:+.3f}" for n in ns])
+    if not body:
+        return []
+    return ["", "## Ours: the student's prior (boundary) against ccrr and Entropy", "",
+            "boundary − ccrr isolates the student information; ccrr − entropy the "
+            "class-conditional rank 1 (equal N, equal bytes).", "",
+            *markdown_table(["difference of mean top-1"] + [f"N={n}" for n in ns], body)]
+
+
+def _write_difficulty(out: Path, specs, meta, rows, refs) -> None:
+    lines = ["# CCL claims per world difficulty level", "", WORLD_NOTE, "",
+             f"Made by `{meta['command']}`. Levels (docs/world.md \"Difficulty\"), chosen from "
+             "their physical reading and stage-0 accuracy before any claim was judged; every "
+             "level is reported. The non-default levels run a reduced grid (7 strategies: the "
+             "paper's six with Mixup on RR, and boundary; fewer N) — docs/ccl.md.", ""]
+    from fleet.ccl_science import LEVELS
+
+    levels = [lv for lv in LEVELS if select(rows, lv, "rrf-100")]
+    matrix: dict[str, dict[str, str]] = defaultdict(dict)
+    for lv in levels:
+        rs = select(rows, lv, "rrf-100")
+        knobs = ", ".join(f"{k} = {v}" for k, v in LEVELS[lv].items()) or "today's world"
+        rf = [x for s in specs if s.level == lv and s.variant == "rrf-100" and s.name in refs
+              for xs in refs[s.name].values() for x in xs]
+        top = max(r["n"] for r in rs)
+        lines += [f"## Level `{lv}` ({knobs})", "", f"What ran: {_what_ran(rs)}.", "",
+                  *stage_table([r for r in rs if r["strategy"] in ("rr", "entropy", "replay",
+                                                                   "boundary")], rf, top),
+                  "", *claims_table(rs), ""]
+        for t, _, ok, _ in claims(rs):
+            matrix[t][lv] = "not run" if ok is None else ("yes" if ok else "no")
+    lines += ["## Verdicts at a glance (supported?)", "",
+              *markdown_table(["claim"] + levels,
+                              [[t] + [m.get(lv, "-") for lv in levels]
+                               for t, m in matrix.items()])]
+    (out / "difficulty.md").write_text("\n".join(lines) + "\n")

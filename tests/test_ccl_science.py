@@ -1,0 +1,99 @@
+"""The science run's plan, scenarios, claims and reports (in-process, on constructed rows)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from fleet import ccl_science, ccl_science_report
+from fleet.ccl_claims import claims
+from fleet.ccl_report import CSV_COLUMNS
+from fleet.scenario import parse
+
+
+def test_plans_validate_and_cover_the_issue() -> None:
+    full = ccl_science.plan("full")
+    main = [s for s in full if (s.level, s.variant) == ("default", "rrf-100")]
+    assert sorted(s.seed for s in main) == [0, 1, 2]
+    assert {"ccrr", "mixup-rr", "mixup-entropy", "prior", "prior-rr"} <= set(main[0].strategies)
+    assert main[0].n[-1] == 100 and main[0].scenarios == list(range(6))
+    assert {s.level for s in full} == {"default", "medium", "hard"}
+    assert {s.variant for s in full} == {"rrf-100", "cpm-100", "rrf-64"}
+    for spec in full + ccl_science.plan("reduced"):
+        sc = parse(ccl_science.scenario_text(spec))
+        assert sc.seed == spec.seed and sc.sweep.strategies == spec.strategies
+        assert sc.world.grid_classes == ("populated" if spec.variant == "rrf-64" else "all")
+    hard = parse(ccl_science.scenario_text(next(s for s in full if s.level == "hard")))
+    assert hard.world.embed_label_noise == 0.5 and hard.world.route_region == 0.4
+    with pytest.raises(ValueError):
+        ccl_science.plan("bigger")
+
+
+def _rows(acc) -> list[dict]:
+    """Rows for strategies x N x 2 seeds; acc(strategy, n, stage) gives the accuracy."""
+    out = []
+    for s in ("us", "rr", "entropy", "replay", "prior", "mixup-rr", "boundary"):
+        for n in (1, 20):
+            for seed in (0, 1):
+                for stage in range(4):
+                    out.append({"strategy": s, "n": n, "scenario": 0, "seed": seed,
+                                "stage": stage, "accuracy": acc(s, n, stage) + 0.001 * seed,
+                                "macro_accuracy": 0.1, "retention": 0.5,
+                                "pseudo_samples": 10, "bytes": 100 if s != "replay" else 1000,
+                                "message_bytes": 0, "query_bytes": 0, "self_samples": 0,
+                                "teacher_queries": 0})
+    return out
+
+
+def test_claims_follow_their_rules() -> None:
+    order = {"us": 0.1, "prior": 0.2, "rr": 0.3, "entropy": 0.4, "boundary": 0.45,
+             "mixup-rr": 0.48, "replay": 0.5}
+    good = claims(_rows(lambda s, n, st: 0.05 if st == 0 else order[s] + 0.01 * n))
+    verdict = {t: ok for t, _, ok, _ in good}
+    assert all(verdict.values()), good
+    # Flat in N and below the stage-0 student: both new claims fail, and say where.
+    flat = claims(_rows(lambda s, n, st: 0.6 if st == 0 else order[s]))
+    by = {t: (ok, d) for t, _, ok, d in flat}
+    assert by["Accuracy improves with N for all strategies"][0] is False
+    assert by["CCL beats the stage-0 student"][0] is False
+    assert "14 of 14 cells" in by["CCL beats the stage-0 student"][1]
+    missing = claims([r for r in _rows(lambda s, n, st: 0.3) if r["strategy"] != "replay"])
+    assert {t: ok for t, _, ok, _ in missing}["Replay performs best"] is None
+
+
+def test_reports_from_runs(tmp_path) -> None:
+    specs = [ccl_science.RunSpec("default", "rrf-100", 0, ["rr"], [1, 20], [0]),
+             ccl_science.RunSpec("hard", "rrf-100", 0, ["rr"], [1, 20], [0]),
+             ccl_science.RunSpec("medium", "rrf-100", 1, ["rr"], [1], [0])]  # never ran
+    order = {"us": 0.1, "prior": 0.2, "rr": 0.3, "entropy": 0.4, "boundary": 0.45,
+             "mixup-rr": 0.48, "replay": 0.5}
+    for spec in specs[:2]:
+        d = tmp_path / "runs" / spec.name
+        d.mkdir(parents=True)
+        with open(d / "results.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
+            w.writeheader()
+            w.writerows(_rows(lambda s, n, st: order[s] * st / 3))
+        (d / "levels.json").write_text(json.dumps({"num_classes": 100.0, "chance_uniform": 0.01,
+                                                   "chance_majority": 0.05}))
+        (d / "stage_refs.json").write_text(json.dumps({"0": [
+            {"stage": s, "known": 10 * (s + 1), "coverage": 0.2 * (s + 1),
+             "joint_accuracy": 0.15 * (s + 1), "joint_macro": 0.1} for s in range(4)]}))
+    meta = {"command": "python -m fleet.ccl_science", "plan": "reduced",
+            "runs": [{"name": s.name, "seed": s.seed, "conditions": s.conditions,
+                      "status": "ok", "wall_seconds": 60.0} for s in specs]}
+    ccl_science_report.write_all(tmp_path, specs, meta)
+    summary = (tmp_path / "summary.md").read_text()
+    assert "coverage ceiling" in summary and "retention" in summary and "0.800 ± 0.000" in summary
+    assert (tmp_path / "fig_c.png").stat().st_size > 0
+    assert (tmp_path / "fig_c_stages.png").stat().st_size > 0
+    diff = (tmp_path / "difficulty.md").read_text()
+    assert "Level `default`" in diff and "Level `hard`" in diff and "medium" not in diff.split(
+        "at a glance")[1]
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["seeds"] == [0, 1] and res["wall_seconds"] == 180.0
+    with open(tmp_path / "results.csv") as fh:
+        got = list(csv.DictReader(fh))
+    assert {r["level"] for r in got} == {"default", "hard"} and "seed" in got[0]
