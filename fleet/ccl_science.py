@@ -3,7 +3,7 @@
     python -m fleet.ccl_science --out docs/results/ccl [--plan full|reduced] [--jobs 2]
 
 Each run is one `fleet up` of a scenario derived from scenarios/paper_ccl.toml (its own seed,
-world level and model input), into OUT/runs/<name>/; a run whose results.csv exists is kept
+world level and model input), into OUT/sweep-runs/<name>/; a run whose results.csv exists is kept
 (resume). Then the per-stage references (fleet.ccl_ceilings) and the reports
 (fleet.ccl_science_report): results.csv, results.json, summary.md, plots, difficulty.md.
 `--report-only` rebuilds the reports from the runs present.
@@ -29,6 +29,7 @@ PAPERS = ["us", "rr", "entropy", "replay", "prior", "mixup-rr", "boundary"]  # e
 ABLATION = ["rr", "entropy", "replay", "boundary"]
 FULL_N = [1, 2, 5, 10, 20, 50, 100]
 SEEDS = [0, 1, 2]
+RUNS = "sweep-runs"  # OUT/<RUNS>/<run name>/: one fleet up each (not `runs/`, git-ignored)
 
 # Difficulty levels (docs/world.md "Difficulty"): chosen from their physical reading and the
 # stage-0 accuracy they give, before any claim was looked at; every level is reported.
@@ -166,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    runs_dir = out / "runs"
+    runs_dir = out / RUNS
     runs_dir.mkdir(parents=True, exist_ok=True)
     specs = plan(args.plan)
     t0 = time.monotonic()

@@ -20,9 +20,11 @@ WORLD_NOTE = ("The world is simulated (the real NCLT campus geometry, simulated 
 
 def load(out: Path, specs: list) -> tuple[list[dict], dict[str, dict], dict[str, dict]]:
     """Rows of every finished run (with level and variant), levels.json and stage_refs.json."""
+    from fleet.ccl_science import RUNS
+
     rows, levels, refs = [], {}, {}
     for s in specs:
-        d = out / "runs" / s.name
+        d = out / RUNS / s.name
         if not (d / "stage_refs.json").exists():
             continue
         rows += [{**r, "level": s.level, "variant": s.variant} for r in read_csv(d / "results.csv")]
@@ -202,9 +204,19 @@ def _write_difficulty(out: Path, specs, meta, rows, refs) -> None:
     from fleet.ccl_science import LEVELS
 
     levels = [lv for lv in LEVELS if select(rows, lv, "rrf-100")]
+    # Every level is judged on the grid all levels ran (strategies x N), so that a verdict
+    # changes with the world, not with the strategies compared; the default level's own full
+    # grid is judged in summary.md.
+    grids = [({r["strategy"] for r in select(rows, lv, "rrf-100")},
+              {r["n"] for r in select(rows, lv, "rrf-100")}) for lv in levels]
+    common_s = set.intersection(*[g[0] for g in grids]) if grids else set()
+    common_n = set.intersection(*[g[1] for g in grids]) if grids else set()
+    lines += [f"Common grid judged at every level: strategies {sorted(common_s)}, N ∈ "
+              f"{sorted(common_n)}.", ""]
     matrix: dict[str, dict[str, str]] = defaultdict(dict)
     for lv in levels:
-        rs = select(rows, lv, "rrf-100")
+        rs = [r for r in select(rows, lv, "rrf-100")
+              if r["strategy"] in common_s and r["n"] in common_n]
         knobs = ", ".join(f"{k} = {v}" for k, v in LEVELS[lv].items()) or "today's world"
         rf = [x for s in specs if s.level == lv and s.variant == "rrf-100" and s.name in refs
               for xs in refs[s.name].values() for x in xs]

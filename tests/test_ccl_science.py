@@ -70,7 +70,7 @@ def test_reports_from_runs(tmp_path) -> None:
     order = {"us": 0.1, "prior": 0.2, "rr": 0.3, "entropy": 0.4, "boundary": 0.45,
              "mixup-rr": 0.48, "replay": 0.5}
     for spec in specs[:2]:
-        d = tmp_path / "runs" / spec.name
+        d = tmp_path / ccl_science.RUNS / spec.name
         d.mkdir(parents=True)
         with open(d / "results.csv", "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
