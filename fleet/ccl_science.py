@@ -61,7 +61,9 @@ class RunSpec:
 
     @property
     def name(self) -> str:
-        return f"{self.level}-{self.variant}-s{self.seed}"
+        j = "" if self.scenarios in ([0], list(range(6))) else "-j" + "".join(
+            map(str, self.scenarios))
+        return f"{self.level}-{self.variant}-s{self.seed}{j}"
 
     @property
     def conditions(self) -> int:
@@ -86,6 +88,8 @@ def plan(kind: str) -> list[RunSpec]:
         runs.append(RunSpec("default", "rrf-100", seed, ALL, n_main, sc, upper_bound=seed == 0))
         runs += [RunSpec(lv, "rrf-100", seed, PAPERS, n_lvl, sc) for lv in ("medium", "hard")]
     runs += [RunSpec("default", v, 0, ABLATION, n_abl, sc) for v in ("cpm-100", "rrf-64")]
+    if kind == "reduced":  # then a second scenario of the default level, seed by seed
+        runs += [RunSpec("default", "rrf-100", seed, ALL, n_main, [1]) for seed in SEEDS]
     return runs
 
 
@@ -170,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     runs_dir = out / RUNS
     runs_dir.mkdir(parents=True, exist_ok=True)
     specs = plan(args.plan)
-    t0 = time.monotonic()
+    t0, started = time.monotonic(), time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     if args.report_only:
         records = [RunRecord(s.name, s.level, s.variant, s.seed, s.conditions,
                              "ok" if (runs_dir / s.name / "stage_refs.json").exists()
@@ -181,9 +185,15 @@ def main(argv: list[str] | None = None) -> int:
     else:
         with ThreadPoolExecutor(max(1, args.jobs)) as pool:
             records = list(pool.map(lambda s: execute(s, runs_dir), specs))
+        sessions = runs_dir / "driver.json"  # every invocation that ran runs, appended
+        past = json.loads(sessions.read_text()) if sessions.exists() else []
+        past.append({"started": started, "wall_seconds": round(time.monotonic() - t0, 1),
+                     "plan": args.plan, "jobs": args.jobs})
+        sessions.write_text(json.dumps(past, indent=1))
+    drv = runs_dir / "driver.json"
     meta = {"command": f"python -m fleet.ccl_science --out {args.out} --plan {args.plan}",
             "plan": args.plan, "runs": [asdict(r) for r in records],
-            "driver_wall_seconds": round(time.monotonic() - t0, 1)}
+            "driver": json.loads(drv.read_text()) if drv.exists() else []}
     from fleet import ccl_science_report  # imported late: the reports may change mid-sweep
 
     ccl_science_report.write_all(out, specs, meta)
