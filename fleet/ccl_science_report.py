@@ -62,7 +62,8 @@ def stage_table(rows: list[dict], refs: list[dict], top: int) -> list[str]:
     return markdown_table([f"N = {top}"] + [f"stage {s}" for s in stages], body)
 
 
-def grid_tables(rows: list[dict]) -> list[str]:
+def grid_tables(rows: list[dict], count: int = 3) -> list[str]:
+    """The first `count` of: top-1, retention, bytes (strategy x N)."""
     st, ret, byt = stats(rows), stats(rows, "retention"), mean_bytes(rows)
     ns = sorted({n for _, n in st})
     strategies = sorted({s for s, _ in st})
@@ -74,7 +75,7 @@ def grid_tables(rows: list[dict]) -> list[str]:
             ("Retention after the third teacher (top-1 on the student's stage-0 classes)",
              lambda s, n: f"{ret[(s, n)][0]:.3f} ± {ret[(s, n)][1]:.3f}"),
             ("Pseudo-sample bytes per encounter (x and P, plus explicit queries)",
-             lambda s, n: f"{byt[(s, n)]:.0f}")):
+             lambda s, n: f"{byt[(s, n)]:.0f}"))[:count]:
         body = [[s] + [cell(s, n) if (s, n) in st else "-" for n in ns] for s in strategies]
         lines += ["", f"### {title}", "", *markdown_table(head, body)]
     return lines
@@ -173,10 +174,12 @@ def _write_summary(out: Path, specs, meta, rows, levels, main_refs) -> None:
             lines += ["", f"## Ablation: {what}", "", f"What ran: {_what_ran(abl)}; beside it "
                       "the same cells of the default run.", ""]
             for name, rs in ((variant, abl), ("rrf-100 (default)", ref)):
-                lines += [f"**{name}**", *grid_tables(rs)[1:6], ""]
+                lines += [f"**{name}**", *grid_tables(rs, count=2)[1:], ""]
     lines += ["", "## Runs and wall times", "", *_runs_table(meta), "",
               f"Sum of run wall times: {meta['wall_seconds'] / 60:.1f} min (two runs at a "
-              "time on the shared 2-core machine)."]
+              "time on the shared 2-core machine). The command's own wall time, per "
+              "invocation: " + "; ".join(f"{d['started']}: {d['wall_seconds'] / 60:.1f} min"
+                                        for d in meta.get("driver", [])) + "."]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
