@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
             "driver": json.loads(drv.read_text()) if drv.exists() else []}
     from fleet import ccl_science_report  # imported late: the reports may change mid-sweep
 
-    ccl_science_report.write_all(out, specs, meta)
+    ccl_science_report.write_all(out, specs, meta, runs=RUNS, knobs=LEVELS)
     print(f"wrote results.csv, results.json, summary.md, difficulty.md and plots in {out}")
     return 0
 

@@ -18,13 +18,13 @@ WORLD_NOTE = ("The world is simulated (the real NCLT campus geometry, simulated 
               "embedding; docs/world.md): these are numbers about that world, not the paper's.")
 
 
-def load(out: Path, specs: list) -> tuple[list[dict], dict[str, dict], dict[str, dict]]:
-    """Rows of every finished run (with level and variant), levels.json and stage_refs.json."""
-    from fleet.ccl_science import RUNS
-
+def load(out: Path, specs: list, runs: str = "sweep-runs"
+         ) -> tuple[list[dict], dict[str, dict], dict[str, dict]]:
+    """Rows of every finished run (with level and variant), levels.json and stage_refs.json;
+    the runs live in OUT/<runs>/<name>/ (fleet.ccl_science.RUNS)."""
     rows, levels, refs = [], {}, {}
     for s in specs:
-        d = out / RUNS / s.name
+        d = out / runs / s.name
         if not (d / "stage_refs.json").exists():
             continue
         rows += [{**r, "level": s.level, "variant": s.variant} for r in read_csv(d / "results.csv")]
@@ -98,8 +98,10 @@ def _what_ran(rows: list[dict]) -> str:
             f"cell), N ∈ {ns}, {len({r['strategy'] for r in rows})} strategies")
 
 
-def write_all(out: Path, specs: list, meta: dict[str, Any]) -> None:
-    rows, levels, refs = load(out, specs)
+def write_all(out: Path, specs: list, meta: dict[str, Any], *, runs: str,
+              knobs: dict[str, dict[str, float]]) -> None:
+    """Every report from the runs in OUT/<runs>/; `knobs`: level -> its [world] knobs."""
+    rows, levels, refs = load(out, specs, runs)
     _write_csv(rows, out / "results.csv")
     runs = meta["runs"]
     meta.update(seeds=sorted({r["seed"] for r in rows}),
@@ -115,7 +117,7 @@ def write_all(out: Path, specs: list, meta: dict[str, Any]) -> None:
         plot_fig_c(main, main_refs, levels, out / "fig_c.png")
         plot_stages(main, main_refs, out / "fig_c_stages.png")
     _write_summary(out, specs, meta, rows, levels, main_refs)
-    _write_difficulty(out, specs, meta, rows, refs)
+    _write_difficulty(out, specs, meta, rows, refs, knobs)
 
 
 def _write_csv(rows: list[dict], path: Path) -> None:
@@ -198,14 +200,12 @@ def _ours(main: list[dict]) -> list[str]:
             *markdown_table(["difference of mean top-1"] + [f"N={n}" for n in ns], body)]
 
 
-def _write_difficulty(out: Path, specs, meta, rows, refs) -> None:
+def _write_difficulty(out: Path, specs, meta, rows, refs, LEVELS) -> None:  # noqa: N803
     lines = ["# CCL claims per world difficulty level", "", WORLD_NOTE, "",
              f"Made by `{meta['command']}`. Levels (docs/world.md \"Difficulty\"), chosen from "
              "their physical reading and stage-0 accuracy before any claim was judged; every "
              "level is reported. The non-default levels run a reduced grid (7 strategies: the "
              "paper's six with Mixup on RR, and boundary; fewer N) — docs/ccl.md.", ""]
-    from fleet.ccl_science import LEVELS
-
     levels = [lv for lv in LEVELS if select(rows, lv, "rrf-100")]
     # Every level is judged on the grid all levels ran (strategies x N), so that a verdict
     # changes with the world, not with the strategies compared; the default level's own full

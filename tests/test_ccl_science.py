@@ -84,7 +84,8 @@ def test_reports_from_runs(tmp_path) -> None:
     meta = {"command": "python -m fleet.ccl_science", "plan": "reduced",
             "runs": [{"name": s.name, "seed": s.seed, "conditions": s.conditions,
                       "status": "ok", "wall_seconds": 60.0} for s in specs]}
-    ccl_science_report.write_all(tmp_path, specs, meta)
+    ccl_science_report.write_all(tmp_path, specs, meta, runs=ccl_science.RUNS,
+                                 knobs=ccl_science.LEVELS)
     summary = (tmp_path / "summary.md").read_text()
     assert "coverage ceiling" in summary and "retention" in summary and "0.800 ± 0.000" in summary
     assert (tmp_path / "fig_c.png").stat().st_size > 0
