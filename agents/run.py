@@ -95,7 +95,8 @@ _on_signal = _Termination()
 
 
 ROLES = {"student": "agents.student:StudentRobot", "teacher": "agents.teacher:TeacherRobot",
-         "dsi": "agents.dsi_node:DsiNodeRobot", "aggregator": "agents.aggregator:AggregatorRobot"}
+         "dsi": "agents.dsi_node:DsiNodeRobot", "aggregator": "agents.aggregator:AggregatorRobot",
+         "peer": "agents.peer:PeerRobot"}
 
 
 def role_class(role: str) -> type:

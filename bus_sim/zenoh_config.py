@@ -84,6 +84,9 @@ def _base(mode: str, listen: list[str], connect: list[str]) -> zenoh.Config:
     cfg.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
     cfg.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
                      str(WAIT_BEFORE_CLOSE_US))
+    # No shared-memory transport: every session would map its own 16 MiB segment in
+    # /dev/shm (measured: 18 MB PSS per robot of a 64-robot fleet); loopback TCP carries all.
+    cfg.insert_json5("transport/shared_memory/enabled", "false")
     return cfg
 
 

@@ -14,12 +14,13 @@ from fleet.run_types import Group
 def members(groups: Iterable[Group]) -> list[str]:
     """Every robot id and every driver id of the plan, sorted."""
     groups = list(groups)
-    return sorted({g.driver_id for g in groups} | {c.robot for g in groups for c in g.robots})
+    return sorted({g.driver_id for g in groups}
+                  | {c.robot for g in groups for c in [*g.robots, *g.later]})
 
 
 def assign_members(groups: list[Group]) -> None:
     """Write the run's member list into every robot config of the plan."""
     ids = members(groups)
     for g in groups:
-        for c in g.robots:
+        for c in [*g.robots, *g.later]:
             c.members = list(ids)

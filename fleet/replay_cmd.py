@@ -57,6 +57,13 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
         _say(f"note: recorded with version {short(rec.metadata.get('version'), 40)}, "
              f"replaying with {package_version()}")
     _say_fingerprints(rec)
+    if sc.mode == "fleet" and (live or _why_not_robots(sc)):
+        # A living fleet's robots interleave what they answer with what they publish as
+        # their inputs arrive: only robot by robot (on the recorded order) is reproducible.
+        why = _why_not_robots(sc)
+        _say("a living fleet (mode 'fleet') replays robot by robot only"
+             + (f"; this one cannot: {why}" if why else ""))
+        return EXIT_INVALID
     if not live:
         from fleet.replay_robots import unsupported
 
@@ -65,6 +72,12 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
             return _robots(rec, sc, out_dir, exact)
         _say(f"not robot by robot: {why}")
     return _live(rec, sc, out_dir, quiet, exact, path)
+
+
+def _why_not_robots(sc: scenario_mod.Scenario) -> str | None:
+    from fleet.replay_robots import unsupported
+
+    return unsupported(sc)
 
 
 def _say_fingerprints(rec: replay.Recording) -> None:

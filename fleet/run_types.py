@@ -57,6 +57,7 @@ class Group:
     driver_id: str
     robots: list[RobotConfig]
     plan: Any  # the mode's own plan of this group (conditions, session assignment, ...)
+    later: list[RobotConfig] = field(default_factory=list)  # planned, started by the mode later
     procs: list[launcher.RobotProcess] = field(default_factory=list)
 
 

@@ -24,6 +24,7 @@ from pydantic import (
 from agents.config import LearningConfig, Timeouts
 from agents.dsi_config import DsiConfig
 from bus_sim.world import WorldConfig
+from fleet.live_config import FleetConfig
 from fleet.scenario_checks import does_nothing
 from fleet.scenario_lines import error_lines
 from protocol import keys
@@ -165,10 +166,11 @@ class Scenario(BaseModel):
 
     name: str = Field(description="scenario name; also the run-folder and run-id prefix")
     seed: int = Field(0, ge=0, le=2**31 - 1)
-    mode: Literal["ccl", "dsi"] = "ccl"
+    mode: Literal["ccl", "dsi", "fleet"] = "ccl"
     ccl: CclConfig = Field(default_factory=CclConfig)
     sweep: SweepConfig | None = None
     dsi: DsiConfig = Field(default_factory=DsiConfig)
+    fleet: FleetConfig = Field(default_factory=FleetConfig)  # mode "fleet": docs/fleet.md
     link: LinkConfig | None = None
     encounters: list[StageLink] = Field(default_factory=list)
     faults: list[Fault] = Field(default_factory=list)

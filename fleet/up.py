@@ -24,6 +24,10 @@ def make_mode(sc: Scenario, only: list[Condition] | None = None) -> Mode:
         from fleet.dsi.mode import DsiMode
 
         return DsiMode()
+    if sc.mode == "fleet":
+        from fleet.live.mode import LiveMode
+
+        return LiveMode()
     from fleet.ccl.mode import CclMode
 
     return CclMode(only if only is not None else conditions(sc))
@@ -35,7 +39,7 @@ def planned_configs(sc: Scenario, text: str, run_id: str, out_dir: Path) -> list
     run = FleetRun(sc, text, out_dir, make_mode(sc), run_id=run_id, quiet=True)
     groups = run.mode.groups(run)
     assign_members(groups)
-    return [c for g in groups for c in g.robots]
+    return [c for g in groups for c in [*g.robots, *g.later]]
 
 
 def invalid(sc: Scenario, run_id: str | None) -> list[str]:

@@ -15,8 +15,12 @@ PROGRAM = "program"  # student -> teacher: declarative query programs answered w
 STATS = "stats"  # DSI: node -> aggregator statistics (star); peer -> node queries (p2p)
 MODEL = "model"  # DSI: the current W of the aggregator (star) or of a node (p2p)
 STATUS = "status"  # anyone -> robot: who are you (role, session, plan); outside the run's books
+# Living fleet (publications): the world clock's ticks, each robot's pose and report per tick.
+CLOCK = "clock"
+POSE = "pose"
+REPORT = "report"
 
-ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL, STATUS)
+ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL, STATUS, CLOCK, POSE, REPORT)
 
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 

@@ -10,6 +10,7 @@ import pytest
 
 import protocol  # noqa: F401 - registers every kind
 from protocol import ccl, dsi, pseudo, stats
+from protocol import live as lv
 from protocol import messages as m
 from protocol.envelope import ProtocolError, decode, encode
 from protocol.messages import REGISTRY
@@ -66,6 +67,18 @@ EXAMPLES: dict[str, m.Body] = {
                                 session="2012-02-12", scenario=0, seed=0, plan="0" * 32,
                                 service=True, host="h", pid=1, log_dir="/x",
                                 endpoints=["classes"]),
+    lv.TICK: lv.Tick(t=3, t_s=15.0, roster=["r00", "r01"], last=False),
+    lv.POSE: lv.PoseReport(t=3, x=1.0, y=-2.0, heading=0.5, vx=0.1, vy=0.0, classes=[1, 2],
+                           num_classes=4),
+    lv.STATUS: lv.StatusReport(
+        t=3, accuracy=0.5, macro_accuracy=0.4, classes=[1, 2], num_classes=4, kt_bytes=10,
+        sent_bytes=20,
+        exchanges=[lv.ExchangeRecord(teacher="r01", asked_t=2, arrived_s=11.0, ended_t=3,
+                                     outcome="learned", strategy="rr", n_used=10,
+                                     p_enc_used="f16", pseudo_samples=20, bytes=10,
+                                     messages=2)],
+        encounters=[lv.EncounterRecord(peer="r01", start_t=1, end_t=3, start_s=5.0,
+                                       end_s=15.0, outcome="out of range")]),
 }
 
 
