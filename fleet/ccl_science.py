@@ -88,8 +88,10 @@ def plan(kind: str) -> list[RunSpec]:
         runs.append(RunSpec("default", "rrf-100", seed, ALL, n_main, sc, upper_bound=seed == 0))
         runs += [RunSpec(lv, "rrf-100", seed, PAPERS, n_lvl, sc) for lv in ("medium", "hard")]
     runs += [RunSpec("default", v, 0, ABLATION, n_abl, sc) for v in ("cpm-100", "rrf-64")]
-    if kind == "reduced":  # then a second scenario of the default level, seed by seed
+    if kind == "reduced":  # then a second scenario (j = 1): the default level, then the others
         runs += [RunSpec("default", "rrf-100", seed, ALL, n_main, [1]) for seed in SEEDS]
+        runs += [RunSpec(lv, "rrf-100", seed, PAPERS, n_lvl, [1]) for seed in SEEDS
+                 for lv in ("medium", "hard")]
     return runs
 
 
