@@ -8,7 +8,9 @@ default kernels (agents.learning.mlp.Kernels()) and once with every speed-up tha
 float rounding turned off (the arithmetic of the earlier code), and prints per cell the
 largest absolute difference in top-1 and macro accuracy to the CSV, and between the two runs.
 Exit code 1 if a difference to the CSV exceeds the replay tolerance (--tol, 0.01 absolute,
-docs/recordings.md).
+docs/recordings.md). It was written for the one-seed 64-class sweep (docs/results/ccl/results.csv
+as of commit b4218e9); the science run's file (level / variant / seed columns, 100 classes) is
+refused: pass that older file with --csv.
 """
 
 from __future__ import annotations
@@ -29,6 +31,10 @@ STRATEGIES = ("us", "rr", "entropy", "replay", "prior", "mixup", "boundary")
 
 def read_cells(path: Path) -> dict[tuple[str, int, int, int], tuple[float, float]]:
     with open(path) as fh:
+        if "level" in (csv.DictReader(fh).fieldnames or []):
+            raise SystemExit(f"{path} is a science-run file (levels, seeds, 100 classes); this "
+                             "check compares the 64-class one-seed sweep (see the docstring)")
+        fh.seek(0)
         return {(r["strategy"], int(r["n"]), int(r["scenario"]), int(r["stage"])):
                 (float(r["accuracy"]), float(r["macro_accuracy"])) for r in csv.DictReader(fh)}
 
