@@ -1,0 +1,207 @@
+"""The CCL science run (issue 17): every seed x difficulty level x ablation through `fleet up`.
+
+    python -m fleet.ccl_science --out docs/results/ccl [--plan full|reduced] [--jobs 2]
+
+Each run is one `fleet up` of a scenario derived from scenarios/paper_ccl.toml (its own seed,
+world level and model input), into OUT/sweep-runs/<name>/; a run whose results.csv exists is kept
+(resume). Then the per-stage references (fleet.ccl_ceilings) and the reports
+(fleet.ccl_science_report): results.csv, results.json, summary.md, plots, difficulty.md.
+`--report-only` rebuilds the reports from the runs present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+import tomllib
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+BASE = Path(__file__).resolve().parent.parent / "scenarios" / "paper_ccl.toml"
+ALL = ["us", "rr", "entropy", "replay", "prior", "prior-rr", "prior-entropy", "mixup-rr",
+       "mixup-entropy", "boundary", "ccrr"]
+PAPERS = ["us", "rr", "entropy", "replay", "prior", "mixup-rr", "boundary"]  # every claim's needs
+ABLATION = ["rr", "entropy", "replay", "boundary"]
+FULL_N = [1, 2, 5, 10, 20, 50, 100]
+SEEDS = [0, 1, 2]
+RUNS = "sweep-runs"  # OUT/<RUNS>/<run name>/: one fleet up each (not `runs/`, git-ignored)
+
+# Difficulty levels (docs/world.md "Difficulty"): chosen from their physical reading and the
+# stage-0 accuracy they give, before any claim was looked at; every level is reported.
+LEVELS: dict[str, dict[str, float]] = {
+    "default": {},  # today's world
+    "medium": {"nuisance_scale": 1.5, "embed_label_noise": 0.3, "route_region": 0.6},
+    "hard": {"nuisance_scale": 2.0, "embed_label_noise": 0.5, "route_region": 0.4},
+}
+# Ablations on the default level: the model input (CPM instead of the k-hot RRF) and today's
+# 64 populated grid cells instead of the full 10 x 10 = 100-class grid.
+VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
+    "rrf-100": {},
+    "cpm-100": {"learning": {"input_repr": "cpm"}},
+    "rrf-64": {"world": {"grid_classes": "populated"}},
+}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One `fleet up`: a level, a variant, a seed, and its grid of conditions."""
+
+    level: str
+    variant: str
+    seed: int
+    strategies: list[str]
+    n: list[int]
+    scenarios: list[int]
+    upper_bound: bool = False
+
+    @property
+    def name(self) -> str:
+        j = "" if self.scenarios in ([0], list(range(6))) else "-j" + "".join(
+            map(str, self.scenarios))
+        return f"{self.level}-{self.variant}-s{self.seed}{j}"
+
+    @property
+    def conditions(self) -> int:
+        return len(self.strategies) * len(self.n) * len(self.scenarios)
+
+
+def plan(kind: str) -> list[RunSpec]:
+    """The runs, most important first (a cut-short reduced plan keeps its head).
+
+    full: every strategy x N in FULL_N x scenarios 0..5 x 3 seeds on the default level;
+    the other levels and the ablations with fewer strategies. reduced (what fits the shared
+    2-core machine in about an hour, docs/ccl.md): scenario 0 only and fewer N.
+    """
+    if kind == "full":
+        sc, n_main, n_lvl, n_abl = list(range(6)), FULL_N, [1, 5, 20, 100], [5, 20, 100]
+    elif kind == "reduced":
+        sc, n_main, n_lvl, n_abl = [0], [1, 5, 20, 100], [1, 20], [5, 100]
+    else:
+        raise ValueError(f"unknown plan {kind!r}; expected full or reduced")
+    runs: list[RunSpec] = []
+    for seed in SEEDS:
+        runs.append(RunSpec("default", "rrf-100", seed, ALL, n_main, sc, upper_bound=seed == 0))
+        runs += [RunSpec(lv, "rrf-100", seed, PAPERS, n_lvl, sc) for lv in ("medium", "hard")]
+    runs += [RunSpec("default", v, 0, ABLATION, n_abl, sc) for v in ("cpm-100", "rrf-64")]
+    if kind == "reduced":  # then a second scenario (j = 1): the default level, then the others
+        runs += [RunSpec("default", "rrf-100", seed, ALL, n_main, [1]) for seed in SEEDS]
+        runs += [RunSpec(lv, "rrf-100", seed, PAPERS, n_lvl, [1]) for seed in SEEDS
+                 for lv in ("medium", "hard")]
+    return runs
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def scenario_text(spec: RunSpec) -> str:
+    """The paper scenario with this run's seed, sweep grid, world level and variant."""
+    base = tomllib.loads(BASE.read_text())
+    base["name"] = f"ccl-{spec.name}"
+    base["seed"] = spec.seed
+    base["sweep"].update(strategies=spec.strategies, n=spec.n, scenarios=spec.scenarios,
+                         upper_bound=spec.upper_bound,
+                         parallel=min(2, len(spec.scenarios)))
+    base.setdefault("world", {}).update(LEVELS[spec.level])
+    for table, values in VARIANTS[spec.variant].items():
+        base.setdefault(table, {}).update(values)
+    lines = [f"# generated by fleet.ccl_science: level {spec.level}, variant {spec.variant}"]
+    lines += [f"{k} = {_toml_value(v)}" for k, v in base.items() if not isinstance(v, dict)]
+    for k, v in base.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{k}]"] + [f"{a} = {_toml_value(b)}" for a, b in v.items()]
+    return "\n".join(lines) + "\n"
+
+
+@dataclass
+class RunRecord:
+    name: str
+    level: str
+    variant: str
+    seed: int
+    conditions: int
+    status: str = "pending"
+    wall_seconds: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def execute(spec: RunSpec, runs_dir: Path) -> RunRecord:
+    """`fleet up` one run (skipped if its results.csv exists), then its stage references."""
+    from fleet.ccl_ceilings import stage_references
+    from fleet.scenario import parse
+
+    rec = RunRecord(spec.name, spec.level, spec.variant, spec.seed, spec.conditions)
+    out = runs_dir / spec.name
+    toml = runs_dir / f"{spec.name}.toml"
+    toml.write_text(scenario_text(spec))
+    if not (out / "results.csv").exists():
+        t0 = time.monotonic()
+        proc = subprocess.run([sys.executable, "-m", "fleet.cli", "up", str(toml), "--out",
+                               str(out), "--quiet", "--force"], check=False)
+        rec.wall_seconds = round(time.monotonic() - t0, 1)
+        (runs_dir / f"{spec.name}.wall").write_text(f"{rec.wall_seconds}\n")
+        if proc.returncode != 0 or not (out / "results.csv").exists():
+            rec.status = f"failed (exit {proc.returncode})"
+            return rec
+    wall = runs_dir / f"{spec.name}.wall"
+    rec.wall_seconds = float(wall.read_text()) if wall.exists() else rec.wall_seconds
+    refs = out / "stage_refs.json"
+    if not refs.exists():
+        sc = parse(toml.read_text(), str(toml))
+        refs.write_text(json.dumps(stage_references(sc.world, sc.learning, sc.seed,
+                                                    spec.scenarios, sc.ccl.teachers)))
+    rec.status = "ok"
+    return rec
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m fleet.ccl_science", description=__doc__)
+    ap.add_argument("--out", default="docs/results/ccl")
+    ap.add_argument("--plan", choices=["full", "reduced"], default="full")
+    ap.add_argument("--jobs", type=int, default=2, help="runs at the same time")
+    ap.add_argument("--report-only", action="store_true")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    runs_dir = out / RUNS
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    specs = plan(args.plan)
+    t0, started = time.monotonic(), time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+    if args.report_only:
+        records = [RunRecord(s.name, s.level, s.variant, s.seed, s.conditions,
+                             "ok" if (runs_dir / s.name / "stage_refs.json").exists()
+                             else "not run") for s in specs]
+        for r in records:
+            wall = runs_dir / f"{r.name}.wall"
+            r.wall_seconds = float(wall.read_text()) if wall.exists() else 0.0
+    else:
+        with ThreadPoolExecutor(max(1, args.jobs)) as pool:
+            records = list(pool.map(lambda s: execute(s, runs_dir), specs))
+        sessions = runs_dir / "driver.json"  # every invocation that ran runs, appended
+        past = json.loads(sessions.read_text()) if sessions.exists() else []
+        past.append({"started": started, "wall_seconds": round(time.monotonic() - t0, 1),
+                     "plan": args.plan, "jobs": args.jobs})
+        sessions.write_text(json.dumps(past, indent=1))
+    drv = runs_dir / "driver.json"
+    meta = {"command": f"python -m fleet.ccl_science --out {args.out} --plan {args.plan}",
+            "plan": args.plan, "runs": [asdict(r) for r in records],
+            "driver": json.loads(drv.read_text()) if drv.exists() else []}
+    from fleet import ccl_science_report  # imported late: the reports may change mid-sweep
+
+    ccl_science_report.write_all(out, specs, meta, runs=RUNS, knobs=LEVELS)
+    print(f"wrote results.csv, results.json, summary.md, difficulty.md and plots in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
