@@ -14,10 +14,13 @@ from rerun.chunk import RrdReader  # noqa: E402
 
 from fleet.rerun_live import open_view  # noqa: E402
 from recordings import rerun_layout as L  # noqa: E402
+from recordings.mcap_io import read_messages  # noqa: E402
 from recordings.rerun_convert import OLD_RECORDING, mcap_to_rrd  # noqa: E402
 from recordings.rerun_view import FleetView  # noqa: E402
 from recordings.rerun_viewer import viewer_executable  # noqa: E402
 from tests.view_helpers import GOLDEN, with_records  # noqa: E402
+
+OLD_CCL = Path(__file__).parent / "data" / "ccl_small_before_plan_records.mcap"
 
 
 def rows(rrd: Path) -> tuple[dict[str, list[dict]], set[str], int]:
@@ -77,15 +80,17 @@ def test_accuracy_and_cumulative_bytes(converted):
     assert kt == sorted(kt) and kt[-1] > 2000  # a running total, pseudo-samples included
     allk = [r["Scalars:scalars"][0] for r in ents["/traffic/kt/all"]]
     control = [r["Scalars:scalars"][0] for r in ents["/traffic/control/all"]]
-    assert allk[-1] + control[-1] == 12391  # every byte of the recording, once
+    msgs, _, _ = read_messages(GOLDEN / "ccl_small.mcap")
+    assert allk[-1] + control[-1] == sum(len(m.data) for m in msgs)  # every byte, once
     assert "/summary/totals" in ents and len(ents["/fleet/links/teacher2/student0"]) == 2
 
 
 def test_old_recordings_convert_with_one_line_saying_so(tmp_path):
-    # ccl_small predates the plan records; dsi_small was re-recorded with them (issue 15).
-    for name in ("ccl_small",):
-        info = mcap_to_rrd(GOLDEN / f"{name}.mcap", tmp_path / f"{name}.rrd")
-        ents, timelines, _ = rows(tmp_path / f"{name}.rrd")
+    # Both goldens are now recorded with the plan records; a copy of ccl_small as recorded
+    # before there were any (fleet metadata only) keeps the old-recording path tested.
+    for old in (OLD_CCL,):
+        info = mcap_to_rrd(old, tmp_path / "old.rrd")
+        ents, timelines, _ = rows(tmp_path / "old.rrd")
         assert info["inferred_plan"] == 1 and timelines == {L.BUS_TIME, L.STAGE}
         ev = [t for _, t in texts(ents["/events"])]
         assert ev.count(OLD_RECORDING) == 1
