@@ -133,10 +133,14 @@ def solve(messages: list[dict], lam: float) -> tuple[np.ndarray, int]:
     return np.linalg.solve(R + lam * np.eye(D), Q), sum(m["count"] for m in messages)
 
 
-def ask_model(s: zenoh.Session, run: str) -> dict:
+def ask_model(s: zenoh.Session, run: str) -> dict | None:
+    """The aggregator's model.reply body, or None if no aggregator answered (not, or no longer,
+    serving)."""
     env = [1, "model.query", run, "plain-watcher", "aggregator", 0, 0, time.time_ns(), {}]
     replies = [r for r in s.get(f"fleet/{run}/aggregator/model", payload=msgpack.packb(env),
-                                timeout=20) if r.ok is not None]
+                                timeout=5) if r.ok is not None]
+    if not replies:
+        return None
     assert len(replies) == 1
     reply = msgpack.unpackb(replies[0].ok.payload.to_bytes(), strict_map_key=False)
     assert reply[1] == "model.reply", reply[8]
@@ -167,8 +171,16 @@ def test_a_plain_subscriber_on_fleet_hub_sees_the_statistics_of_fleet_up_connect
             while len(w.receipts) < SESSIONS:  # one receipt per session
                 assert up.poll() is None, (tmp_path / "up.err").read_text()[-3000:]
                 assert time.monotonic() < deadline, "no receipts for every session"
-                time.sleep(0.05)
-            model = ask_model(s, run)  # while the fleet evaluates: the aggregator still serves
+                time.sleep(0.01)
+            # Ask at once and again until the model holds every session: the aggregator serves
+            # while the nodes evaluate, then the fleet shuts down (a small run ends quickly).
+            model = None
+            while up.poll() is None and time.monotonic() < deadline:
+                model = ask_model(s, run)
+                if model is not None and model["messages"] == SESSIONS:
+                    break
+            assert model is not None and model["messages"] == SESSIONS, (
+                "the aggregator never served a model of every session before the fleet ended")
             assert up.wait(timeout=180) == 0, (tmp_path / "up.err").read_text()[-3000:]
         hub_proc.send_signal(signal.SIGINT)
         assert hub_proc.wait(timeout=30) == 0
