@@ -7,17 +7,15 @@ sd next to them). A claim whose strategies did not run is "not run", never dropp
 from __future__ import annotations
 
 from collections import defaultdict
-from statistics import mean, stdev
+from statistics import mean
+
+from fleet.ccl_summary import mean_bytes, sd
 
 PAPER_READINGS = ("us", "rr", "entropy", "replay", "prior", "prior-rr", "prior-entropy",
                   "mixup", "mixup-rr", "mixup-entropy")
 PRIORS = ("prior", "prior-rr", "prior-entropy")
 MIXUPS = ("mixup", "mixup-rr", "mixup-entropy")
 STEP_DOWN = 0.02  # "improves with N": largest fall allowed from one N to the next
-
-
-def sd(xs: list[float]) -> float:
-    return stdev(xs) if len(xs) > 1 else 0.0
 
 
 def stats(rows: list[dict], key: str = "accuracy", stage: int | None = None
@@ -31,14 +29,6 @@ def stats(rows: list[dict], key: str = "accuracy", stage: int | None = None
         if r["stage"] == st:
             groups[(r["strategy"], r["n"])].append(float(r[key]))
     return {k: (mean(v), sd(v), len(v)) for k, v in sorted(groups.items())}
-
-
-def mean_bytes(rows: list[dict]) -> dict[tuple[str, int], float]:
-    groups: dict[tuple[str, int], list[int]] = defaultdict(list)
-    for r in rows:
-        if r["stage"] > 0:
-            groups[(r["strategy"], r["n"])].append(int(r["bytes"]) + int(r["query_bytes"]))
-    return {k: mean(v) for k, v in groups.items()}
 
 
 Claim = tuple[str, str, bool | None, str]

@@ -6,7 +6,8 @@ from collections import defaultdict
 from pathlib import Path
 from statistics import mean
 
-from fleet.ccl_claims import PAPER_READINGS, sd
+from fleet.ccl_claims import PAPER_READINGS
+from fleet.ccl_summary import sd
 
 
 def _plt():

@@ -9,9 +9,9 @@ from pathlib import Path
 from statistics import mean
 from typing import Any
 
-from fleet.ccl_claims import claims, mean_bytes, sd, stats
+from fleet.ccl_claims import claims, stats
 from fleet.ccl_report import CSV_COLUMNS, read_csv
-from fleet.ccl_summary import markdown_table
+from fleet.ccl_summary import markdown_table, mean_bytes, sd
 
 MAIN = ("default", "rrf-100")
 WORLD_NOTE = ("The world is simulated (the real NCLT campus geometry, simulated appearance and "
