@@ -5,7 +5,8 @@ raw feature message (`allow_raw = false`), sums the increments itself and gets t
 W from them; and the run's own check says the fleet's W is the centralised W.
 
 On purpose this file imports no project module: only zenoh, msgpack, numpy and the standard
-library (the fleet runs as `fleet` commands, in processes of their own).
+library (the fleet runs as `fleet` commands, in processes of their own);
+its client comes from tests/plain_zenoh.py, which imports zenoh alone.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import json
 import os
 import secrets
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,6 +26,8 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+
+from tests.plain_zenoh import client, free_port
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]
 
@@ -49,23 +51,6 @@ descriptor_dim = 512
 
 def fleet(*args: str) -> list[str]:
     return [sys.executable, "-m", "fleet.cli", *args]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def client(hub: str, secret: str) -> zenoh.Session:
-    """Connect as docs/protocol.md, "Transport", says."""
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"client"')
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("connect/endpoints", json.dumps([hub]))
-    cfg.insert_json5("transport/auth/usrpwd/user", '"fleet"')
-    cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(secret))
-    return zenoh.open(cfg)
 
 
 class Watcher:

@@ -10,7 +10,6 @@ import json
 import os
 import secrets
 import signal
-import socket
 import subprocess
 import time
 
@@ -19,6 +18,7 @@ import pytest
 from fleet import scenario
 from tests.fleet_helpers import fleet_cmd, pid_alive
 from tests.live_helpers import configs, expected_encounters
+from tests.plain_zenoh import free_port
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(900)]
 
@@ -48,12 +48,6 @@ query_s = 30
 stage_s = 120
 shutdown_s = 5
 """
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def alive_on(hub: str, run: str, env: dict[str, str]) -> set[str]:

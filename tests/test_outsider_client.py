@@ -4,7 +4,8 @@ a `fleet hub`: it connects, queries, is refused in protocol terms, the teacher k
 
 On purpose this file imports no project module: only zenoh, msgpack and the standard
 library, with the constants docs/protocol.md gives (the fleet itself runs as `fleet`
-commands, in processes of their own).
+commands, in processes of their own);
+its client comes from tests/plain_zenoh.py, which imports zenoh alone.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import os
 import re
 import secrets
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,6 +23,8 @@ from pathlib import Path
 import msgpack
 import pytest
 import zenoh
+
+from tests.plain_zenoh import client, free_port
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]
 
@@ -39,23 +41,6 @@ def doc_fields(kind: str) -> list[str]:
     """The body fields of `kind` as its row of the docs' message table names them."""
     row = next(ln for ln in DOC.splitlines() if ln.startswith(f"| `{kind}` |"))
     return re.findall(r"`(\w+): ", row.split("|")[2])
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def client(hub: str, secret: str) -> zenoh.Session:
-    """Connect as docs/protocol.md, "Transport", says."""
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"client"')
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("connect/endpoints", json.dumps([hub]))
-    cfg.insert_json5("transport/auth/usrpwd/user", '"fleet"')
-    cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(secret))
-    return zenoh.open(cfg)
 
 
 class Asker:

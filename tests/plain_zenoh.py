@@ -1,0 +1,27 @@
+"""A plain zenoh client as docs/protocol.md describes it, and a free loopback port; imports no
+project module, so tests that play a third party written from the docs alone can use it."""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import zenoh
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def client(hub: str, secret: str) -> zenoh.Session:
+    """Connect as docs/protocol.md, "Transport", says."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("connect/endpoints", json.dumps([hub]))
+    cfg.insert_json5("transport/auth/usrpwd/user", '"fleet"')
+    cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(secret))
+    return zenoh.open(cfg)
