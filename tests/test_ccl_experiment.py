@@ -12,19 +12,14 @@ from agents.learning.ccl.experiment import (
     run_condition,
     session_index,
 )
-from agents.learning.ccl.synthetic import synthetic_sessions
 from agents.learning.ccl.wire import WireEncoding, predicted_set_bytes
 from agents.learning.mlp import TrainConfig
-
-C = 16
-CFG = ExperimentConfig(k_classes=4, train=TrainConfig(hidden=32, steps=30, min_epochs=2))
+from tests.ccl_synthetic import CFG, C, synthetic_by_date
 
 
 @pytest.fixture(scope="module")
 def data():
-    sessions, test = synthetic_sessions(C, 25, 6, seed=2)
-    by_date = {f"2012-{i // 28 + 1:02d}-{i % 28 + 1:02d}": s for i, s in enumerate(sessions)}
-    return by_date, test
+    return synthetic_by_date()
 
 
 def _strip(rows):

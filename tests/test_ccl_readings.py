@@ -7,20 +7,15 @@ import numpy as np
 import pytest
 
 from agents.learning.ccl.base import ProgramRequest
-from agents.learning.ccl.experiment import ExperimentConfig, run_condition
+from agents.learning.ccl.experiment import run_condition
 from agents.learning.ccl.registry import REGISTRY, run_program
-from agents.learning.ccl.synthetic import synthetic_sessions
-from agents.learning.mlp import TrainConfig, evaluate_retention, train_supervised
-
-C = 16
-CFG = ExperimentConfig(k_classes=4, train=TrainConfig(hidden=32, steps=30, min_epochs=2))
+from agents.learning.mlp import evaluate_retention, train_supervised
+from tests.ccl_synthetic import CFG, C, synthetic_by_date
 
 
 @pytest.fixture(scope="module")
 def data():
-    sessions, test = synthetic_sessions(C, 25, 6, seed=2)
-    by_date = {f"2012-{i // 28 + 1:02d}-{i % 28 + 1:02d}": s for i, s in enumerate(sessions)}
-    return by_date, test
+    return synthetic_by_date()
 
 
 def _teacher(data):
