@@ -35,6 +35,7 @@ if TYPE_CHECKING:
     from fleet.run import FleetRun
 
 LOG_SUFFIXES = (".mcap", ".ledger.json", ".config.json", ".log")
+ALIVE_ASKS, ALIVE_RETRY_S = 3, 0.5  # liveliness asks before a plan robot counts as missing
 
 
 @dataclass
@@ -158,7 +159,8 @@ class Attach:
         """Adopt the robot if it is alive on the hub, else spawn it (joining that hub)."""
         assert run.hub is not None
         cfg.tls_ca = self.tls_ca
-        if not run.hub.bus.peer_alive(cfg.robot):
+        if not self._alive(run, cfg.robot):
+            run.progress.console.log(f"{cfg.robot} is not serving on the hub: spawned here")
             return run.spawn(cfg)
         status = self._status(run, cfg.robot)
         check_plan(run, cfg, status)
@@ -169,6 +171,23 @@ class Attach:
                 raise RunFailed(f"fault {f.kind} at stage {f.stage} needs its target as a "
                                 f"process of this supervisor; {cfg.robot} is adopted")
         return adopt(run, cfg, status)
+
+    def _alive(self, run: FleetRun, robot: str) -> bool:
+        """Whether `robot` serves on the hub, asked three ways before it counts as missing.
+
+        A wrong "no" spawns a second robot under the same id, which then refuses to start
+        (IdInUse) and fails the run: on a loaded machine a single liveliness query across a
+        router mesh once came back without a token that was up (CI, three hosts). A wrong
+        "yes" cannot happen (a token or a status reply is the robot itself), so every doubt
+        is resolved towards "alive"; asking costs milliseconds when the answer is a clean no.
+        """
+        assert run.hub is not None
+        for attempt in range(ALIVE_ASKS):
+            if run.hub.bus.peer_alive(robot) or robot in run.ready.snapshot():
+                return True
+            if attempt + 1 < ALIVE_ASKS:
+                time.sleep(ALIVE_RETRY_S)
+        return status_reply(run, robot, tries=1) is not None
 
     def _status(self, run: FleetRun, robot: str) -> StatusReply:
         return status_of(run, robot)
@@ -194,19 +213,29 @@ def adopt(run: FleetRun, cfg: RobotConfig, status: StatusReply) -> AdoptedRobot:
     return robot
 
 
-def status_of(run: FleetRun, robot: str) -> StatusReply:
-    """The robot's status reply, asked as the supervisor but apart from the books."""
+def status_reply(run: FleetRun, robot: str, tries: int = 3,
+                 timeout_s: float = 5.0) -> StatusReply | None:
+    """The robot's status reply, asked as the supervisor but apart from the books; None if
+    none came in `tries` asks of `timeout_s` each."""
     assert run.hub is not None
     session = run.hub.bus.session
     payload = encode(StatusQuery(), run=run.run_id, src="fleet-up", dst=robot, seq=0,
                      stage=0, t=time.time_ns())
-    for _ in range(3):
+    for _ in range(tries):
         for reply in session.get(keys.key(run.run_id, robot, keys.STATUS),
-                                 payload=payload, timeout=5.0):
+                                 payload=payload, timeout=timeout_s):
             if reply.ok is not None:
                 _, body = decode(reply.ok.payload.to_bytes(), run=run.run_id,
                                  dst="fleet-up")
                 if isinstance(body, StatusReply):
                     return body
-    raise RunFailed(f"{robot} is alive in run {run.run_id} but does not say who it is "
-                    "(no status reply)")
+    return None
+
+
+def status_of(run: FleetRun, robot: str) -> StatusReply:
+    """The robot's status reply; RunFailed if it does not give one."""
+    status = status_reply(run, robot)
+    if status is None:
+        raise RunFailed(f"{robot} is alive in run {run.run_id} but does not say who it is "
+                        "(no status reply)")
+    return status

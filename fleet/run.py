@@ -269,8 +269,9 @@ class FleetRun(RequestServices):
                 return
             dead = [p for p in procs if p.exit_code() is not None]
             if dead:
+                last = dead[0].log_tail(1).strip()
                 raise RunFailed(f"robot {dead[0].id} exited with code {dead[0].exit_code()} "
-                                "before it was ready")
+                                "before it was ready" + (f" ({last})" if last else ""))
             if time.monotonic() > deadline:
                 raise RunFailed(f"robots not ready after {timeout_s:g} s: "
                                 f"{', '.join(sorted(wanted - now_ready))}")
