@@ -58,40 +58,59 @@ class RunSpec:
     n: list[int]
     scenarios: list[int]
     upper_bound: bool = False
+    part: str = ""  # names a run that adds N values to cells another run has (full plan)
 
     @property
     def name(self) -> str:
         j = "" if self.scenarios in ([0], list(range(6))) else "-j" + "".join(
             map(str, self.scenarios))
-        return f"{self.level}-{self.variant}-s{self.seed}{j}"
+        return f"{self.level}-{self.variant}-s{self.seed}{j}{self.part}"
 
     @property
     def conditions(self) -> int:
         return len(self.strategies) * len(self.n) * len(self.scenarios)
 
 
-def plan(kind: str) -> list[RunSpec]:
-    """The runs, most important first (a cut-short reduced plan keeps its head).
+def _n_tag(ns: list[int]) -> str:
+    return "-n" + "_".join(map(str, ns))
 
-    full: every strategy x N in FULL_N x scenarios 0..5 x 3 seeds on the default level;
-    the other levels and the ablations with fewer strategies. reduced (what fits the shared
-    2-core machine in about an hour, docs/ccl.md): scenario 0 only and fewer N.
+
+def plan(kind: str) -> list[RunSpec]:
+    """The runs, most important first (a cut-short plan keeps its head).
+
+    reduced (what fit the shared 2-core machine first, docs/ccl.md): scenarios j = 0, 1 and
+    fewer N. full: the reduced runs plus the runs that complete them to every strategy x N in
+    FULL_N x scenarios 0..5 x 3 seeds on the default level, N in {1, 5, 20, 100} on the other
+    levels and {5, 20, 100} for the ablations (seed 0). No condition is in two runs, so the
+    full plan resumes from the reduced one and runs nothing twice.
     """
-    if kind == "full":
-        sc, n_main, n_lvl, n_abl = list(range(6)), FULL_N, [1, 5, 20, 100], [5, 20, 100]
-    elif kind == "reduced":
-        sc, n_main, n_lvl, n_abl = [0], [1, 5, 20, 100], [1, 20], [5, 100]
-    else:
+    if kind not in ("full", "reduced"):
         raise ValueError(f"unknown plan {kind!r}; expected full or reduced")
+    n_main, n_lvl, n_abl = [1, 5, 20, 100], [1, 20], [5, 100]
     runs: list[RunSpec] = []
     for seed in SEEDS:
-        runs.append(RunSpec("default", "rrf-100", seed, ALL, n_main, sc, upper_bound=seed == 0))
-        runs += [RunSpec(lv, "rrf-100", seed, PAPERS, n_lvl, sc) for lv in ("medium", "hard")]
-    runs += [RunSpec("default", v, 0, ABLATION, n_abl, sc) for v in ("cpm-100", "rrf-64")]
-    if kind == "reduced":  # then a second scenario (j = 1): the default level, then the others
-        runs += [RunSpec("default", "rrf-100", seed, ALL, n_main, [1]) for seed in SEEDS]
-        runs += [RunSpec(lv, "rrf-100", seed, PAPERS, n_lvl, [1]) for seed in SEEDS
-                 for lv in ("medium", "hard")]
+        runs.append(RunSpec("default", "rrf-100", seed, ALL, n_main, [0], upper_bound=seed == 0))
+        runs += [RunSpec(lv, "rrf-100", seed, PAPERS, n_lvl, [0]) for lv in ("medium", "hard")]
+    runs += [RunSpec("default", v, 0, ABLATION, n_abl, [0]) for v in ("cpm-100", "rrf-64")]
+    # then a second scenario (j = 1): the default level, then the others
+    runs += [RunSpec("default", "rrf-100", seed, ALL, n_main, [1]) for seed in SEEDS]
+    runs += [RunSpec(lv, "rrf-100", seed, PAPERS, n_lvl, [1]) for seed in SEEDS
+             for lv in ("medium", "hard")]
+    if kind == "reduced":
+        return runs
+    rest, lvl_all, abl_all = sorted(set(FULL_N) - set(n_main)), [1, 5, 20, 100], [5, 20, 100]
+    for seed in SEEDS:  # the default level first: every N, then every scenario
+        runs.append(RunSpec("default", "rrf-100", seed, ALL, rest, [0, 1], part=_n_tag(rest)))
+    runs += [RunSpec("default", "rrf-100", seed, ALL, FULL_N, [2, 3, 4, 5]) for seed in SEEDS]
+    more = sorted(set(lvl_all) - set(n_lvl))
+    for seed in SEEDS:
+        for lv in ("medium", "hard"):
+            runs.append(RunSpec(lv, "rrf-100", seed, PAPERS, more, [0, 1], part=_n_tag(more)))
+            runs.append(RunSpec(lv, "rrf-100", seed, PAPERS, lvl_all, [2, 3, 4, 5]))
+    more = sorted(set(abl_all) - set(n_abl))
+    for v in ("cpm-100", "rrf-64"):
+        runs.append(RunSpec("default", v, 0, ABLATION, more, [0], part=_n_tag(more)))
+        runs.append(RunSpec("default", v, 0, ABLATION, abl_all, [1, 2, 3, 4, 5]))
     return runs
 
 
@@ -158,11 +177,28 @@ def execute(spec: RunSpec, runs_dir: Path) -> RunRecord:
     rec.wall_seconds = float(wall.read_text()) if wall.exists() else rec.wall_seconds
     refs = out / "stage_refs.json"
     if not refs.exists():
-        sc = parse(toml.read_text(), str(toml))
-        refs.write_text(json.dumps(stage_references(sc.world, sc.learning, sc.seed,
-                                                    spec.scenarios, sc.ccl.teachers)))
+        # The references depend on (level, variant, seed, scenario), not on N: reuse what a
+        # sibling run computed, train only the missing ones.
+        known = sibling_refs(spec, runs_dir)
+        todo = [j for j in spec.scenarios if str(j) not in known]
+        if todo:
+            sc = parse(toml.read_text(), str(toml))
+            known.update(stage_references(sc.world, sc.learning, sc.seed, todo,
+                                          sc.ccl.teachers))
+        refs.write_text(json.dumps({str(j): known[str(j)] for j in spec.scenarios}))
     rec.status = "ok"
     return rec
+
+
+def sibling_refs(spec: RunSpec, runs_dir: Path) -> dict[str, Any]:
+    """Stage references (scenario -> rows) already computed for this level, variant, seed."""
+    found: dict[str, Any] = {}
+    prefix = f"{spec.level}-{spec.variant}-s{spec.seed}"
+    for f in sorted(runs_dir.glob(f"{prefix}*/stage_refs.json")):
+        name = f.parent.name
+        if name == prefix or name.startswith(prefix + "-"):
+            found.update({str(k): v for k, v in json.loads(f.read_text()).items()})
+    return found
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,6 +33,17 @@ def load(out: Path, specs: list, runs: str = "sweep-runs"
     return rows, levels, refs
 
 
+def ref_rows(specs: list, refs: dict[str, dict], level: str, variant: str) -> list[dict]:
+    """The stage references of (level, variant), once per (seed, scenario): runs that add N
+    values to the same students carry copies of the same references."""
+    seen: dict[tuple[int, str], list[dict]] = {}
+    for s in specs:
+        if (s.level, s.variant) == (level, variant) and s.name in refs:
+            for j, xs in refs[s.name].items():
+                seen.setdefault((s.seed, j), xs)
+    return [x for xs in seen.values() for x in xs]
+
+
 def select(rows: list[dict], level: str, variant: str) -> list[dict]:
     return [r for r in rows if r["level"] == level and r["variant"] == variant]
 
@@ -109,8 +120,7 @@ def write_all(out: Path, specs: list, meta: dict[str, Any], *, runs: str,
                 levels={k: v for k, v in levels.items()}, stage_references=refs)
     (out / "results.json").write_text(json.dumps(meta, indent=1))
     main = select(rows, *MAIN)
-    main_refs = [x for s in specs if (s.level, s.variant) == MAIN and s.name in refs
-                 for xs in refs[s.name].values() for x in xs]
+    main_refs = ref_rows(specs, refs, *MAIN)
     if main:
         from fleet.ccl_science_plots import plot_fig_c, plot_stages
 
@@ -221,8 +231,7 @@ def _write_difficulty(out: Path, specs, meta, rows, refs, LEVELS) -> None:  # no
         rs = [r for r in select(rows, lv, "rrf-100")
               if r["strategy"] in common_s and r["n"] in common_n]
         knobs = ", ".join(f"{k} = {v}" for k, v in LEVELS[lv].items()) or "today's world"
-        rf = [x for s in specs if s.level == lv and s.variant == "rrf-100" and s.name in refs
-              for xs in refs[s.name].values() for x in xs]
+        rf = ref_rows(specs, refs, lv, "rrf-100")
         top = max(r["n"] for r in rs)
         lines += [f"## Level `{lv}` ({knobs})", "", f"What ran: {_what_ran(rs)}.", "",
                   *stage_table([r for r in rs if r["strategy"] in ("rr", "entropy", "replay",

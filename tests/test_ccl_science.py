@@ -15,10 +15,26 @@ from fleet.scenario import parse
 
 def test_plans_validate_and_cover_the_issue() -> None:
     full = ccl_science.plan("full")
+    reduced = ccl_science.plan("reduced")
     main = [s for s in full if (s.level, s.variant) == ("default", "rrf-100")]
-    assert sorted(s.seed for s in main) == [0, 1, 2]
+    assert {s.seed for s in main} == {0, 1, 2}
     assert {"ccrr", "mixup-rr", "mixup-entropy", "prior", "prior-rr"} <= set(main[0].strategies)
-    assert main[0].n[-1] == 100 and main[0].scenarios == list(range(6))
+
+    def cells(specs, level="default", variant="rrf-100"):
+        return [(s.seed, st, n, j) for s in specs if (s.level, s.variant) == (level, variant)
+                for st in s.strategies for n in s.n for j in s.scenarios]
+
+    # The full plan is the reduced one and its complement: every cell once, so it resumes
+    # from the reduced runs and runs nothing twice.
+    assert full[:len(reduced)] == reduced
+    assert len({s.name for s in full}) == len(full)
+    got = cells(full)
+    assert len(got) == len(set(got)) == 3 * 11 * 7 * 6
+    assert {n for _, _, n, _ in got} == set(ccl_science.FULL_N)
+    assert {j for *_, j in got} == set(range(6))
+    hard = cells(full, "hard")
+    assert len(hard) == len(set(hard)) == 3 * 7 * 4 * 6
+    assert sum(s.conditions for s in full) == 2538 and sum(s.conditions for s in reduced) == 448
     assert {s.level for s in full} == {"default", "medium", "hard"}
     assert {s.variant for s in full} == {"rrf-100", "cpm-100", "rrf-64"}
     for spec in full + ccl_science.plan("reduced"):
@@ -98,3 +114,19 @@ def test_reports_from_runs(tmp_path) -> None:
     with open(tmp_path / "results.csv") as fh:
         got = list(csv.DictReader(fh))
     assert {r["level"] for r in got} == {"default", "hard"} and "seed" in got[0]
+
+
+def test_stage_references_are_reused_per_seed_and_scenario(tmp_path) -> None:
+    a = ccl_science.RunSpec("default", "rrf-100", 0, ["rr"], [1], [0])
+    b = ccl_science.RunSpec("default", "rrf-100", 0, ["rr"], [2], [0, 1], part="-n2")
+    other = ccl_science.RunSpec("default", "rrf-100", 1, ["rr"], [1], [1])
+    for spec, j in ((a, "0"), (other, "1")):
+        (tmp_path / spec.name).mkdir()
+        refs_file = tmp_path / spec.name / "stage_refs.json"
+        refs_file.write_text(json.dumps({j: [{"seed": spec.seed}]}))
+    assert ccl_science.sibling_refs(b, tmp_path) == {"0": [{"seed": 0}]}  # not seed 1's j = 1
+    specs = [a, b, other]
+    refs = {a.name: {"0": [{"stage": 0, "v": 1}]},
+            b.name: {"0": [{"stage": 0, "v": 1}], "1": [{"stage": 0, "v": 2}]}}
+    assert ccl_science_report.ref_rows(specs, refs, "default", "rrf-100") == [
+        {"stage": 0, "v": 1}, {"stage": 0, "v": 2}]
