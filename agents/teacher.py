@@ -38,9 +38,11 @@ class TeacherRobot(Robot):
                  f"classes {self.state.classes.tolist()}")
 
     def endpoints(self) -> None:
-        self.bus.serve(keys.CLASSES, self.classes, {m.CLASSES_QUERY})
-        self.bus.serve(keys.CPM, self.cpm, {CPM_QUERY})
-        self.bus.serve(keys.PROGRAM, self.program, {PROGRAM_QUERY})
+        # Inline: between queries a teacher only waits, and its handlers never query anyone,
+        # so they may run on the transport's thread (Bus.serve; one hand-off less per query).
+        self.bus.serve(keys.CLASSES, self.classes, {m.CLASSES_QUERY}, inline=True)
+        self.bus.serve(keys.CPM, self.cpm, {CPM_QUERY}, inline=True)
+        self.bus.serve(keys.PROGRAM, self.program, {PROGRAM_QUERY}, inline=True)
 
     def classes(self, env: Envelope, body: m.Body) -> m.Body:
         return self.port.classes()

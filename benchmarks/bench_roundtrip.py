@@ -92,7 +92,7 @@ def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
                     raw.declare_queryable(RAW_CONFIG, on_config)]
         bus = ZenohBus(RUN, TEACHER, Ledger(TEACHER, RUN, log_dir), hub=hub)
         try:
-            bus.serve(keys.CPM, answer, {ccl.CPM_QUERY})
+            bus.serve(keys.CPM, answer, {ccl.CPM_QUERY}, inline=True)  # as agents/teacher.py
             ready.set()
             while not stop.is_set():
                 bus.spin_once(0.05)

@@ -38,6 +38,7 @@ from bus_sim.bus import Bus  # noqa: E402
 from bus_sim.zenoh_bus import ZenohBus  # noqa: E402
 from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config  # noqa: E402
 from protocol import ccl, keys, pseudo  # noqa: E402
+from protocol.envelope import decode, encode_with_kind  # noqa: E402
 from recordings.ledger import Ledger  # noqa: E402
 
 EVENTS: list[tuple[str, int]] = []
@@ -267,9 +268,10 @@ def steps(client_ev: list[tuple[str, int]], server_ev: list[tuple[str, int]],
 ABLATIONS = {
     "raw": "raw zenoh get (callback replies)",
     "raw+handoff": "raw, but a Python thread replies (the bus's hand-off alone)",
-    "agent": "agent stack (as bench_roundtrip)",
-    "agent, inline": "agent stack, handled in the zenoh callback (no hand-off)",
+    "agent": "agent stack (as bench_roundtrip: teacher endpoints inline)",
+    "agent, hand-off": "agent stack, queries handed to the robot's thread (inline off)",
     "agent client only": "agent client; raw server returns a prepared valid reply",
+    "raw + codec": "raw get to that server, with the envelope encode/decode around it",
 }
 THREAD_KEY = "bench/raw/thread"
 
@@ -306,18 +308,6 @@ def serve_ablations(hub: str, floats: int) -> None:
         q.reply(prepared_key, prepared, encoding=br.ENCODING)
         q.drop()
 
-    class InlineBus(ZenohBus):
-        """Handles each query in the zenoh callback itself: no hand-off (unsafe for robots
-        whose handlers query other robots; an ablation only)."""
-
-        def _declare_queryable(self, key: str, endpoint: str) -> None:
-            def on_query(query: zenoh.Query) -> None:
-                self._handle(bus_mod.IncomingQuery(key, endpoint, query.payload.to_bytes(),
-                                                   partial(zbus_mod._respond, query, key),
-                                                   query.drop))
-
-            self._entities.append(self.session.declare_queryable(key, on_query))
-
     threading.Thread(target=worker, daemon=True).start()
     stop = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
@@ -327,13 +317,15 @@ def serve_ablations(hub: str, floats: int) -> None:
                 raw.declare_queryable(br.RAW_CONFIG, on_config),
                 raw.declare_queryable(prepared_key, on_prepared)]
         bus = ZenohBus(br.RUN, br.TEACHER, Ledger(br.TEACHER, br.RUN, tmp), hub=hub)
-        inline = InlineBus(br.RUN, "teacher2", Ledger("teacher2", br.RUN, tmp), hub=hub)
-        for b in (bus, inline):
-            b.serve(keys.CPM, lambda env, body: fixed, {ccl.CPM_QUERY})
+        bus.serve(keys.CPM, lambda env, body: fixed, {ccl.CPM_QUERY}, inline=True)
+        handoff = ZenohBus(br.RUN, "teacher2", Ledger("teacher2", br.RUN, tmp), hub=hub)
+        handoff.serve(keys.CPM, lambda env, body: fixed, {ccl.CPM_QUERY})
+        threading.Thread(target=lambda: [handoff.spin_once(0.05) for _ in iter(
+            stop.is_set, True)], daemon=True).start()
         print("ready", flush=True)
         while not stop.is_set():
             bus.spin_once(0.05)
-        inline.close()
+        handoff.close()
         bus.close()
         for e in ents:
             e.undeclare()
@@ -344,6 +336,7 @@ def ablations(hub: str, floats: int, n: int, block: int, warmup: int) -> dict[st
                               x_enc="f32")
     body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
     out: dict[str, list[float]] = {k: [] for k in ABLATIONS}
+    prepared_key = keys.key(br.RUN, "teacher3", keys.CPM)
     with tempfile.TemporaryDirectory() as tmp, zenoh.open(robot_config(hub)) as raw:
         bus = ZenohBus(br.RUN, br.STUDENT, Ledger(br.STUDENT, br.RUN, tmp), hub=hub)
         time.sleep(0.3)
@@ -362,8 +355,15 @@ def ablations(hub: str, floats: int, n: int, block: int, warmup: int) -> dict[st
                     consolidation=br.NO_CONSOLIDATION))
                 if len(got) != 1:
                     raise RuntimeError(f"{side}: no reply")
+            elif side == "raw + codec":
+                payload, _ = encode_with_kind(body, br.RUN, br.STUDENT, "teacher3", 0, 0,
+                                              time.time_ns())
+                got = br.first_reply(raw.get(
+                    prepared_key, payload=payload, encoding=br.ENCODING, timeout=5,
+                    congestion_control=br.BLOCK, consolidation=br.NO_CONSOLIDATION))
+                decode(got[0], run=br.RUN, dst=br.STUDENT)
             else:
-                robot = {"agent": br.TEACHER, "agent, inline": "teacher2",
+                robot = {"agent": br.TEACHER, "agent, hand-off": "teacher2",
                          "agent client only": "teacher3"}[side]
                 bus.request(robot, keys.CPM, body, timeout=5)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import queue
+import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable
@@ -102,6 +103,7 @@ class _Ask:
 class _Service:
     handler: Handler
     accept: frozenset[str]
+    inline: bool = False  # may run on the transport's thread while the robot's thread waits
 
 
 @dataclass
@@ -116,7 +118,11 @@ class Bus(ABC):
     """Transport-independent half of the bus: envelopes, sequence numbers, ledger, dispatch.
 
     Robots are single-threaded: queries land in an inbox (transport threads only enqueue) and
-    `spin_once` handles them on the caller's thread, one at a time.
+    `spin_once` handles them on the caller's thread, one at a time. An endpoint served with
+    `inline=True` is the exception that keeps the rule: while the robot's thread waits in
+    `spin_once` (and only then), its query is handled on the transport's thread that brought
+    it, with the robot's thread held back until it is done — still one handler at a time,
+    never beside the robot's own code, but without waking a second thread per query.
     """
 
     def __init__(self, run: str, robot: str, ledger: Ledger, *,
@@ -144,6 +150,15 @@ class Bus(ABC):
         # "Clients outside the run"). None: everyone is a member.
         self.members: frozenset[str] | None = None
         self._outside_seq = itertools.count()  # thread-safe in CPython (status replies)
+        # Inline handling (serve(inline=True)): `_busy` is held by the robot's thread except
+        # while it waits in spin_once; a transport thread that takes it may handle the query
+        # itself. A failure there is kept and raised on the robot's thread (as if it had
+        # handled the query), and a request made from an inline handler is refused.
+        self._busy = threading.Lock()
+        self._busy.acquire()
+        self._inline_on = False
+        self._inline_failure: BaseException | None = None
+        self._inline_here = threading.local()
 
     # --- transport primitives ----------------------------------------------------------------
     @abstractmethod
@@ -392,6 +407,7 @@ class Bus(ABC):
         return self._decode_reply(self._get_one(key, payload, timeout), robot, key, accept)
 
     def _get_one(self, key: str, payload: bytes, timeout: float) -> bytes:
+        self._check_not_inline(key)
         replies = self._get(key, payload, timeout)
         # Which message answered which request: a replay feeds each robot exactly these.
         self.ledger.on_exchange(envelope_origin(payload),
@@ -404,6 +420,7 @@ class Bus(ABC):
                   origin: tuple[str, int]) -> bytes:
         """Send one query (ours: `origin` = (sender, seq)) and return its reply; `record`
         counts and logs the request while it is in flight, off the round trip's path."""
+        self._check_not_inline(key)
         try:
             collect = self._start_get(key, payload, timeout)
         finally:
@@ -429,10 +446,43 @@ class Bus(ABC):
             raise ProtocolError("unexpected_kind", f"{robot} answered {env.kind!r}")
         return env, reply
 
-    def serve(self, endpoint: str, handler: Handler, accept: Iterable[str]) -> None:
-        """Answer queries on this robot's `endpoint` with `handler` (only the kinds in accept)."""
-        self._services[endpoint] = _Service(handler, frozenset(accept))
+    def serve(self, endpoint: str, handler: Handler, accept: Iterable[str], *,
+              inline: bool = False) -> None:
+        """Answer queries on this robot's `endpoint` with `handler` (only the kinds in accept).
+
+        `inline`: while this robot's thread waits in `spin_once`, a query is handled on the
+        transport's thread that received it (one thread hand-off less per round trip:
+        docs/benchmarks.md). Only for handlers that never query other robots (such a request
+        raises) and may run on any thread; the handlers still never overlap each other or
+        the robot's own code (whatever thread spins this bus, one at a time).
+        """
+        self._services[endpoint] = _Service(handler, frozenset(accept), inline)
+        self._inline_on = self._inline_on or inline
         self._declare_queryable(keys.key(self.run, self.robot, endpoint), endpoint)
+
+    def _try_inline(self, q: IncomingQuery) -> bool:
+        """Handle `q` on this (transport) thread if the robot's thread is waiting in
+        spin_once; False: it is busy (or closing), so the query goes to the inbox."""
+        if not self._busy.acquire(blocking=False):
+            return False
+        try:
+            self._inline_here.on = True
+            self._handle(q)
+        except BaseException as e:  # noqa: BLE001 - raised on the robot's thread instead
+            self._inline_failure = self._inline_failure or e
+            try:
+                q.discard()  # the caller learns at once that no answer comes
+            except Exception:  # noqa: BLE001 - already answered, or already released
+                pass
+        finally:
+            self._inline_here.on = False
+            self._busy.release()
+        return True
+
+    def _check_not_inline(self, key: str) -> None:
+        if self._inline_on and getattr(self._inline_here, "on", False):
+            raise RuntimeError(f"{key}: a handler served inline may not query other robots "
+                               "(serve it without inline=True)")
 
     def publish(self, endpoint: str, body: Body, *, cache: int = 0) -> int:
         """Publish `body` on this robot's `endpoint` to every subscriber; return its seq.
@@ -495,11 +545,26 @@ class Bus(ABC):
         return sorted(self._services)
 
     def spin_once(self, timeout: float | None = 0.1) -> bool:
-        """Handle at most one incoming query or publication; return whether one was handled."""
-        try:
-            item = self._inbox.get(timeout=timeout)
-        except queue.Empty:
-            return False
+        """Handle at most one incoming query or publication; return whether one was handled
+        on this thread (queries of inline endpoints may be handled meanwhile, elsewhere)."""
+        if self._inline_on:
+            self._busy.release()  # inline handlers may run while we wait
+            try:
+                item = self._inbox.get(timeout=timeout)
+            except queue.Empty:
+                item = None
+            finally:
+                self._busy.acquire()  # and never beside what this thread does next
+            if self._inline_failure is not None:
+                failure, self._inline_failure = self._inline_failure, None
+                raise failure
+            if item is None:
+                return False
+        else:
+            try:
+                item = self._inbox.get(timeout=timeout)
+            except queue.Empty:
+                return False
         if isinstance(item, IncomingSample):
             self._deliver(item)
         elif isinstance(item, IncomingReply):

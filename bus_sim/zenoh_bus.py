@@ -90,11 +90,18 @@ class ZenohBus(Bus):
             # who it is; it is a fixed body, kept apart from the books (Bus._answer_apart).
             put = self._handle
 
+        inline = self._services[endpoint].inline and put is not self._handle
+        try_inline = self._try_inline
+
         def on_query(query: zenoh.Query) -> None:
             # Runs on a zenoh thread: only enqueue (little work, so the zenoh thread is free
-            # again at once); the robot's own thread decodes, answers and replies.
+            # again at once); the robot's own thread decodes, answers and replies. An inline
+            # endpoint's query is answered right here if the robot's thread is idle.
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            put(IncomingQuery(key, endpoint, payload, partial(_respond, query, key), query.drop))
+            item = IncomingQuery(key, endpoint, payload, partial(_respond, query, key),
+                                 query.drop)
+            if not (inline and try_inline(item)):
+                put(item)
 
         self._entities.append(self.session.declare_queryable(key, on_query))
 
