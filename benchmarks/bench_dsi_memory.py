@@ -25,6 +25,7 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import REPO, load, python  # noqa: E402
+from fleet.robot_pids import robot_pids  # noqa: E402
 
 
 def rollup(pid: int) -> tuple[int, int, int] | None:
@@ -43,24 +44,6 @@ def torch_mapped(pid: int) -> bool:
         return "libtorch" in Path(f"/proc/{pid}/maps").read_text()
     except OSError:
         return False
-
-
-def robots_of(run_dir: Path) -> dict[int, str]:
-    """pid -> robot id of every live robot process of this run."""
-    marker = str(run_dir / "robots") + "/"
-    out = {}
-    for p in Path("/proc").iterdir():
-        if not p.name.isdigit():
-            continue
-        try:
-            args = (p / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        for a in args:
-            s = a.decode(errors="replace")
-            if s.startswith(marker) and s.endswith(".config.json"):
-                out[int(p.name)] = s[len(marker):-len(".config.json")]
-    return out
 
 
 def baseline(code: str) -> tuple[int, int]:
@@ -83,7 +66,7 @@ def measure(scenario: Path, out: Path, interval: float) -> dict:
     total_peak = {"rss_kb": 0, "pss_kb": 0, "processes": 0}
     loads = []
     while proc.poll() is None:
-        pids = robots_of(run_dir)
+        pids = {pid: rid for rid, pid in robot_pids(run_dir / "robots").items()}
         pids[proc.pid] = "supervisor"
         rss_sum = pss_sum = n = 0
         for pid, rid in pids.items():

@@ -11,7 +11,6 @@ folder, a fleet still using it, or nothing to assemble); 1 the files could not b
 from __future__ import annotations
 
 import json
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from fleet import run_folder
 from fleet import scenario as scenario_mod
 from fleet.progress import Progress
 from fleet.results import ResultsNotWritten, write_results
+from fleet.robot_pids import robot_pids
 from fleet.run_types import EXIT_FAILED, EXIT_INVALID, EXIT_OK, SUPERVISOR
 from protocol.envelope import ProtocolError, decode
 from recordings.files import InputFileError, MiB, read_capped, short
@@ -104,7 +104,7 @@ def _merge(run: Path) -> int:
     if not robots:
         _say(f"{name}: no robot configs in robots/: the run never started a robot")
         return EXIT_INVALID
-    running = _still_running(robots_dir)
+    running = sorted(robot_pids(robots_dir).values())
     if running:
         _say(f"robots of this run are still running (pids {', '.join(map(str, running))}); "
              "wait until they are gone (the run's watchdog stops them) and merge again")
@@ -124,24 +124,6 @@ def _robots(robots_dir: Path) -> list[RecordedRobot]:
     if len({r.cfg.run for r in out}) > 1:
         raise ValueError(f"{robots_dir} holds robots of several runs")
     return out
-
-
-def _still_running(robots_dir: Path) -> list[int]:
-    """Pids of robot processes started with a config file of this folder."""
-    here = robots_dir.resolve()
-    found = []
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
-            continue
-        try:
-            args = (proc / "cmdline").read_bytes().decode(errors="replace").split("\0")
-            cwd = Path(os.readlink(proc / "cwd"))
-        except OSError:
-            continue
-        if "agents.run" in args and any(
-                a.endswith(".config.json") and (cwd / a).resolve().parent == here for a in args):
-            found.append(int(proc.name))
-    return found
 
 
 def _assemble(run: Path, sc: scenario_mod.Scenario, text: str,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from fleet import scenario as sc
@@ -59,3 +60,17 @@ def pid_alive(pid: int) -> bool:
         return stat.split(")")[-1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def wait_robot_pids(out: Path, want: int, timeout: float = 150) -> dict[str, int]:
+    """Robot id -> pid of the run in `out`, once at least `want` robots have started."""
+    from fleet.robot_pids import robot_pids
+
+    deadline = time.monotonic() + timeout
+    found: dict[str, int] = {}
+    while time.monotonic() < deadline:
+        found = robot_pids(Path(out) / "robots")
+        if len(found) >= want:
+            return found
+        time.sleep(0.2)
+    raise AssertionError(f"robots did not start: {found}")

@@ -29,7 +29,7 @@ from bus_sim.world import World, WorldConfig
 from bus_sim.zenoh_config import robot_config
 from fleet import launcher
 from fleet import scenario as scenario_mod
-from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet
+from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet, wait_robot_pids
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]  # robot processes, loopback hub
 
@@ -259,19 +259,7 @@ def test_sigterm_stops_every_dsi_robot(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen(fleet_cmd("up", str(toml), "--out", str(out), "--quiet"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    pids = {}
-    deadline = time.monotonic() + 120
-    while len(pids) < 4 and time.monotonic() < deadline:
-        for p in Path("/proc").iterdir():
-            try:
-                cmd = (p / "cmdline").read_bytes().split(b"\0") if p.name.isdigit() else []
-            except OSError:
-                continue
-            for arg in cmd:
-                if arg.endswith(b".config.json") and str(out).encode() in arg:
-                    pids[arg.decode().rsplit("/", 1)[-1].split(".")[0]] = int(p.name)
-        time.sleep(0.2)
-    assert len(pids) == 4, pids
+    pids = wait_robot_pids(out, 4, timeout=120)
     time.sleep(1.0)
     proc.send_signal(signal.SIGTERM)
     proc.communicate(timeout=60)

@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 
 from protocol import keys
 from protocol.envelope import decode
-from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet, small_scenario
+from tests.fleet_helpers import fleet_cmd, pid_alive, run_fleet, small_scenario, wait_robot_pids
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]  # robot processes, loopback hub
 
@@ -97,30 +97,9 @@ def _start(tmp, name):
     return out, proc
 
 
-def _robot_pids(out, want, timeout=120):
-    """PIDs of the robot processes, read from /proc by their config file."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        found = {}
-        for p in __import__("pathlib").Path("/proc").iterdir():
-            if not p.name.isdigit():
-                continue
-            try:
-                cmd = (p / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            for arg in cmd:
-                if arg.endswith(b".config.json") and str(out).encode() in arg:
-                    found[arg.decode().rsplit("/", 1)[-1].split(".")[0]] = int(p.name)
-        if len(found) >= want:
-            return found
-        time.sleep(0.2)
-    raise AssertionError(f"robots did not start: {found}")
-
-
 def test_sigint_leaves_no_robot_behind(tmp_path):
     out, proc = _start(tmp_path, "sigint")
-    pids = _robot_pids(out, 4)
+    pids = wait_robot_pids(out, 4, timeout=120)
     time.sleep(2)  # robots are busy building their worlds
     t0 = time.monotonic()
     proc.send_signal(signal.SIGINT)
@@ -135,7 +114,7 @@ def test_sigint_leaves_no_robot_behind(tmp_path):
 
 def test_killed_teacher_is_named_with_exit_code_and_log(tmp_path):
     out, proc = _start(tmp_path, "crash")
-    pids = _robot_pids(out, 4)
+    pids = wait_robot_pids(out, 4, timeout=120)
     log = out / "robots" / "teacher2.log"
     deadline = time.monotonic() + 120
     while "ready" not in (log.read_text() if log.exists() else ""):

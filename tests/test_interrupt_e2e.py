@@ -18,7 +18,14 @@ from pathlib import Path
 import pytest
 
 from recordings.mcap_io import iter_fleet, read_messages
-from tests.fleet_helpers import fleet_cmd, pid_alive, replace_exactly, run_fleet, small_scenario
+from tests.fleet_helpers import (
+    fleet_cmd,
+    pid_alive,
+    replace_exactly,
+    run_fleet,
+    small_scenario,
+    wait_robot_pids,
+)
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]
 
@@ -28,27 +35,6 @@ def _scenario(tmp: Path, name: str) -> Path:
     text = replace_exactly(path.read_text(), "query_s = 60", "query_s = 240")
     path.write_text(text + '\n[[faults]]\nkind = "stop"\nstage = 1\n')
     return path
-
-
-def _pids(out: Path, want: int, timeout: float = 150) -> dict[str, int]:
-    """Robot id -> pid, from the command lines of the processes of this run."""
-    deadline = time.monotonic() + timeout
-    found: dict[str, int] = {}
-    while time.monotonic() < deadline:
-        for p in Path("/proc").iterdir():
-            if not p.name.isdigit():
-                continue
-            try:
-                args = (p / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            for a in args:
-                if a.endswith(b".config.json") and str(out).encode() in a:
-                    found[Path(a.decode()).name.split(".")[0]] = int(p.name)
-        if len(found) >= want:
-            return found
-        time.sleep(0.2)
-    raise AssertionError(f"robots did not start: {found}")
 
 
 def _state(pid: int) -> str:
@@ -63,7 +49,7 @@ def _start_and_wait_for_the_stop(tmp: Path, name: str):
     proc = subprocess.Popen(fleet_cmd("up", str(_scenario(tmp, name)), "--out", str(out),
                                       "--quiet"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    pids = _pids(out, 2)
+    pids = wait_robot_pids(out, 2)
     deadline = time.monotonic() + 200
     while _state(pids["teacher1"]) != "T":  # stage 1 began: the student waits on it
         assert time.monotonic() < deadline and proc.poll() is None, "stage 1 never began"
