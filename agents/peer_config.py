@@ -23,19 +23,17 @@ class RadioLink(BaseModel):
     backoff_s: float = Field(0.5, ge=0, le=60, description="wait before retry k: b * 2^(k-1)")
 
 
-class PeerParams(BaseModel):
-    """A peer robot's part of the scenario's [fleet] table (RobotConfig.params)."""
+class EncounterParams(BaseModel):
+    """What every robot of a living fleet is told alike (the scenario's [fleet] table): its
+    radio, the clock's step, the encounter policy and what it asks for at an encounter."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     range_m: float = Field(50.0, gt=0, le=10_000, description="radio range")
     tick_s: float = Field(5.0, gt=0, le=600, description="virtual seconds per clock tick")
-    replica: int = Field(0, ge=0, le=1024, description="q-th robot on its session (from 0)")
-    replicas: int = Field(1, ge=1, le=1024, description="robots sharing its session: the q-th "
-                          "starts q/replicas into it")
     policy: Policy = "novelty"
     traveller: str = Field("r00", description="traveller policy: the one robot that learns")
-    strategy: str = "boundary"
+    strategy: str = Field("boundary", description="membership-inference query strategy")
     n: int = Field(10, ge=1, le=10_000, description="pseudo-samples per class asked for")
     p_enc: Literal["f32", "f16", "topk"] = "f16"
     x_dense: Literal["f32", "f16"] = "f16"
@@ -44,3 +42,12 @@ class PeerParams(BaseModel):
                                "time in range")
     max_window_s: float = Field(120.0, gt=0, le=1e6, description="cap of a predicted window")
     link: RadioLink = Field(default_factory=RadioLink)
+
+
+class PeerParams(EncounterParams):
+    """A peer robot's part of the scenario (RobotConfig.params): the fleet's shared
+    parameters and its place on its session."""
+
+    replica: int = Field(0, ge=0, le=1024, description="q-th robot on its session (from 0)")
+    replicas: int = Field(1, ge=1, le=1024, description="robots sharing its session: the q-th "
+                          "starts q/replicas into it")

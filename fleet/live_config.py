@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from agents.peer_config import Policy, RadioLink
+from agents.peer_config import EncounterParams
 
 
 class FleetEvent(BaseModel):
@@ -30,29 +30,15 @@ class FleetEvent(BaseModel):
         return self
 
 
-class FleetConfig(BaseModel):
+class FleetConfig(EncounterParams):
     """A living fleet (docs/fleet.md): `robots` robots drive their sessions for `duration_s`
-    of virtual time and meet whoever comes within `range_m`."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    of virtual time and meet whoever comes within `range_m` (the encounter parameters are
+    agents.peer_config.EncounterParams, told to every robot alike)."""
 
     robots: int = Field(8, ge=2, le=256)
-    range_m: float = Field(50.0, gt=0, le=10_000, description="radio range")
-    tick_s: float = Field(5.0, gt=0, le=600, description="virtual seconds per clock tick")
     duration_s: float = Field(1800.0, gt=0, le=1e7, description="virtual time simulated")
     real_time_factor: float = Field(0.0, ge=0, le=1e6, description="virtual seconds per wall "
                                     "second at most; 0 = as fast as the robots compute")
-    policy: Policy = "novelty"
-    traveller: str = Field("r00", description="traveller policy: the robot that learns")
-    strategy: str = Field("boundary", description="membership-inference query strategy")
-    n: int = Field(10, ge=1, le=10_000, description="pseudo-samples per class asked for")
-    p_enc: Literal["f32", "f16", "topk"] = "f16"
-    x_dense: Literal["f32", "f16"] = "f16"
-    p_k: int = Field(10, ge=1, le=4096)
-    budget_aware: bool = Field(True, description="fit N and the encoding to the predicted time "
-                               "in range")
-    max_window_s: float = Field(120.0, gt=0, le=1e6, description="cap of a predicted window")
-    link: RadioLink = Field(default_factory=RadioLink)
     zygote: bool = Field(True, description="fork robots from one process that built the world")
     events: list[FleetEvent] = Field(default_factory=list)
 

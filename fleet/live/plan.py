@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from agents.config import RobotConfig
-from agents.peer_config import PeerParams
+from agents.peer_config import EncounterParams, PeerParams
 from fleet.live_config import FleetConfig, robot_ids
 from fleet.run_types import Group
 from protocol.live import CLOCK_ROBOT
@@ -55,11 +55,9 @@ def planned_peers(f: FleetConfig, training_dates: list[str]) -> list[PlannedPeer
 
 
 def peer_params(f: FleetConfig, p: PlannedPeer) -> dict:
-    return PeerParams(range_m=f.range_m, tick_s=f.tick_s, replica=p.replica,
-                      replicas=p.replicas, policy=f.policy, traveller=f.traveller,
-                      strategy=f.strategy, n=f.n, p_enc=f.p_enc, x_dense=f.x_dense, p_k=f.p_k,
-                      budget_aware=f.budget_aware, max_window_s=f.max_window_s,
-                      link=f.link).model_dump(mode="json")
+    shared = {k: getattr(f, k) for k in EncounterParams.model_fields}
+    return PeerParams(**shared, replica=p.replica,
+                      replicas=p.replicas).model_dump(mode="json")
 
 
 def plan_group(run: FleetRun) -> Group:
