@@ -98,3 +98,38 @@ def expected_encounters(f: FleetConfig, cfgs: list[RobotConfig],
             if start is not None:
                 out.add((a, b, start, f.ticks - 1))
     return out
+
+
+LIVE_TEXT = """
+name = "{name}"
+seed = 0
+mode = "fleet"
+
+[fleet]
+robots = 6
+range_m = 50
+tick_s = 5
+duration_s = {duration}
+policy = "gossip"
+strategy = "rr"
+n = 2
+zygote = {zygote}
+{events}
+
+[learning]
+hidden = 32
+
+[timeouts]
+ready_s = 300
+query_s = 30
+stage_s = 120
+shutdown_s = 5
+"""
+
+
+def live_scenario(tmp_path: Path, name: str, *, duration: float = 200, zygote: str = "true",
+                  events: str = "") -> Path:
+    """A six-robot gossip fleet's scenario file (the e2e and join tests'); `events` is TOML."""
+    p = tmp_path / f"{name}.toml"
+    p.write_text(LIVE_TEXT.format(name=name, duration=duration, zygote=zygote, events=events))
+    return p

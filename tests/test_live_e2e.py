@@ -13,42 +13,9 @@ import pytest
 from fleet import scenario
 from recordings.mcap_io import iter_fleet
 from tests.fleet_helpers import pid_alive, run_fleet
-from tests.live_helpers import configs, expected_encounters
+from tests.live_helpers import configs, expected_encounters, live_scenario
 
 pytestmark = pytest.mark.fleet
-
-TEXT = """
-name = "{name}"
-seed = 0
-mode = "fleet"
-
-[fleet]
-robots = 6
-range_m = 50
-tick_s = 5
-duration_s = {duration}
-policy = "gossip"
-strategy = "rr"
-n = 2
-zygote = {zygote}
-{events}
-
-[learning]
-hidden = 32
-
-[timeouts]
-ready_s = 300
-query_s = 30
-stage_s = 120
-shutdown_s = 5
-"""
-
-
-def scenario_file(tmp_path, name, *, duration=200, zygote="true", events=""):  # noqa: ANN001
-    p = tmp_path / f"{name}.toml"
-    p.write_text(TEXT.format(name=name, duration=duration, zygote=zygote, events=events))
-    return p
-
 
 def results(out) -> dict:  # noqa: ANN001
     return json.loads((out / "results.json").read_text())
@@ -61,7 +28,7 @@ def no_process_left(res: dict) -> None:
 
 @pytest.mark.timeout(900)
 def test_fresh_interpreters_meet_as_the_trajectories_say_and_replay_identically(tmp_path):
-    path = scenario_file(tmp_path, "live-e2e", zygote="false")
+    path = live_scenario(tmp_path, "live-e2e", zygote="false")
     out = tmp_path / "run"
     proc = run_fleet("up", str(path), "--out", str(out), "--quiet", timeout=800)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -93,12 +60,12 @@ def _kill_time(f: scenario.Scenario, victim: str) -> float:
 
 @pytest.mark.timeout(900)
 def test_a_killed_robot_leaves_and_a_forked_robot_joins(tmp_path):
-    probe = scenario.load(scenario_file(tmp_path, "probe", duration=300))[0]
+    probe = scenario.load(live_scenario(tmp_path, "probe", duration=300))[0]
     kill_at = _kill_time(probe, "r02")
     join_at = kill_at + 40
     events = (f'events = [{{kind = "kill", robot = "r02", at_s = {kill_at}}}, '
               f'{{kind = "join", robot = "r05", at_s = {join_at}}}]')
-    path = scenario_file(tmp_path, "live-events", duration=300, events=events)
+    path = live_scenario(tmp_path, "live-events", duration=300, events=events)
     out = tmp_path / "run"
     proc = run_fleet("up", str(path), "--out", str(out), "--quiet", timeout=800)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -17,38 +17,12 @@ import pytest
 
 from fleet import scenario
 from tests.fleet_helpers import fleet_cmd, pid_alive
-from tests.live_helpers import configs, expected_encounters
+from tests.live_helpers import configs, expected_encounters, live_scenario
 from tests.plain_zenoh import free_port
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(900)]
 
 JOIN_AT = 30
-
-TEXT = f"""
-name = "live-join"
-seed = 0
-mode = "fleet"
-
-[fleet]
-robots = 6
-range_m = 50
-tick_s = 5
-duration_s = 150
-policy = "gossip"
-strategy = "rr"
-n = 2
-events = [{{kind = "join", robot = "r05", at_s = {JOIN_AT}, by = "outside"}}]
-
-[learning]
-hidden = 32
-
-[timeouts]
-ready_s = 300
-query_s = 30
-stage_s = 120
-shutdown_s = 5
-"""
-
 
 def alive_on(hub: str, run: str, env: dict[str, str]) -> set[str]:
     st = subprocess.run(fleet_cmd("status", "--connect", hub, "--json"), env=env,
@@ -61,8 +35,8 @@ def test_a_robot_started_with_fleet_robot_connect_joins_the_running_simulation(t
     env = {**os.environ, "FLEET_SECRET": "live-join-" + secrets.token_hex(8)}
     hub = f"tcp/127.0.0.1:{free_port()}"
     run = "livejoin-" + secrets.token_hex(4)
-    path = tmp_path / "join.toml"
-    path.write_text(TEXT)
+    path = live_scenario(tmp_path, "live-join", duration=150, events=(
+        f'events = [{{kind = "join", robot = "r05", at_s = {JOIN_AT}, by = "outside"}}]'))
     out = tmp_path / "run"
     procs: list[subprocess.Popen] = []
     try:
