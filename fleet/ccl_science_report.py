@@ -105,8 +105,10 @@ def _what_ran(rows: list[dict]) -> str:
     seeds = sorted({r["seed"] for r in rows})
     scen = sorted({r["scenario"] for r in rows})
     ns = sorted({r["n"] for r in rows})
-    return (f"seeds {seeds} × scenarios j ∈ {scen} ({len(seeds) * len(scen)} students per "
-            f"cell), N ∈ {ns}, {len({r['strategy'] for r in rows})} strategies")
+    students = len(seeds) * len(scen)
+    return (f"seeds {seeds} × scenarios j ∈ {scen} ({students} student"
+            f"{'s' if students != 1 else ''} per cell), N ∈ {ns}, "
+            f"{len({r['strategy'] for r in rows})} strategies")
 
 
 def write_all(out: Path, specs: list, meta: dict[str, Any], *, runs: str,
@@ -180,9 +182,8 @@ def _write_summary(out: Path, specs, meta, rows, levels, main_refs) -> None:
                                      "grid")):
         abl = select(rows, "default", variant)
         if abl:
-            ref = [r for r in main if r["seed"] in {a["seed"] for a in abl}
-                   and r["strategy"] in {a["strategy"] for a in abl}
-                   and r["n"] in {a["n"] for a in abl}]
+            cells = {(a["seed"], a["scenario"], a["strategy"], a["n"]) for a in abl}
+            ref = [r for r in main if (r["seed"], r["scenario"], r["strategy"], r["n"]) in cells]
             lines += ["", f"## Ablation: {what}", "", f"What ran: {_what_ran(abl)}; beside it "
                       "the same cells of the default run.", ""]
             for name, rs in ((variant, abl), ("rrf-100 (default)", ref)):
