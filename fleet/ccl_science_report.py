@@ -105,7 +105,7 @@ def _what_ran(rows: list[dict]) -> str:
     seeds = sorted({r["seed"] for r in rows})
     scen = sorted({r["scenario"] for r in rows})
     ns = sorted({r["n"] for r in rows})
-    students = len(seeds) * len(scen)
+    students = len({(r["seed"], r["scenario"]) for r in rows})  # pairs that ran, not |s|·|j|
     return (f"seeds {seeds} × scenarios j ∈ {scen} ({students} student"
             f"{'s' if students != 1 else ''} per cell), N ∈ {ns}, "
             f"{len({r['strategy'] for r in rows})} strategies")
