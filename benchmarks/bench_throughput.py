@@ -55,7 +55,7 @@ def teacher_main(hub: str, hidden: int, out_dir: str) -> None:
     import torch
 
     from agents.config import LearningConfig, RobotConfig
-    from agents.teacher import Teacher
+    from agents.teacher import TeacherRobot as Teacher
     from recordings.mcap_io import McapLog
 
     torch.set_num_threads(1)

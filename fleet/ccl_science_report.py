@@ -155,7 +155,7 @@ def _write_summary(out: Path, specs, meta, rows, levels, main_refs) -> None:
     main = select(rows, *MAIN)
     lines = ["# CCL sweep: seeds × strategies × N (default world, 100-class grid, RRF input)",
              "", f"Made by `{meta['command']}` (plan `{meta['plan']}`; docs/ccl.md says what "
-             "the plans hold and why the reduced one ran). " + WORLD_NOTE, "",
+             "the plans hold and what ran when). " + WORLD_NOTE, "",
              f"What ran: {_what_ran(main)}. Mean ± sd over seeds × scenarios; top-1 on the "
              "test session 2012-08-04 (every frame, every class).", ""]
     lv = levels.get(next((s.name for s in specs if (s.level, s.variant) == MAIN
