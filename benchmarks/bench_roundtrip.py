@@ -68,7 +68,7 @@ def cpm_reply(floats: int) -> ccl.CpmReply:
 
 
 def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
-          stop: threading.Event, ready: threading.Event) -> None:
+          stop: threading.Event, ready: threading.Event, inline: bool = True) -> None:
     """The server robot: a raw echo-like queryable and a teacher bus, until `stop`."""
     raw_reply = [b""]
 
@@ -92,7 +92,7 @@ def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
                     raw.declare_queryable(RAW_CONFIG, on_config)]
         bus = ZenohBus(RUN, TEACHER, Ledger(TEACHER, RUN, log_dir), hub=hub)
         try:
-            bus.serve(keys.CPM, answer, {ccl.CPM_QUERY}, inline=True)  # as agents/teacher.py
+            bus.serve(keys.CPM, answer, {ccl.CPM_QUERY}, inline=inline)  # as agents/teacher.py
             ready.set()
             while not stop.is_set():
                 bus.spin_once(0.05)
@@ -102,7 +102,7 @@ def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
                 e.undeclare()
 
 
-def server_main(hub: str, floats: int, build_reply: bool, mcap: bool) -> None:
+def server_main(hub: str, floats: int, build_reply: bool, mcap: bool, inline: bool) -> None:
     """`--serve`: run `serve` in this process until stdin closes."""
     stop, ready = threading.Event(), threading.Event()
 
@@ -114,12 +114,12 @@ def server_main(hub: str, floats: int, build_reply: bool, mcap: bool) -> None:
     threading.Thread(target=lambda: (ready.wait(), print("ready", flush=True)),
                      daemon=True).start()
     with tempfile.TemporaryDirectory() as tmp:
-        serve(hub, floats, build_reply, tmp if mcap else None, stop, ready)
+        serve(hub, floats, build_reply, tmp if mcap else None, stop, ready, inline)
 
 
 def measure(n: int, nbytes: int = 1024, block: int = 50, warmup: int = 200,
             inprocess: bool = False, build_reply: bool = False,
-            mcap: bool = True) -> dict[str, object]:
+            mcap: bool = True, inline: bool = True) -> dict[str, object]:
     """Interleaved raw and agent round trips; returns samples (seconds) and sizes."""
     floats = n_floats(nbytes)
     port = free_port()
@@ -129,14 +129,15 @@ def measure(n: int, nbytes: int = 1024, block: int = 50, warmup: int = 200,
         server: object
         if inprocess:
             server = threading.Thread(target=serve, args=(
-                hub, floats, build_reply, tmp + "/srv" if mcap else None, stop, ready))
+                hub, floats, build_reply, tmp + "/srv" if mcap else None, stop, ready, inline))
             server.start()
             if not ready.wait(30):
                 raise RuntimeError("in-process server did not start")
         else:
             server = python([str(Path(__file__).resolve()), "--serve", hub, "--floats",
                              str(floats)] + (["--build-reply"] if build_reply else [])
-                            + ([] if mcap else ["--no-mcap"]),
+                            + ([] if mcap else ["--no-mcap"])
+                            + ([] if inline else ["--handoff"]),
                             stdin=-1, stdout=-1)
             line = server.stdout.readline()  # type: ignore[attr-defined]
             if line.strip() != "ready":
@@ -216,7 +217,8 @@ def report(res: dict[str, object], args: argparse.Namespace, before: str) -> Non
           f"interleaved in blocks of {args.block}; server "
           f"{'in this process' if args.inprocess else 'in its own process'}; "
           f"{'reply built per call' if args.build_reply else 'reply body built once'}; "
-          f"{'no MCAP log' if args.no_mcap else 'MCAP log on both ends'}")
+          f"{'no MCAP log' if args.no_mcap else 'MCAP log on both ends'}; "
+          f"{'queries handed to the robot thread' if args.handoff else 'endpoint inline'}")
     print(f"raw zenoh get : median {median(raw) * 1e6:7.1f} us  p90 {p90(raw) * 1e6:7.1f} us")  # type: ignore[arg-type]
     print(f"agent stack   : median {median(agent) * 1e6:7.1f} us  p90 {p90(agent) * 1e6:7.1f} us")  # type: ignore[arg-type]
     print(f"ratio agent/raw (median): {median(agent) / median(raw):.2f}")  # type: ignore[arg-type]
@@ -238,15 +240,19 @@ def main() -> None:
     ap.add_argument("--build-reply", action="store_true", help="build the CPM body per call")
     ap.add_argument("--no-mcap", action="store_true",
                     help="ledgers count but write no MCAP (to see what the log costs)")
+    ap.add_argument("--handoff", action="store_true",
+                    help="serve without inline=True (every query handed to the robot's thread)")
     ap.add_argument("--serve", metavar="HUB", help=argparse.SUPPRESS)
     ap.add_argument("--floats", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve:
-        server_main(args.serve, args.floats, args.build_reply, not args.no_mcap)
+        server_main(args.serve, args.floats, args.build_reply, not args.no_mcap,
+                    not args.handoff)
         return
     before = load()
     res = measure(args.n, args.bytes, args.block, inprocess=args.inprocess,
-                  build_reply=args.build_reply, mcap=not args.no_mcap)
+                  build_reply=args.build_reply, mcap=not args.no_mcap,
+                  inline=not args.handoff)
     report(res, args, before)
 
 
