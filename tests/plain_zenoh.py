@@ -25,3 +25,19 @@ def client(hub: str, secret: str) -> zenoh.Session:
     cfg.insert_json5("transport/auth/usrpwd/user", '"fleet"')
     cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(secret))
     return zenoh.open(cfg)
+
+
+def wait_until_served(session: zenoh.Session, key: str, timeout: float = 10.0) -> None:
+    """Until a queryable matching `key` is known to `session`'s router: a query sent before
+    the declaration has propagated finds nobody and ends at once, with no reply."""
+    import time
+
+    querier = session.declare_querier(key)
+    try:
+        deadline = time.monotonic() + timeout
+        while not querier.matching_status.matching:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no queryable on {key} after {timeout:g} s")
+            time.sleep(0.01)
+    finally:
+        querier.undeclare()

@@ -17,6 +17,7 @@ from protocol import messages as m
 from protocol.envelope import decode
 from recordings.ledger import Ledger
 from recordings.mcap_io import read_messages
+from tests.plain_zenoh import wait_until_served
 
 
 class Server:
@@ -56,6 +57,8 @@ def pair(hub, tmp_path):
     a = ZenohBus("run1", "student0", Ledger("student0", "run1", tmp_path), hub=hub)
     b = ZenohBus("run1", "teacher1", Ledger("teacher1", "run1", tmp_path), hub=hub)
     server = Server(b)
+    for endpoint in (keys.CLASSES, keys.CPM):  # declared and known to the hub before we ask
+        wait_until_served(a.session, keys.key("run1", "teacher1", endpoint))
     yield a, b, server
     server.stop()
     a.close()

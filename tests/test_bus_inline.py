@@ -13,6 +13,9 @@ from bus_sim.zenoh_bus import ZenohBus
 from protocol import keys
 from protocol import messages as m
 from recordings.ledger import Ledger
+from tests.plain_zenoh import wait_until_served
+
+KEY = keys.key("run1", "teacher1", keys.CLASSES)
 
 
 class Teacher:
@@ -58,7 +61,7 @@ def buses(hub, tmp_path):
 def test_idle_robot_answers_on_zenohs_thread_busy_robot_on_its_own(buses):
     a, b = buses
     t = Teacher(b)
-    time.sleep(0.2)
+    wait_until_served(a.session, KEY)
     for _ in range(5):
         _, reply = a.request("teacher1", keys.CLASSES, m.ClassesQuery(), timeout=5)
         assert reply.classes == [1, 2, 3]
@@ -83,7 +86,7 @@ def test_an_inline_handler_that_queries_another_robot_is_refused(buses):
         return m.ClassesReply(classes=[1], num_classes=10)
 
     t = Teacher(b, handler=nested)
-    time.sleep(0.2)
+    wait_until_served(a.session, KEY)
     with pytest.raises(Exception, match="may not query other robots"):
         a.request("teacher1", keys.CLASSES, m.ClassesQuery(), timeout=5)
     t.stop()
@@ -105,7 +108,7 @@ def test_a_failure_outside_the_handler_surfaces_on_the_robots_thread(buses, monk
 
     spinner = threading.Thread(target=loop)
     spinner.start()
-    time.sleep(0.2)
+    wait_until_served(a.session, KEY)
     with pytest.raises(Exception):  # noqa: B017 - no reply: the handling failed
         a.request("teacher1", keys.CLASSES, m.ClassesQuery(), timeout=1)
     spinner.join()
