@@ -90,7 +90,8 @@ class ZenohBus(Bus):
             # who it is; it is a fixed body, kept apart from the books (Bus._answer_apart).
             put = self._handle
 
-        inline = self._services[endpoint].inline and put is not self._handle
+        # Status is answered on zenoh's thread already (above), apart from the books.
+        inline = endpoint != keys.STATUS and self._services[endpoint].inline
         try_inline = self._try_inline
 
         def on_query(query: zenoh.Query) -> None:
