@@ -304,13 +304,7 @@ class Statistics:
         diag = np.diagonal(A).copy()
         if np.any(diag < 0):
             raise StatsValidationError("not_psd", "R has a negative diagonal entry")
-        A[np.diag_indices(self.dim)] += wire.PSD_RTOL * max(1.0, float(diag.max()))
-        try:
-            sla.cho_factor(A, lower=False, overwrite_a=True, check_finite=False)
-        except np.linalg.LinAlgError:
-            raise StatsValidationError(
-                "not_psd", f"R is not positive semi-definite within {wire.PSD_RTOL:g} relative"
-            ) from None
+        _cholesky_shifted(A, diag)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -400,8 +394,13 @@ def _full_upper(tri: np.ndarray, dim: int) -> np.ndarray:
 def check_psd_packed(tri: np.ndarray, dim: int) -> None:
     """The wire format's PSD test (as Statistics.check_psd) of a packed triangle."""
     A = _full_upper(tri, dim)
-    diag = np.diagonal(A).copy()
-    A[np.diag_indices(dim)] += wire.PSD_RTOL * max(1.0, float(diag.max()))
+    _cholesky_shifted(A, np.diagonal(A).copy())
+
+
+def _cholesky_shifted(A: np.ndarray, diag: np.ndarray) -> None:
+    """The PSD test proper (protocol.stats.validate_sums): scipy's in-place Cholesky of the
+    upper triangle of A + delta I, delta = PSD_RTOL * max(1, max diag); A is overwritten."""
+    A[np.diag_indices(A.shape[0])] += wire.PSD_RTOL * max(1.0, float(diag.max()))
     try:
         sla.cho_factor(A, lower=False, overwrite_a=True, check_finite=False)
     except np.linalg.LinAlgError:
