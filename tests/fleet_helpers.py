@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from fleet import scenario as sc
+from fleet.robot_pids import robot_pids
 
 
 class StaleReplacement(AssertionError):
@@ -64,8 +65,6 @@ def pid_alive(pid: int) -> bool:
 
 def wait_robot_pids(out: Path, want: int, timeout: float = 150) -> dict[str, int]:
     """Robot id -> pid of the run in `out`, once at least `want` robots have started."""
-    from fleet.robot_pids import robot_pids
-
     deadline = time.monotonic() + timeout
     found: dict[str, int] = {}
     while time.monotonic() < deadline:

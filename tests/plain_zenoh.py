@@ -1,10 +1,13 @@
-"""A plain zenoh client as docs/protocol.md describes it, and a free loopback port; imports no
-project module, so tests that play a third party written from the docs alone can use it."""
+"""A plain zenoh client as docs/protocol.md describes it, a free loopback port and the cleanup
+of the processes a test started; imports no project module, so tests that play a third party
+written from the docs alone can use it."""
 
 from __future__ import annotations
 
 import json
 import socket
+import subprocess
+import time
 
 import zenoh
 
@@ -30,8 +33,6 @@ def client(hub: str, secret: str) -> zenoh.Session:
 def wait_until_served(session: zenoh.Session, key: str, timeout: float = 10.0) -> None:
     """Until a queryable matching `key` is known to `session`'s router: a query sent before
     the declaration has propagated finds nobody and ends at once, with no reply."""
-    import time
-
     querier = session.declare_querier(key)
     try:
         deadline = time.monotonic() + timeout
@@ -41,3 +42,11 @@ def wait_until_served(session: zenoh.Session, key: str, timeout: float = 10.0) -
             time.sleep(0.01)
     finally:
         querier.undeclare()
+
+
+def kill_leftovers(procs: list[subprocess.Popen]) -> None:
+    """SIGKILL and reap every process of `procs` still running (a test's `finally`)."""
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)

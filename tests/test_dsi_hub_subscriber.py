@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from tests.plain_zenoh import client, free_port
+from tests.plain_zenoh import client, free_port, kill_leftovers
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]
 
@@ -170,10 +170,7 @@ def test_a_plain_subscriber_on_fleet_hub_sees_the_statistics_of_fleet_up_connect
         hub_proc.send_signal(signal.SIGINT)
         assert hub_proc.wait(timeout=30) == 0
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(timeout=10)
+        kill_leftovers(procs)
     # Every session's increment, in 1 MiB chunks, and a receipt for each; no raw message.
     kinds = {k for k, _ in w.kinds}
     assert kinds == {"stats.dense.chunk", "stats.receipt"}, kinds

@@ -18,7 +18,7 @@ import pytest
 from fleet import scenario
 from tests.fleet_helpers import fleet_cmd, pid_alive
 from tests.live_helpers import configs, expected_encounters, live_scenario
-from tests.plain_zenoh import free_port
+from tests.plain_zenoh import free_port, kill_leftovers
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(900)]
 
@@ -87,7 +87,4 @@ def test_a_robot_started_with_fleet_robot_connect_joins_the_running_simulation(t
         hub_proc.send_signal(signal.SIGINT)
         assert hub_proc.wait(timeout=30) == 0
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(timeout=10)
+        kill_leftovers(procs)

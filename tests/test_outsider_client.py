@@ -24,7 +24,7 @@ import msgpack
 import pytest
 import zenoh
 
-from tests.plain_zenoh import client, free_port
+from tests.plain_zenoh import client, free_port, kill_leftovers
 
 pytestmark = [pytest.mark.fleet, pytest.mark.timeout(300)]
 
@@ -143,10 +143,7 @@ def test_an_outsider_client_from_the_docs_alone(tmp_path):
         hub_proc.send_signal(signal.SIGINT)
         assert hub_proc.wait(timeout=30) == 0
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(timeout=10)
+        kill_leftovers(procs)
 
 
 def _talk_to_the_teacher(a: Asker, run: str) -> None:
