@@ -547,24 +547,21 @@ class Bus(ABC):
     def spin_once(self, timeout: float | None = 0.1) -> bool:
         """Handle at most one incoming query or publication; return whether one was handled
         on this thread (queries of inline endpoints may be handled meanwhile, elsewhere)."""
-        if self._inline_on:
+        inline = self._inline_on  # read once: release and acquire must pair
+        if inline:
             self._busy.release()  # inline handlers may run while we wait
-            try:
-                item = self._inbox.get(timeout=timeout)
-            except queue.Empty:
-                item = None
-            finally:
+        try:
+            item = self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            item = None
+        finally:
+            if inline:
                 self._busy.acquire()  # and never beside what this thread does next
-            if self._inline_failure is not None:
-                failure, self._inline_failure = self._inline_failure, None
-                raise failure
-            if item is None:
-                return False
-        else:
-            try:
-                item = self._inbox.get(timeout=timeout)
-            except queue.Empty:
-                return False
+        if self._inline_failure is not None:
+            failure, self._inline_failure = self._inline_failure, None
+            raise failure
+        if item is None:
+            return False
         if isinstance(item, IncomingSample):
             self._deliver(item)
         elif isinstance(item, IncomingReply):
