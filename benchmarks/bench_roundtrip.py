@@ -1,19 +1,25 @@
 """Query round trip on loopback: the agent stack vs raw zenoh get, interleaved in one run.
 
-    python benchmarks/bench_roundtrip.py [--n 2000] [--bytes 1024] [--block 50] [--inprocess]
+    python benchmarks/bench_roundtrip.py [--n 2000] [--bytes 1024] [--block 1] [--inprocess]
 
 Topology, the same for both sides: a router-mode hub in this process; a server process (a
 robot) holding a raw zenoh queryable and a teacher's ZenohBus; this process as the client,
 holding a raw zenoh session and a student's ZenohBus. Every query goes client -> hub ->
-server -> hub -> client, as between two robots of a fleet. Raw and agent queries alternate in
-blocks (ABBA order) after a warm-up, so load changes hit both alike, and raw zenoh carries
+server -> hub -> client, as between two robots of a fleet. Raw and agent queries alternate
+(ABBA order, one query per turn by default) after a warm-up, so load changes hit both alike:
+this shared VM changes its speed within seconds (the raw median moved 280-900 us between
+runs), and with blocks of 50 (`--block 50`, this benchmark's default until 2026-12-20) a
+change that fell on one side's blocks moved a run's median ratio by up to 0.3 and its p90
+ratio by up to 0.7 (docs/benchmarks.md, "Interleaving"). Raw zenoh carries
 exactly the agent's request and reply sizes (measured from the agent's ledgers), with the
 same get options the bus uses (encoding, congestion control BLOCK, no consolidation, the
 first answer taken as it arrives).
 
 The agent side is the whole stack on both ends: envelope encoding, msgpack validation of the
 envelope and the typed body, the ledger's counters and its MCAP log of every message sent,
-the hand-off from the zenoh thread to the robot's thread. The teacher's handler returns a
+the robot's thread discipline (a teacher's endpoints are inline: handled on the zenoh thread
+while the robot's thread waits, behind the lock that keeps them off its own code; `--handoff`
+hands every query to the robot's thread instead). The teacher's handler returns a
 reply body built once (a CPM reply of --bytes), so what is measured is the stack, not the
 application's work; `--build-reply` builds the CPM body in every call instead, as the first
 version of this benchmark did (its cost is in docs/benchmarks.md's profile).
@@ -28,6 +34,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -117,7 +124,7 @@ def server_main(hub: str, floats: int, build_reply: bool, mcap: bool, inline: bo
         serve(hub, floats, build_reply, tmp if mcap else None, stop, ready, inline)
 
 
-def measure(n: int, nbytes: int = 1024, block: int = 50, warmup: int = 200,
+def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
             inprocess: bool = False, build_reply: bool = False,
             mcap: bool = True, inline: bool = True) -> dict[str, object]:
     """Interleaved raw and agent round trips; returns samples (seconds) and sizes."""
@@ -163,42 +170,60 @@ def _client(hub: str, floats: int, n: int, block: int, warmup: int,
         try:
             time.sleep(0.3)  # let the hub propagate both servers' declarations
 
-            def agent_block(k: int, out: list[float] | None) -> None:
-                for _ in range(k):
-                    t0 = time.perf_counter()
-                    bus.request(TEACHER, keys.CPM, body, timeout=5)
-                    if out is not None:
-                        out.append(time.perf_counter() - t0)
+            def agent_once() -> float:
+                t0 = time.perf_counter()
+                bus.request(TEACHER, keys.CPM, body, timeout=5)
+                return time.perf_counter() - t0
 
-            agent_block(warmup, None)
+            for _ in range(warmup):
+                agent_once()
             led = bus.ledger
             req_size = round(led.sent["bytes"] / led.sent["messages"])
             rep_size = round(led.received["bytes"] / led.received["messages"])
             list(raw.get(RAW_CONFIG, payload=str(rep_size).encode(), timeout=5))
             request = b"\x01" * req_size
 
-            def raw_block(k: int, out: list[float] | None) -> None:
-                for _ in range(k):
-                    t0 = time.perf_counter()
-                    got = first_reply(raw.get(RAW_KEY, payload=request, encoding=ENCODING,
-                                              timeout=5, congestion_control=BLOCK,
-                                              consolidation=NO_CONSOLIDATION))
-                    if out is not None:
-                        out.append(time.perf_counter() - t0)
-                    if len(got) != 1 or len(got[0]) != rep_size:
-                        raise RuntimeError("raw query got no reply of the expected size")
+            def raw_once() -> float:
+                t0 = time.perf_counter()
+                got = first_reply(raw.get(RAW_KEY, payload=request, encoding=ENCODING,
+                                          timeout=5, congestion_control=BLOCK,
+                                          consolidation=NO_CONSOLIDATION))
+                dt = time.perf_counter() - t0
+                if len(got) != 1 or len(got[0]) != rep_size:
+                    raise RuntimeError("raw query got no reply of the expected size")
+                return dt
 
-            raw_block(warmup, None)
-            raw_t: list[float] = []
-            agent_t: list[float] = []
-            rounds = max(1, n // block)
-            for i in range(rounds):
-                first, second = ((raw_block, raw_t), (agent_block, agent_t))[::1 - 2 * (i % 2)]
-                first[0](block, first[1])
-                second[0](block, second[1])
+            for _ in range(warmup):
+                raw_once()
+            raw_t, agent_t = interleave(raw_once, agent_once, n, block)
         finally:
             bus.close()
     return {"raw": raw_t, "agent": agent_t, "request_bytes": req_size, "reply_bytes": rep_size}
+
+
+def interleave(raw_once: Callable[[], float], agent_once: Callable[[], float], n: int,
+               block: int) -> tuple[list[float], list[float]]:
+    """n timed round trips per side, the sides taking turns of `block` queries (ABBA).
+
+    A round trip counts only when the query before it was of the same side: each side's
+    server logs its reply after sending it, so that work runs while the next query travels
+    and would be charged to the other side at every switch (measured: a raw query right
+    after an agent query took 13-19 us more than one after a raw query, at a 340-410 us
+    median; docs/benchmarks.md, "Interleaving"). With ABBA turns the first query of a turn
+    follows its own side, so every other turn of one query counts.
+    """
+    out: dict[str, list[float]] = {"raw": [], "agent": []}
+    once = {"raw": raw_once, "agent": agent_once}
+    prev, turn = "", 0
+    while len(out["raw"]) < n or len(out["agent"]) < n:
+        for side in ("raw", "agent") if turn % 2 == 0 else ("agent", "raw"):
+            for _ in range(block):
+                dt = once[side]()
+                if side == prev:
+                    out[side].append(dt)
+                prev = side
+        turn += 1
+    return out["raw"][:n], out["agent"][:n]
 
 
 def rows(res: dict[str, object]) -> list[Row]:
@@ -214,7 +239,7 @@ def report(res: dict[str, object], args: argparse.Namespace, before: str) -> Non
     print(f"load average before: {before}   after: {load()}")
     print(f"payload: request {res['request_bytes']} B, reply {res['reply_bytes']} B "
           f"(raw zenoh: the same sizes); {len(agent)} round trips each "  # type: ignore[arg-type]
-          f"interleaved in blocks of {args.block}; server "
+          f"interleaved in turns of {args.block}, each counted after its own side; server "
           f"{'in this process' if args.inprocess else 'in its own process'}; "
           f"{'reply built per call' if args.build_reply else 'reply body built once'}; "
           f"{'no MCAP log' if args.no_mcap else 'MCAP log on both ends'}; "
@@ -235,7 +260,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000, help="round trips per side")
     ap.add_argument("--bytes", type=int, default=1024, help="approximate message size")
-    ap.add_argument("--block", type=int, default=50, help="round trips per interleaved block")
+    ap.add_argument("--block", type=int, default=1,
+                    help="round trips per side and turn of the interleaving")
     ap.add_argument("--inprocess", action="store_true", help="server thread in this process")
     ap.add_argument("--build-reply", action="store_true", help="build the CPM body per call")
     ap.add_argument("--no-mcap", action="store_true",

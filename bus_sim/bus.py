@@ -19,10 +19,11 @@ from protocol.envelope import (
     Envelope,
     ProtocolError,
     decode,
+    decode_as,
     encode,
     encode_with_kind,
 )
-from protocol.messages import Body, Error
+from protocol.messages import REGISTRY, Body, Error
 from recordings.ledger import Ledger
 
 Handler = Callable[[Envelope, Body], Body]
@@ -104,6 +105,7 @@ class _Service:
     handler: Handler
     accept: frozenset[str]
     inline: bool = False  # may run on the transport's thread while the robot's thread waits
+    body: type[Body] | None = None  # the one kind accepted, decoded in one pass (decode_as)
 
 
 @dataclass
@@ -135,6 +137,8 @@ class Bus(ABC):
         self._seq = 0
         self._services: dict[str, _Service] = {}
         self._keys: dict[tuple[str, str], str] = {}  # (robot, endpoint) -> checked key
+        # key -> the body class its robot answered with last: the guess of decode_as.
+        self._reply_body: dict[str, type[Body]] = {}
         # SimpleQueue (C, one lock) hands a query from the transport's thread to the robot's
         # thread in about half the time of queue.Queue (a Python Condition); see
         # docs/benchmarks.md, "Where the round trip goes".
@@ -278,9 +282,9 @@ class Bus(ABC):
             key = self._keys[(robot, endpoint)] = keys.key(self.run, robot, endpoint)
         if link is None:
             payload, seq, record = self._outgoing(key, body, robot, self.stage)
-            return self._decode_reply(
-                self._exchange(key, payload, timeout, record, (self.robot, seq)), robot, key,
-                accept)
+            origin = (self.robot, seq)
+            return self._decode_reply(self._exchange(key, payload, timeout, record, origin),
+                                      robot, key, accept, origin)
         for attempt in range(link.spec.retries + 1):
             if attempt:
                 link.backoff(attempt)
@@ -301,6 +305,7 @@ class Bus(ABC):
                 raw = self._get_one(key, payload, timeout)
             else:
                 raw = self._exchange(key, payload, timeout, record, (self.robot, seq))
+                self.ledger.on_exchange((self.robot, seq), envelope_origin(raw))
             if not link.transfer(len(raw)):
                 self.ledger.on_lost(raw)  # the answer was sent, but lost on the way back
                 continue
@@ -399,8 +404,9 @@ class Bus(ABC):
             self.ledger.on_send(key, payload, kind=env.kind, dst=env.dst, seq=env.seq,
                                 stage=env.stage, t=env.t, log_time=log_time)
 
-        return self._decode_reply(self._exchange(key, payload, timeout, record,
-                                                 (env.src, env.seq)), robot, key, None)
+        origin = (env.src, env.seq)
+        return self._decode_reply(self._exchange(key, payload, timeout, record, origin), robot,
+                                  key, None, origin)
 
     def _reply(self, key: str, payload: bytes, robot: str, timeout: float,
                accept: Iterable[str] | None) -> tuple[Envelope, Body]:
@@ -419,29 +425,37 @@ class Bus(ABC):
     def _exchange(self, key: str, payload: bytes, timeout: float, record: Callable[[], None],
                   origin: tuple[str, int]) -> bytes:
         """Send one query (ours: `origin` = (sender, seq)) and return its reply; `record`
-        counts and logs the request while it is in flight, off the round trip's path."""
+        counts and logs the request while it is in flight, off the round trip's path. The
+        caller records which message answered it (`_decode_reply(..., origin)`)."""
         self._check_not_inline(key)
         try:
             collect = self._start_get(key, payload, timeout)
         finally:
             record()  # counted whether or not the transport took it, as before
         replies = collect()
-        # Which message answered which request: a replay feeds each robot exactly these.
-        self.ledger.on_exchange(origin, envelope_origin(replies[0]) if replies else None)
         if not replies:
+            self.ledger.on_exchange(origin, None)
             raise BusUnavailable(f"no reply from {key} within {timeout:g} s")
         return replies[0]
 
-    def _decode_reply(self, raw: bytes, robot: str, key: str,
-                      accept: Iterable[str] | None) -> tuple[Envelope, Body]:
+    def _decode_reply(self, raw: bytes, robot: str, key: str, accept: Iterable[str] | None,
+                      origin: tuple[str, int] | None = None) -> tuple[Envelope, Body]:
+        """Validate a reply; with the `origin` of our request, also record which message
+        answered it (a replay feeds each robot exactly these), read off the decoded reply."""
         try:
-            env, reply = decode(raw, run=self.run, dst=self.robot, max_bytes=self.max_bytes)
+            env, reply = decode_as(raw, self._reply_body.get(key), run=self.run,
+                                   dst=self.robot, max_bytes=self.max_bytes)
         except ProtocolError:
+            if origin is not None:
+                self.ledger.on_exchange(origin, envelope_origin(raw))
             self.ledger.on_receive(raw, stage=None)
             raise
+        if origin is not None:
+            self.ledger.on_exchange(origin, (env.src, env.seq))
         self.ledger.on_receive(raw, stage=env.stage)
         if isinstance(reply, Error):
             raise RemoteError(reply.code, f"{robot}/{key.rsplit('/', 1)[-1]}: {reply.detail}")
+        self._reply_body[key] = type(reply)
         if accept is not None and env.kind not in set(accept):
             raise ProtocolError("unexpected_kind", f"{robot} answered {env.kind!r}")
         return env, reply
@@ -456,7 +470,9 @@ class Bus(ABC):
         raises) and may run on any thread; the handlers still never overlap each other or
         the robot's own code (whatever thread spins this bus, one at a time).
         """
-        self._services[endpoint] = _Service(handler, frozenset(accept), inline)
+        kinds = frozenset(accept)
+        self._services[endpoint] = _Service(
+            handler, kinds, inline, REGISTRY.get(next(iter(kinds))) if len(kinds) == 1 else None)
         self._inline_on = self._inline_on or inline
         self._declare_queryable(keys.key(self.run, self.robot, endpoint), endpoint)
 
@@ -599,8 +615,8 @@ class Bus(ABC):
         service = self._services[q.endpoint]
         src, stage = "unknown", 0
         try:
-            env, body = decode(q.payload, run=self.run, dst=self.robot, accept=service.accept,
-                               max_bytes=self.max_bytes)
+            env, body = decode_as(q.payload, service.body, run=self.run, dst=self.robot,
+                                  accept=service.accept, max_bytes=self.max_bytes)
         except ProtocolError as e:
             if e.code != "too_large":
                 src, stage = _best_effort_origin(q.payload)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import re
-from typing import Annotated
+from typing import Annotated, Generic, TypeVar
 
 import msgspec
 from msgspec import Meta
@@ -27,6 +27,15 @@ class Envelope(msgspec.Struct, array_like=True, frozen=True):
     stage: Annotated[int, Meta(ge=0)]  # experiment stage (0 = set-up, i = i-th encounter)
     t: Annotated[int, Meta(ge=0)]  # send time, ns (the only field that differs between runs)
     body: msgspec.Raw  # the kind's body, an embedded msgpack map
+
+
+B = TypeVar("B")
+
+
+class TypedEnvelope(Envelope, Generic[B]):
+    """An Envelope decoded together with its body (`decode_as`): `body` is the typed body."""
+
+    body: B  # type: ignore[assignment]  # the same field, typed instead of msgspec.Raw
 
 
 class ProtocolError(Exception):
@@ -54,6 +63,7 @@ def _name_fields(message: str) -> str:
     return _AT_INDEX.sub(lambda mt: f"`$[{mt[1]}]` ({_FIELDS[int(mt[1])]})"
                          if int(mt[1]) < len(_FIELDS) else mt[0], message)
 _body_decoders: dict[type[Body], msgspec.msgpack.Decoder] = {}
+_typed_decoders: dict[type[Body], tuple[str, msgspec.msgpack.Decoder]] = {}
 
 
 def encode(
@@ -121,3 +131,37 @@ def decode(
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
         raise ProtocolError("invalid_body", f"{env.kind}: {e}") from None
     return env, body
+
+
+def decode_as(
+    payload: bytes,
+    cls: type[Body] | None,
+    *,
+    run: str,
+    dst: str,
+    accept: frozenset[str] | set[str] | None = None,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+) -> tuple[Envelope, Body]:
+    """`decode` of a message expected to carry a `cls` body (None: no guess).
+
+    One msgpack pass over envelope and body instead of two; the result is only taken when
+    every check of `decode` passes on it, so anything else (another kind, a refusal) goes
+    through `decode`, whose results and errors are the answer. The bus's per-message path:
+    a server knows the kind its endpoint accepts, a client the kind its peer answered last.
+    """
+    if cls is not None and len(payload) <= max_bytes:
+        typed = _typed_decoders.get(cls)
+        if typed is None:
+            typed = _typed_decoders[cls] = (KIND_OF[cls],
+                                            msgspec.msgpack.Decoder(TypedEnvelope[cls]))
+        kind, dec = typed
+        try:
+            env = dec.decode(payload)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            pass
+        else:
+            if (env.kind == kind and env.v == PROTOCOL_VERSION and env.run == run
+                    and env.dst == dst and env.src in _valid_ids and dst in _valid_ids
+                    and (accept is None or kind in accept)):
+                return env, env.body
+    return decode(payload, run=run, dst=dst, accept=accept, max_bytes=max_bytes)

@@ -140,3 +140,46 @@ def test_one_pass_encoding_is_byte_identical_to_the_embedded_body_encoding():
                                       "b_2", seq, 7, t, msgspec.Raw(enc.encode(body))))
             new = encode(body, run="run-1", src="a", dst="b_2", seq=seq, stage=7, t=t)
             assert new == old, kind
+
+
+def _outcome(f, *a, **k):
+    try:
+        env, body = f(*a, **k)
+    except ProtocolError as e:
+        return ("refused", e.code, e.detail)
+    return ("ok", tuple(getattr(env, n) for n in envelope.Envelope.__struct_fields__[:-1]),
+            body)
+
+
+def test_decode_as_gives_what_decode_gives_for_every_message(monkeypatch):
+    """The one-pass decode is only a shortcut: same result, same refusal, whatever the guess."""
+    import msgspec
+
+    monkeypatch.setattr(envelope, "_valid_ids", set())
+    ok = encode(m.ClassesReply(classes=[1, 5], num_classes=9), run="r", src="teacher1",
+                dst="student0", seq=4, stage=2, t=9)
+    raw = msgspec.msgpack.decode(ok)
+    variants = {
+        "valid": ok,
+        "other kind": encode(m.Ack(), run="r", src="teacher1", dst="student0", seq=5,
+                             stage=2, t=9),
+        "error reply": encode(m.Error(code="internal", detail="x"), run="r", src="teacher1",
+                              dst="student0", seq=6, stage=2, t=9),
+        "wrong run": msgspec.msgpack.encode([*raw[:2], "q", *raw[3:]]),
+        "wrong receiver": msgspec.msgpack.encode([*raw[:4], "student9", *raw[5:]]),
+        "bad sender id": msgspec.msgpack.encode([*raw[:3], "a/b", *raw[4:]]),
+        "bad version": msgspec.msgpack.encode([99, *raw[1:]]),
+        "bad body": msgspec.msgpack.encode([*raw[:8], {"classes": [1], "num_classes": "9"}]),
+        "kind of another body": msgspec.msgpack.encode([raw[0], "ack", *raw[2:]]),
+        "truncated": ok[:-2],
+    }
+    for accept in (None, frozenset({"classes.reply"}), frozenset({"ack"})):
+        for guess in (None, m.ClassesReply, m.Ack):
+            for name, payload in variants.items():
+                for _ in range(2):  # before and after the ids are cached
+                    want = _outcome(decode, payload, run="r", dst="student0", accept=accept)
+                    got = _outcome(envelope.decode_as, payload, guess, run="r",
+                                   dst="student0", accept=accept)
+                    assert got == want, (name, guess, accept)
+    assert _outcome(envelope.decode_as, ok, m.ClassesReply, run="r", dst="student0",
+                    max_bytes=len(ok) - 1)[1] == "too_large"
