@@ -5,17 +5,20 @@ from __future__ import annotations
 import io
 import json
 import os
-import struct
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.opcode import Opcode
 from mcap.reader import NonSeekingReader, make_reader
-from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from recordings.files import RECORDING_CAP, InputFileError, open_regular, read_capped, short
+from recordings.mcap_fast import (
+    MESSAGE_RECORD_HEAD,
+    chunk_fill,
+    fast_add_messages,
+    fast_finish_chunk,
+)
 
 MESSAGE_ENCODING = "msgpack"
 PROFILE = "ccl-fleet"
@@ -97,80 +100,6 @@ class _FlushingFile:
         self._f.close()
 
 
-# A Message record: opcode, record length, channel id, sequence, log time, publish time, data.
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
-_MESSAGE_FIELDS = _MESSAGE_HEAD.size - 9  # bytes of the record after its opcode and length
-
-AddMessage = Callable[[int, int, bytes, int, int], None]
-
-
-def _chunk_fill(writer: Writer) -> Callable[[], int] | None:
-    """Bytes in the writer's open chunk (what a SIGKILL would lose), or None if unknown."""
-    chunk = getattr(writer, "_Writer__chunk_builder", None)
-    if chunk is None or not hasattr(getattr(chunk, "record_writer", None), "count"):
-        return None
-    return lambda: chunk.record_writer.count
-
-
-def _fast_add_message(writer: Writer) -> AddMessage | None:
-    """`writer.add_message` for a chunked writer, without its per-message Python layers.
-
-    mcap's add_message builds a Message object and writes it field by field through a
-    seeking record builder: about 20 us a message here, on the robots' round trip. This does
-    the same bookkeeping on the same Writer state (statistics, the chunk's message index,
-    the chunk's records, finishing a full chunk) with one struct pack, so the file is byte
-    for byte what add_message writes (tests/test_mcap_fast.py checks it). It relies on the
-    Writer's private attributes of mcap 1.x: where they are missing it returns None and the
-    caller uses the public add_message.
-    """
-    try:
-        stats = writer._Writer__statistics  # type: ignore[attr-defined]
-        chunk = writer._Writer__chunk_builder  # type: ignore[attr-defined]
-        chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
-        finish_if_full = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
-        chunk.record_writer._buffer  # noqa: B018 - present in every mcap 1.x
-        stats.channel_message_counts  # noqa: B018
-    except AttributeError:
-        return None
-    if chunk is None:
-        return None
-    pack = _MESSAGE_HEAD.pack
-    opcode = int(Opcode.MESSAGE)
-
-    def add(channel_id: int, log_time: int, data: bytes, publish_time: int,
-            sequence: int) -> None:
-        # Writer.add_message: file statistics.
-        if stats.message_count == 0:
-            stats.message_start_time = log_time
-        elif log_time < stats.message_start_time:
-            stats.message_start_time = log_time
-        if log_time > stats.message_end_time:
-            stats.message_end_time = log_time
-        stats.channel_message_counts[channel_id] += 1
-        stats.message_count += 1
-        # ChunkBuilder.add_message: chunk times, message index, the record itself.
-        if chunk.num_messages == 0:
-            chunk.message_start_time = log_time
-        elif log_time < chunk.message_start_time:
-            chunk.message_start_time = log_time
-        if log_time > chunk.message_end_time:
-            chunk.message_end_time = log_time
-        buf = chunk.record_writer._buffer  # replaced by a new one after every chunk
-        index = chunk.message_indices.get(channel_id)
-        if index is None:
-            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
-                                                                     records=[])
-        index.records.append((log_time, buf.tell()))
-        chunk.num_messages += 1
-        buf.write(pack(opcode, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
-                       publish_time))
-        buf.write(data)
-        if buf.tell() > chunk_size:
-            finish_if_full()
-
-    return add
-
-
 class McapLog:
     """Appends messages to an MCAP file, one channel per key expression.
 
@@ -189,8 +118,9 @@ class McapLog:
         self._fh = _FlushingFile(self.path)
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE)
-        self._add = _fast_add_message(self._writer) or self._writer.add_message
-        self._fill = _chunk_fill(self._writer)  # None: write every message at once
+        fast_finish_chunk(self._writer)  # or the writer keeps its own chunk finish
+        self._add_all = fast_add_messages(self._writer) or self._add_one_by_one
+        self._fill = chunk_fill(self._writer)  # None: write every message at once
         self._chunk_size = chunk_size
         self._batch: list[tuple[int, int, bytes, int, int]] = []
         self._batch_bytes = 0
@@ -210,10 +140,10 @@ class McapLog:
             if self._fill is not None:
                 self._open = self._fill()
         if self._fill is None:
-            self._add(cid, log_time, data, publish_time, seq)
+            self._add_all([(cid, log_time, data, publish_time, seq)])
             return
         self._batch.append((cid, log_time, data, publish_time, seq))
-        self._batch_bytes += _MESSAGE_HEAD.size + len(data)
+        self._batch_bytes += MESSAGE_RECORD_HEAD.size + len(data)
         # The writer finishes a chunk once it holds more than chunk_size bytes: write the
         # batch exactly when it would, so chunks and file match writing one by one.
         if self._open + self._batch_bytes > self._chunk_size:
@@ -221,11 +151,14 @@ class McapLog:
 
     def _write_batch(self) -> None:
         batch, self._batch, self._batch_bytes = self._batch, [], 0
-        add = self._add
-        for cid, log_time, data, publish_time, seq in batch:
-            add(cid, log_time, data, publish_time, seq)
+        if batch:
+            self._add_all(batch)
         if self._fill is not None:
             self._open = self._fill()  # only the writer changes the open chunk
+
+    def _add_one_by_one(self, rows: list[tuple[int, int, bytes, int, int]]) -> None:
+        for cid, log_time, data, publish_time, seq in rows:
+            self._writer.add_message(cid, log_time, data, publish_time, seq)
 
     def close(self) -> None:
         if self._closed:
