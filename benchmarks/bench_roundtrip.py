@@ -1,6 +1,7 @@
 """Query round trip on loopback: the agent stack vs raw zenoh get, interleaved in one run.
 
-    python benchmarks/bench_roundtrip.py [--n 2000] [--bytes 1024] [--block 1] [--inprocess]
+    python benchmarks/bench_roundtrip.py [--n 2000] [--bytes 1024] [--block 1] [--chunk B]
+                                          [--inprocess]
 
 Topology, the same for both sides: a router-mode hub in this process; a server process (a
 robot) holding a raw zenoh queryable and a teacher's ZenohBus; this process as the client,
@@ -48,6 +49,7 @@ from bus_sim.zenoh_bus import ZenohBus  # noqa: E402
 from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config  # noqa: E402
 from protocol import ccl, keys, pseudo  # noqa: E402
 from recordings.ledger import Ledger  # noqa: E402
+from recordings.mcap_io import ROBOT_CHUNK_BYTES  # noqa: E402
 
 RUN, STUDENT, TEACHER = "bench", "student0", "teacher1"
 RAW_KEY, RAW_CONFIG = "bench/raw/cpm", "bench/raw/config"
@@ -75,7 +77,8 @@ def cpm_reply(floats: int) -> ccl.CpmReply:
 
 
 def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
-          stop: threading.Event, ready: threading.Event, inline: bool = True) -> None:
+          stop: threading.Event, ready: threading.Event, inline: bool = True,
+          chunk: int = ROBOT_CHUNK_BYTES) -> None:
     """The server robot: a raw echo-like queryable and a teacher bus, until `stop`."""
     raw_reply = [b""]
 
@@ -97,7 +100,7 @@ def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
     with zenoh.open(robot_config(hub)) as raw:
         entities = [raw.declare_queryable(RAW_KEY, on_raw),
                     raw.declare_queryable(RAW_CONFIG, on_config)]
-        bus = ZenohBus(RUN, TEACHER, Ledger(TEACHER, RUN, log_dir), hub=hub)
+        bus = ZenohBus(RUN, TEACHER, Ledger(TEACHER, RUN, log_dir, chunk_size=chunk), hub=hub)
         try:
             bus.serve(keys.CPM, answer, {ccl.CPM_QUERY}, inline=inline)  # as agents/teacher.py
             ready.set()
@@ -109,7 +112,8 @@ def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
                 e.undeclare()
 
 
-def server_main(hub: str, floats: int, build_reply: bool, mcap: bool, inline: bool) -> None:
+def server_main(hub: str, floats: int, build_reply: bool, mcap: bool, inline: bool,
+                chunk: int) -> None:
     """`--serve`: run `serve` in this process until stdin closes."""
     stop, ready = threading.Event(), threading.Event()
 
@@ -121,12 +125,13 @@ def server_main(hub: str, floats: int, build_reply: bool, mcap: bool, inline: bo
     threading.Thread(target=lambda: (ready.wait(), print("ready", flush=True)),
                      daemon=True).start()
     with tempfile.TemporaryDirectory() as tmp:
-        serve(hub, floats, build_reply, tmp if mcap else None, stop, ready, inline)
+        serve(hub, floats, build_reply, tmp if mcap else None, stop, ready, inline, chunk)
 
 
 def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
             inprocess: bool = False, build_reply: bool = False,
-            mcap: bool = True, inline: bool = True) -> dict[str, object]:
+            mcap: bool = True, inline: bool = True,
+            chunk: int = ROBOT_CHUNK_BYTES) -> dict[str, object]:
     """Interleaved raw and agent round trips; returns samples (seconds) and sizes."""
     floats = n_floats(nbytes)
     port = free_port()
@@ -136,7 +141,8 @@ def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
         server: object
         if inprocess:
             server = threading.Thread(target=serve, args=(
-                hub, floats, build_reply, tmp + "/srv" if mcap else None, stop, ready, inline))
+                hub, floats, build_reply, tmp + "/srv" if mcap else None, stop, ready, inline,
+                chunk))
             server.start()
             if not ready.wait(30):
                 raise RuntimeError("in-process server did not start")
@@ -144,13 +150,13 @@ def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
             server = python([str(Path(__file__).resolve()), "--serve", hub, "--floats",
                              str(floats)] + (["--build-reply"] if build_reply else [])
                             + ([] if mcap else ["--no-mcap"])
-                            + ([] if inline else ["--handoff"]),
+                            + ([] if inline else ["--handoff"]) + ["--chunk", str(chunk)],
                             stdin=-1, stdout=-1)
             line = server.stdout.readline()  # type: ignore[attr-defined]
             if line.strip() != "ready":
                 raise RuntimeError(f"server process did not start: {line!r}")
         try:
-            return _client(hub, floats, n, block, warmup, tmp if mcap else None)
+            return _client(hub, floats, n, block, warmup, tmp if mcap else None, chunk)
         finally:
             if inprocess:
                 stop.set()
@@ -161,12 +167,12 @@ def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
 
 
 def _client(hub: str, floats: int, n: int, block: int, warmup: int,
-            tmp: str | None) -> dict[str, object]:
+            tmp: str | None, chunk: int = ROBOT_CHUNK_BYTES) -> dict[str, object]:
     q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
                               x_enc="f32")
     body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
     with zenoh.open(robot_config(hub)) as raw:
-        bus = ZenohBus(RUN, STUDENT, Ledger(STUDENT, RUN, tmp), hub=hub)
+        bus = ZenohBus(RUN, STUDENT, Ledger(STUDENT, RUN, tmp, chunk_size=chunk), hub=hub)
         try:
             time.sleep(0.3)  # let the hub propagate both servers' declarations
 
@@ -242,7 +248,7 @@ def report(res: dict[str, object], args: argparse.Namespace, before: str) -> Non
           f"interleaved in turns of {args.block}, each counted after its own side; server "
           f"{'in this process' if args.inprocess else 'in its own process'}; "
           f"{'reply built per call' if args.build_reply else 'reply body built once'}; "
-          f"{'no MCAP log' if args.no_mcap else 'MCAP log on both ends'}; "
+          f"{'no MCAP log' if args.no_mcap else f'MCAP log on both ends ({args.chunk} B chunks)'}; "
           f"{'queries handed to the robot thread' if args.handoff else 'endpoint inline'}")
     print(f"raw zenoh get : median {median(raw) * 1e6:7.1f} us  p90 {p90(raw) * 1e6:7.1f} us")  # type: ignore[arg-type]
     print(f"agent stack   : median {median(agent) * 1e6:7.1f} us  p90 {p90(agent) * 1e6:7.1f} us")  # type: ignore[arg-type]
@@ -268,17 +274,19 @@ def main() -> None:
                     help="ledgers count but write no MCAP (to see what the log costs)")
     ap.add_argument("--handoff", action="store_true",
                     help="serve without inline=True (every query handed to the robot's thread)")
+    ap.add_argument("--chunk", type=int, default=ROBOT_CHUNK_BYTES,
+                    help="both robots' MCAP chunk size in bytes (default: the robots' own)")
     ap.add_argument("--serve", metavar="HUB", help=argparse.SUPPRESS)
     ap.add_argument("--floats", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve:
         server_main(args.serve, args.floats, args.build_reply, not args.no_mcap,
-                    not args.handoff)
+                    not args.handoff, args.chunk)
         return
     before = load()
     res = measure(args.n, args.bytes, args.block, inprocess=args.inprocess,
                   build_reply=args.build_reply, mcap=not args.no_mcap,
-                  inline=not args.handoff)
+                  inline=not args.handoff, chunk=args.chunk)
     report(res, args, before)
 
 

@@ -113,7 +113,7 @@ def fast_finish_chunk(writer: Writer) -> Callable[[], None] | None:
 
     mcap's finish writes each message index entry with two struct calls through a seeking
     record builder and makes a new zstd compressor per chunk (zstandard.compress): about
-    110 us for a robot's 32 KB chunk, on the round trip of the message that fills it. This
+    110 us hot for a 32 KB chunk, on the round trip of the message that fills it. This
     packs each channel's index in one call and keeps one compressor for the writer
     (`zstandard.compress` is documented as `ZstdCompressor(level=3).compress`, so the frame
     is the same). Installed on the instance, it is what add_message, flush and finish call.

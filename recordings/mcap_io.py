@@ -22,8 +22,12 @@ from recordings.mcap_fast import (
 
 MESSAGE_ENCODING = "msgpack"
 PROFILE = "ccl-fleet"
-# Small chunks: a robot killed mid-run loses at most one chunk of its log.
-ROBOT_CHUNK_BYTES = 32 * 1024
+# A robot killed mid-run loses at most its open chunk (about 125 messages of 1 KB). A chunk
+# costs a fixed part (zstd call, CRC, index, file write) plus a part per message, and lands on
+# the round trip that fills it: against 32 KB, 128 KB chunks cost 40 % less CPU a message and
+# fall on a quarter as many round trips, which took the round trip's p90 ratio from
+# 1.23-1.36 to 1.17-1.27 with no worse p99 (docs/benchmarks.md, "Where the p90 goes").
+ROBOT_CHUNK_BYTES = 128 * 1024
 FLEET_CHUNK_BYTES = 1024 * 1024
 
 

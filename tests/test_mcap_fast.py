@@ -10,7 +10,13 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from recordings.mcap_fast import fast_add_messages
-from recordings.mcap_io import MESSAGE_ENCODING, PROFILE, McapLog, read_messages
+from recordings.mcap_io import (
+    MESSAGE_ENCODING,
+    PROFILE,
+    ROBOT_CHUNK_BYTES,
+    McapLog,
+    read_messages,
+)
 
 
 def _write(path, messages, *, chunk_size: int) -> None:
@@ -55,7 +61,7 @@ def test_fast_path_writes_the_same_file_byte_for_byte(tmp_path):
         size = rng.choice([0, 1, 40, 1000, 5000, 70_000])  # some larger than a chunk
         messages.append((rng.choice(topics), rng.randbytes(size), t, t - rng.randint(0, 99),
                          seq))
-    for chunk_size in (4096, 32 * 1024):
+    for chunk_size in (4096, 32 * 1024, ROBOT_CHUNK_BYTES):
         a, b = tmp_path / f"fast{chunk_size}.mcap", tmp_path / f"lib{chunk_size}.mcap"
         _write(a, messages, chunk_size=chunk_size)
         _write_with_library(b, messages, chunk_size=chunk_size)
