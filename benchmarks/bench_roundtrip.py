@@ -31,6 +31,7 @@ topology: client and server then share one interpreter lock).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import threading
@@ -76,9 +77,31 @@ def cpm_reply(floats: int) -> ccl.CpmReply:
     return ccl.CpmReply(classes=[0], cpms=cpms)
 
 
+Span = tuple[float, float]  # perf_counter: CLOCK_MONOTONIC, the same clock in every process
+
+
+def time_chunk_writes(ledger: Ledger, spans: list[Span]) -> None:
+    """Time this ledger's MCAP batch writes (each one finishes a chunk) into `spans`.
+
+    For `--tail` only: the wrapper is set on this one log object at run time; the robots'
+    code is not changed.
+    """
+    log = ledger._log
+    if log is None:
+        return
+    write_batch = log._write_batch
+
+    def timed() -> None:
+        t0 = time.perf_counter()
+        write_batch()
+        spans.append((t0, time.perf_counter()))
+
+    log._write_batch = timed  # type: ignore[method-assign]
+
+
 def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
           stop: threading.Event, ready: threading.Event, inline: bool = True,
-          chunk: int = ROBOT_CHUNK_BYTES) -> None:
+          chunk: int = ROBOT_CHUNK_BYTES, spans: list[Span] | None = None) -> None:
     """The server robot: a raw echo-like queryable and a teacher bus, until `stop`."""
     raw_reply = [b""]
 
@@ -101,6 +124,8 @@ def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
         entities = [raw.declare_queryable(RAW_KEY, on_raw),
                     raw.declare_queryable(RAW_CONFIG, on_config)]
         bus = ZenohBus(RUN, TEACHER, Ledger(TEACHER, RUN, log_dir, chunk_size=chunk), hub=hub)
+        if spans is not None:
+            time_chunk_writes(bus.ledger, spans)
         try:
             bus.serve(keys.CPM, answer, {ccl.CPM_QUERY}, inline=inline)  # as agents/teacher.py
             ready.set()
@@ -113,7 +138,7 @@ def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
 
 
 def server_main(hub: str, floats: int, build_reply: bool, mcap: bool, inline: bool,
-                chunk: int) -> None:
+                chunk: int, spans_file: str | None) -> None:
     """`--serve`: run `serve` in this process until stdin closes."""
     stop, ready = threading.Event(), threading.Event()
 
@@ -125,24 +150,33 @@ def server_main(hub: str, floats: int, build_reply: bool, mcap: bool, inline: bo
     threading.Thread(target=lambda: (ready.wait(), print("ready", flush=True)),
                      daemon=True).start()
     with tempfile.TemporaryDirectory() as tmp:
-        serve(hub, floats, build_reply, tmp if mcap else None, stop, ready, inline, chunk)
+        spans: list[Span] | None = [] if spans_file else None
+        serve(hub, floats, build_reply, tmp if mcap else None, stop, ready, inline, chunk, spans)
+    if spans_file:
+        Path(spans_file).write_text(json.dumps(spans))
 
 
 def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
             inprocess: bool = False, build_reply: bool = False,
             mcap: bool = True, inline: bool = True,
-            chunk: int = ROBOT_CHUNK_BYTES) -> dict[str, object]:
-    """Interleaved raw and agent round trips; returns samples (seconds) and sizes."""
+            chunk: int = ROBOT_CHUNK_BYTES, tail: bool = False) -> dict[str, object]:
+    """Interleaved raw and agent round trips; returns samples (seconds) and sizes.
+
+    With `tail`, also each counted round trip's span and both robots' MCAP batch writes
+    (`trips`, `client_writes`, `server_writes`), for `tail_report`.
+    """
     floats = n_floats(nbytes)
     port = free_port()
     hub = endpoint(port)
     with zenoh.open(hub_config(port)), tempfile.TemporaryDirectory() as tmp:
         stop, ready = threading.Event(), threading.Event()
+        server_spans: list[Span] = []
+        spans_file = str(Path(tmp) / "server_writes.json")
         server: object
         if inprocess:
             server = threading.Thread(target=serve, args=(
                 hub, floats, build_reply, tmp + "/srv" if mcap else None, stop, ready, inline,
-                chunk))
+                chunk, server_spans if tail else None))
             server.start()
             if not ready.wait(30):
                 raise RuntimeError("in-process server did not start")
@@ -150,13 +184,14 @@ def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
             server = python([str(Path(__file__).resolve()), "--serve", hub, "--floats",
                              str(floats)] + (["--build-reply"] if build_reply else [])
                             + ([] if mcap else ["--no-mcap"])
-                            + ([] if inline else ["--handoff"]) + ["--chunk", str(chunk)],
+                            + ([] if inline else ["--handoff"]) + ["--chunk", str(chunk)]
+                            + (["--spans", spans_file] if tail else []),
                             stdin=-1, stdout=-1)
             line = server.stdout.readline()  # type: ignore[attr-defined]
             if line.strip() != "ready":
                 raise RuntimeError(f"server process did not start: {line!r}")
         try:
-            return _client(hub, floats, n, block, warmup, tmp if mcap else None, chunk)
+            res = _client(hub, floats, n, block, warmup, tmp if mcap else None, chunk, tail)
         finally:
             if inprocess:
                 stop.set()
@@ -164,15 +199,24 @@ def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
             else:
                 server.stdin.close()  # type: ignore[attr-defined]
                 server.wait(30)  # type: ignore[attr-defined]
+        if tail:
+            res["server_writes"] = server_spans if inprocess else \
+                [tuple(s) for s in json.loads(Path(spans_file).read_text())]
+        return res
 
 
 def _client(hub: str, floats: int, n: int, block: int, warmup: int,
-            tmp: str | None, chunk: int = ROBOT_CHUNK_BYTES) -> dict[str, object]:
+            tmp: str | None, chunk: int = ROBOT_CHUNK_BYTES,
+            tail: bool = False) -> dict[str, object]:
     q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
                               x_enc="f32")
     body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
     with zenoh.open(robot_config(hub)) as raw:
         bus = ZenohBus(RUN, STUDENT, Ledger(STUDENT, RUN, tmp, chunk_size=chunk), hub=hub)
+        client_spans: list[Span] = []
+        trips: list[tuple[str, float, float]] = []
+        if tail:
+            time_chunk_writes(bus.ledger, client_spans)
         try:
             time.sleep(0.3)  # let the hub propagate both servers' declarations
 
@@ -201,10 +245,67 @@ def _client(hub: str, floats: int, n: int, block: int, warmup: int,
 
             for _ in range(warmup):
                 raw_once()
+            if tail:
+                raw_once, agent_once = timed(raw_once, "raw", trips), timed(agent_once, "agent",
+                                                                              trips)
             raw_t, agent_t = interleave(raw_once, agent_once, n, block)
         finally:
             bus.close()
-    return {"raw": raw_t, "agent": agent_t, "request_bytes": req_size, "reply_bytes": rep_size}
+    return {"raw": raw_t, "agent": agent_t, "request_bytes": req_size, "reply_bytes": rep_size,
+            "trips": trips, "client_writes": client_spans}
+
+
+def timed(once: Callable[[], float], side: str,
+          trips: list[tuple[str, float, float]]) -> Callable[[], float]:
+    """`once`, also keeping (side, start, end) of every call."""
+    def call() -> float:
+        t0 = time.perf_counter()
+        dt = once()
+        trips.append((side, t0, t0 + dt))
+        return dt
+
+    return call
+
+
+def tail_report(res: dict[str, object]) -> list[str]:
+    """Split the agent's counted round trips by whether a robot's MCAP batch write (the one
+    that finishes a chunk) overlapped them, and compare each part with raw zenoh."""
+    client_w, server_w = res["client_writes"], res["server_writes"]
+    # The counted trips, as interleave counts them: those after a query of the same side.
+    counted: dict[str, list[tuple[float, float]]] = {"raw": [], "agent": []}
+    prev = ""
+    for side, t0, t1 in res["trips"]:  # type: ignore[attr-defined]
+        if side == prev and len(counted[side]) < len(res[side]):  # type: ignore[arg-type]
+            counted[side].append((t0, t1))
+        prev = side
+
+    def hit(trip: tuple[float, float], spans: object) -> bool:
+        return any(s < trip[1] and e > trip[0] for s, e in spans)  # type: ignore[attr-defined]
+
+    raw = np.array([t1 - t0 for t0, t1 in counted["raw"]]) * 1e6
+    agent = np.array([t1 - t0 for t0, t1 in counted["agent"]]) * 1e6
+    c = np.array([hit(t, client_w) for t in counted["agent"]], bool)
+    s = np.array([hit(t, server_w) for t in counted["agent"]], bool)
+    lines = [f"MCAP batch writes: client {len(client_w)}, server {len(server_w)} "  # type: ignore[arg-type]
+             f"(each finishes a chunk); their length: client median "
+             f"{np.median(_lengths(client_w)):.0f} us, "
+             f"server {np.median(_lengths(server_w)):.0f} us"]
+    for label, mask in (("no write", ~c & ~s), ("client's only", c & ~s),
+                        ("server's only", s & ~c), ("both", c & s)):
+        if mask.any():
+            xs = agent[mask]
+            lines.append(f"agent round trips with {label:14s}: {mask.sum():5d}  median "
+                         f"{np.median(xs):7.1f} us  p90 {np.percentile(xs, 90):7.1f} us")
+    clean = agent[~c & ~s]
+    if clean.size:
+        lines.append(f"ratio agent/raw without the write-carrying trips: median "
+                     f"{np.median(clean) / np.median(raw):.2f}, p90 "
+                     f"{np.percentile(clean, 90) / np.percentile(raw, 90):.2f}")
+    return lines
+
+
+def _lengths(spans: object) -> list[float]:
+    return [(e - s) * 1e6 for s, e in spans] or [float("nan")]  # type: ignore[attr-defined]
 
 
 def interleave(raw_once: Callable[[], float], agent_once: Callable[[], float], n: int,
@@ -276,18 +377,23 @@ def main() -> None:
                     help="serve without inline=True (every query handed to the robot's thread)")
     ap.add_argument("--chunk", type=int, default=ROBOT_CHUNK_BYTES,
                     help="both robots' MCAP chunk size in bytes (default: the robots' own)")
+    ap.add_argument("--tail", action="store_true",
+                    help="also split the agent's round trips by the MCAP chunk writes they carry")
     ap.add_argument("--serve", metavar="HUB", help=argparse.SUPPRESS)
+    ap.add_argument("--spans", help=argparse.SUPPRESS)
     ap.add_argument("--floats", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve:
         server_main(args.serve, args.floats, args.build_reply, not args.no_mcap,
-                    not args.handoff, args.chunk)
+                    not args.handoff, args.chunk, args.spans)
         return
     before = load()
     res = measure(args.n, args.bytes, args.block, inprocess=args.inprocess,
                   build_reply=args.build_reply, mcap=not args.no_mcap,
-                  inline=not args.handoff, chunk=args.chunk)
+                  inline=not args.handoff, chunk=args.chunk, tail=args.tail)
     report(res, args, before)
+    if args.tail:
+        print("\n".join(tail_report(res)))
 
 
 if __name__ == "__main__":

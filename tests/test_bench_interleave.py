@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from benchmarks.bench_roundtrip import interleave
+from benchmarks.bench_roundtrip import interleave, tail_report
 
 
 def _run(n: int, block: int) -> tuple[list[str], list[float], list[float]]:
@@ -30,3 +30,17 @@ def test_every_counted_query_follows_its_own_side() -> None:
 def test_turns_alternate_abba() -> None:
     order, _, _ = _run(4, 1)
     assert order[:8] == ["raw", "agent", "agent", "raw", "raw", "agent", "agent", "raw"]
+
+
+def test_tail_report_splits_trips_by_the_writes_they_overlap() -> None:
+    # Counted trips are every other one (after the same side), as interleave counts them.
+    trips = [("raw", 0.0, 1.0), ("agent", 1.0, 2.0), ("agent", 2.0, 3.0), ("raw", 3.0, 4.0),
+             ("raw", 4.0, 5.0), ("agent", 5.0, 6.0), ("agent", 6.0, 8.0), ("raw", 8.0, 9.0)]
+    res = {"raw": [1.0, 1.0], "agent": [1.0, 2.0], "trips": trips,
+           "client_writes": [(6.5, 6.6)], "server_writes": [(2.2, 2.3), (6.7, 6.8)]}
+    lines = "\n".join(tail_report(res))
+    assert "client 1, server 2" in lines
+    assert "no write" not in lines  # the counted trips are 2-3 and 6-8: both carry a write
+    assert "server's only :     1" in lines  # 2-3: the server's write at 2.2
+    assert "both          :     1" in lines  # 6-8: both robots' writes
+    assert "client's only" not in lines  # the client wrote only inside 6-8
