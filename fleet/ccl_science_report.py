@@ -111,6 +111,17 @@ def _what_ran(rows: list[dict]) -> str:
             f"{len({r['strategy'] for r in rows})} strategies")
 
 
+def per_seed(runs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Seed -> its runs' conditions and summed wall seconds (runs at the same time overlap:
+    the sum is of each run's own wall time, as `wall_seconds` is)."""
+    out: dict[str, dict[str, float]] = {}
+    for r in sorted(runs, key=lambda r: r["seed"]):
+        s = out.setdefault(str(r["seed"]), {"conditions": 0, "wall_seconds": 0.0})
+        s["conditions"] += r["conditions"]
+        s["wall_seconds"] = round(s["wall_seconds"] + r["wall_seconds"], 1)
+    return out
+
+
 def write_all(out: Path, specs: list, meta: dict[str, Any], *, runs: str,
               knobs: dict[str, dict[str, float]]) -> None:
     """Every report from the runs in OUT/<runs>/; `knobs`: level -> its [world] knobs."""
@@ -119,6 +130,7 @@ def write_all(out: Path, specs: list, meta: dict[str, Any], *, runs: str,
     runs = meta["runs"]
     meta.update(seeds=sorted({r["seed"] for r in rows}),
                 wall_seconds=round(sum(r["wall_seconds"] for r in runs), 1),
+                per_seed=per_seed(runs),
                 levels={k: v for k, v in levels.items()}, stage_references=refs)
     (out / "results.json").write_text(json.dumps(meta, indent=1))
     main = select(rows, *MAIN)
@@ -190,7 +202,10 @@ def _write_summary(out: Path, specs, meta, rows, levels, main_refs) -> None:
                 lines += [f"**{name}**", *grid_tables(rs, count=2)[1:], ""]
     lines += ["", "## Runs and wall times", "", *_runs_table(meta), "",
               f"Sum of run wall times: {meta['wall_seconds'] / 60:.1f} min (two runs at a "
-              "time on the shared 2-core machine). The command's own wall time, per "
+              "time on the shared 2-core machine); per seed: "
+              + "; ".join(f"seed {k}: {v['conditions']} conditions, "
+                          f"{v['wall_seconds'] / 60:.1f} min" for k, v in meta["per_seed"].items())
+              + ". The command's own wall time, per "
               "invocation: " + "; ".join(f"{d['started']}: {d['wall_seconds'] / 60:.1f} min"
                                         for d in meta.get("driver", [])) + "."]
     (out / "summary.md").write_text("\n".join(lines) + "\n")

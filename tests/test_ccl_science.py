@@ -111,6 +111,11 @@ def test_reports_from_runs(tmp_path) -> None:
         "at a glance")[1]
     res = json.loads((tmp_path / "results.json").read_text())
     assert res["seeds"] == [0, 1] and res["wall_seconds"] == 180.0
+    for seed in ("0", "1"):  # each seed's runs: their conditions and summed wall times
+        mine = [s for s in specs if str(s.seed) == seed]
+        assert res["per_seed"][seed] == {"conditions": sum(s.conditions for s in mine),
+                                         "wall_seconds": 60.0 * len(mine)}
+    assert "per seed: seed 0: " in summary
     with open(tmp_path / "results.csv") as fh:
         got = list(csv.DictReader(fh))
     assert {r["level"] for r in got} == {"default", "hard"} and "seed" in got[0]
