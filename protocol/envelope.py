@@ -87,6 +87,25 @@ def encode_with_kind(body: Body, run: str, src: str, dst: str, seq: int, stage: 
     return _encoder.encode([PROTOCOL_VERSION, kind, run, src, dst, seq, stage, t, body]), kind
 
 
+def _check_header(env: Envelope, run: str | None, dst: str | None) -> None:
+    """The envelope's ids, version, run and receiver, as `decode` and `decode_as` check them."""
+    for what, rid in (("sender", env.src), ("receiver", env.dst)):
+        if rid in _valid_ids:
+            continue
+        try:
+            keys.check_id(rid, what)  # ids end up in keys, ledgers and dedup tables
+        except ValueError as e:
+            raise ProtocolError("malformed", str(e)[:200]) from None
+        if len(_valid_ids) < _MAX_CACHED_IDS:
+            _valid_ids.add(rid)
+    if env.v != PROTOCOL_VERSION:
+        raise ProtocolError("bad_version", f"version {env.v}, expected {PROTOCOL_VERSION}")
+    if run is not None and env.run != run:
+        raise ProtocolError("wrong_run", f"run {env.run!r}, expected {run!r}")
+    if dst is not None and env.dst != dst:
+        raise ProtocolError("wrong_receiver", f"addressed to {env.dst!r}, not {dst!r}")
+
+
 def decode(
     payload: bytes,
     *,
@@ -103,21 +122,7 @@ def decode(
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
         raise ProtocolError("malformed", f"not a protocol envelope: {_name_fields(str(e))}") \
             from None
-    for what, rid in (("sender", env.src), ("receiver", env.dst)):
-        if rid in _valid_ids:
-            continue
-        try:
-            keys.check_id(rid, what)  # ids end up in keys, ledgers and dedup tables
-        except ValueError as e:
-            raise ProtocolError("malformed", str(e)[:200]) from None
-        if len(_valid_ids) < _MAX_CACHED_IDS:
-            _valid_ids.add(rid)
-    if env.v != PROTOCOL_VERSION:
-        raise ProtocolError("bad_version", f"version {env.v}, expected {PROTOCOL_VERSION}")
-    if run is not None and env.run != run:
-        raise ProtocolError("wrong_run", f"run {env.run!r}, expected {run!r}")
-    if dst is not None and env.dst != dst:
-        raise ProtocolError("wrong_receiver", f"addressed to {env.dst!r}, not {dst!r}")
+    _check_header(env, run, dst)
     cls = REGISTRY.get(env.kind)
     if cls is None:
         raise ProtocolError("unknown_kind", f"unknown message kind {env.kind[:64]!r}")
@@ -157,11 +162,9 @@ def decode_as(
         kind, dec = typed
         try:
             env = dec.decode(payload)
-        except (msgspec.DecodeError, msgspec.ValidationError):
-            pass
-        else:
-            if (env.kind == kind and env.v == PROTOCOL_VERSION and env.run == run
-                    and env.dst == dst and env.src in _valid_ids and dst in _valid_ids
-                    and (accept is None or kind in accept)):
+            if env.kind == kind and (accept is None or kind in accept):
+                _check_header(env, run, dst)
                 return env, env.body
+        except (msgspec.DecodeError, msgspec.ValidationError, ProtocolError):
+            pass  # refused or another kind: `decode` says how
     return decode(payload, run=run, dst=dst, accept=accept, max_bytes=max_bytes)
