@@ -162,8 +162,8 @@ def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
             chunk: int = ROBOT_CHUNK_BYTES, tail: bool = False) -> dict[str, object]:
     """Interleaved raw and agent round trips; returns samples (seconds) and sizes.
 
-    With `tail`, also each counted round trip's span and both robots' MCAP batch writes
-    (`trips`, `client_writes`, `server_writes`), for `tail_report`.
+    With `tail`, also the counted round trips' spans per side and both robots' MCAP batch
+    writes (`trips`, `client_writes`, `server_writes`), for `tail_report`.
     """
     floats = n_floats(nbytes)
     port = free_port()
@@ -214,7 +214,7 @@ def _client(hub: str, floats: int, n: int, block: int, warmup: int,
     with zenoh.open(robot_config(hub)) as raw:
         bus = ZenohBus(RUN, STUDENT, Ledger(STUDENT, RUN, tmp, chunk_size=chunk), hub=hub)
         client_spans: list[Span] = []
-        trips: list[tuple[str, float, float]] = []
+        trips: dict[str, list[Span]] | None = {"raw": [], "agent": []} if tail else None
         if tail:
             time_chunk_writes(bus.ledger, client_spans)
         try:
@@ -245,47 +245,26 @@ def _client(hub: str, floats: int, n: int, block: int, warmup: int,
 
             for _ in range(warmup):
                 raw_once()
-            if tail:
-                raw_once, agent_once = timed(raw_once, "raw", trips), timed(agent_once, "agent",
-                                                                              trips)
-            raw_t, agent_t = interleave(raw_once, agent_once, n, block)
+            raw_t, agent_t = interleave(raw_once, agent_once, n, block, trips)
         finally:
             bus.close()
     return {"raw": raw_t, "agent": agent_t, "request_bytes": req_size, "reply_bytes": rep_size,
             "trips": trips, "client_writes": client_spans}
 
 
-def timed(once: Callable[[], float], side: str,
-          trips: list[tuple[str, float, float]]) -> Callable[[], float]:
-    """`once`, also keeping (side, start, end) of every call."""
-    def call() -> float:
-        t0 = time.perf_counter()
-        dt = once()
-        trips.append((side, t0, t0 + dt))
-        return dt
-
-    return call
-
-
 def tail_report(res: dict[str, object]) -> list[str]:
     """Split the agent's counted round trips by whether a robot's MCAP batch write (the one
     that finishes a chunk) overlapped them, and compare each part with raw zenoh."""
     client_w, server_w = res["client_writes"], res["server_writes"]
-    # The counted trips, as interleave counts them: those after a query of the same side.
-    counted: dict[str, list[tuple[float, float]]] = {"raw": [], "agent": []}
-    prev = ""
-    for side, t0, t1 in res["trips"]:  # type: ignore[attr-defined]
-        if side == prev and len(counted[side]) < len(res[side]):  # type: ignore[arg-type]
-            counted[side].append((t0, t1))
-        prev = side
+    trips = res["trips"]["agent"]  # type: ignore[index]  # the counted ones, as interleave kept them
 
-    def hit(trip: tuple[float, float], spans: object) -> bool:
+    def hit(trip: Span, spans: object) -> bool:
         return any(s < trip[1] and e > trip[0] for s, e in spans)  # type: ignore[attr-defined]
 
-    raw = np.array([t1 - t0 for t0, t1 in counted["raw"]]) * 1e6
-    agent = np.array([t1 - t0 for t0, t1 in counted["agent"]]) * 1e6
-    c = np.array([hit(t, client_w) for t in counted["agent"]], bool)
-    s = np.array([hit(t, server_w) for t in counted["agent"]], bool)
+    raw = np.asarray(res["raw"]) * 1e6
+    agent = np.asarray(res["agent"]) * 1e6
+    c = np.array([hit(t, client_w) for t in trips], bool)
+    s = np.array([hit(t, server_w) for t in trips], bool)
     lines = [f"MCAP batch writes: client {len(client_w)}, server {len(server_w)} "  # type: ignore[arg-type]
              f"(each finishes a chunk); their length: client median "
              f"{np.median(_lengths(client_w)):.0f} us, "
@@ -309,8 +288,10 @@ def _lengths(spans: object) -> list[float]:
 
 
 def interleave(raw_once: Callable[[], float], agent_once: Callable[[], float], n: int,
-               block: int) -> tuple[list[float], list[float]]:
-    """n timed round trips per side, the sides taking turns of `block` queries (ABBA).
+               block: int, spans: dict[str, list[Span]] | None = None,
+               ) -> tuple[list[float], list[float]]:
+    """n timed round trips per side, the sides taking turns of `block` queries (ABBA); with
+    `spans`, also each counted round trip's (start, start + its time) per side, for `--tail`.
 
     A round trip counts only when the query before it was of the same side: each side's
     server logs its reply after sending it, so that work runs while the next query travels
@@ -325,9 +306,12 @@ def interleave(raw_once: Callable[[], float], agent_once: Callable[[], float], n
     while len(out["raw"]) < n or len(out["agent"]) < n:
         for side in ("raw", "agent") if turn % 2 == 0 else ("agent", "raw"):
             for _ in range(block):
+                t0 = time.perf_counter()
                 dt = once[side]()
                 if side == prev:
                     out[side].append(dt)
+                    if spans is not None and len(spans[side]) < n:
+                        spans[side].append((t0, t0 + dt))
                 prev = side
         turn += 1
     return out["raw"][:n], out["agent"][:n]
