@@ -28,15 +28,14 @@ class Kernels:
     sparse_input: inputs whose rows have at most `sparse_max_fill` x |C| non-zeros (the k-hot
     RRF of Sec. V-A (7): k = 10 of |C|) enter the first layer as an embedding bag, the sum of
     their k weighted rows of W1^T, instead of a dense |C| x hidden product; W1 is then stored
-    column-major so that each class's row of W1^T is contiguous. Measured on this 2-core
-    machine (benchmarks/bench_first_layer.py, docs/benchmarks.md) it is no faster than MKL's
-    dense product at |C| = 64..103 and 4,096 hidden units: a k-hot row reads k rows of 16 KB
-    from cache, about what the dense product costs in arithmetic, and its backward pass is
-    slower. So it is off by default.
+    column-major so that each class's row of W1^T is contiguous. Dense rows (the CPM input, US
+    queries) keep the dense product. On the 2-vCPU VMs of 2026-12-21 it took 14-25 % less CPU
+    per distillation than MKL's dense product at |C| = 100 (benchmarks/bench_first_layer.py,
+    docs/benchmarks.md); on the machine of 2026-12-15 it was no faster, so it was off until then.
     """
 
     fused_adam: bool = True
-    sparse_input: bool = False  # off: not faster than MKL's dense GEMM here (below)
+    sparse_input: bool = True
     sparse_max_fill: float = 0.25
 
     @staticmethod

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812 - torch's own spelling
 
-from agents.learning import kernels
+from agents.learning import heap, kernels
 from agents.learning.kernels import Kernels, use_kernels
 from agents.learning.metrics import macro_accuracy
 
@@ -127,6 +127,7 @@ def _fit(
     soft: bool,
 ) -> MLP:
     """Mini-batch Adam on cross-entropy; `target` is int labels (hard) or P [n, C] (soft)."""
+    heap.keep_freed_memory()  # a step's buffers stay paged in (agents/learning/heap.py)
     with one_thread():
         g = torch.Generator().manual_seed(int(seed))
         model = MLP(X.shape[1], num_classes, cfg.hidden, g)

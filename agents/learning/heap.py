@@ -1,0 +1,39 @@
+"""Keep freed training buffers in the process's heap instead of handing them back to the OS.
+
+A training step allocates and frees tensors of 50 KB-2 MB (activations, gradients). glibc's
+malloc serves blocks above its mmap threshold with fresh mmap()s and trims the heap's top when
+it frees, so each step page-faults its buffers in again: 598,084 minor page faults in one
+process of benchmarks (72,207 with the settings below) and about 10 % of a distillation's CPU
+(docs/benchmarks.md, "CCL learning core"). Raising both thresholds keeps the pages. Where the
+memory sits never changes a computed value (torch aligns every buffer to 64 bytes either way);
+the cost is that a process keeps its peak heap after training.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+# mallopt(3) parameters (malloc.h)
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD = 32 << 20  # glibc's largest (HEAP_MAX / 2 on 64-bit): every training buffer
+TRIM_THRESHOLD = 1 << 30  # trim the heap's top only when a GiB of it is free
+
+_done = False
+
+
+def keep_freed_memory() -> bool:
+    """Set the thresholds once per process; False where the C library has no mallopt (not
+    glibc), which leaves the allocator as it was."""
+    global _done
+    if _done:
+        return True
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    _done = bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(
+        mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+    return _done
