@@ -1,11 +1,14 @@
 """The CCL science run (issue 17): every seed x difficulty level x ablation through `fleet up`.
 
-    python -m fleet.ccl_science --out docs/results/ccl [--plan full|reduced] [--jobs 2]
+    python -m fleet.ccl_science --out docs/results/ccl [--plan seeds|full|reduced] [--jobs 1]
 
 Each run is one `fleet up` of a scenario derived from scenarios/paper_ccl.toml (its own seed,
 world level and model input), into OUT/sweep-runs/<name>/; a run whose results.csv exists is kept
-(resume). Then the per-stage references (fleet.ccl_ceilings) and the reports
-(fleet.ccl_science_report): results.csv, results.json, summary.md, plots, difficulty.md.
+(resume). Plan `seeds` runs one `fleet up` per level, variant and seed (11 runs, one at a time:
+each keeps both cores busy with two scenario fleets); `full` and `reduced` are the 42 smaller
+runs the results of 2026-12-15 were made with. After each run its per-stage references
+(fleet.ccl_ceilings, two scenarios at a time), then the reports (fleet.ccl_science_report):
+results.csv, results.json, summary.md, plots, difficulty.md.
 `--report-only` rebuilds the reports from the runs present.
 """
 
@@ -84,8 +87,10 @@ def plan(kind: str) -> list[RunSpec]:
     levels and {5, 20, 100} for the ablations (seed 0). No condition is in two runs, so the
     full plan resumes from the reduced one and runs nothing twice.
     """
+    if kind == "seeds":
+        return plan_seeds()
     if kind not in ("full", "reduced"):
-        raise ValueError(f"unknown plan {kind!r}; expected full or reduced")
+        raise ValueError(f"unknown plan {kind!r}; expected seeds, full or reduced")
     n_main, n_lvl, n_abl = [1, 5, 20, 100], [1, 20], [5, 100]
     runs: list[RunSpec] = []
     for seed in SEEDS:
@@ -111,6 +116,23 @@ def plan(kind: str) -> list[RunSpec]:
     for v in ("cpm-100", "rrf-64"):
         runs.append(RunSpec("default", v, 0, ABLATION, more, [0], part=_n_tag(more)))
         runs.append(RunSpec("default", v, 0, ABLATION, abl_all, [1, 2, 3, 4, 5]))
+    return runs
+
+
+def plan_seeds() -> list[RunSpec]:
+    """The full plan's 2,538 conditions as one `fleet up` per (level, variant, seed), each on
+    its whole grid: the default level of a seed is then the extended sweep of the science
+    issue (scenarios/paper_ccl.toml with that seed) and its wall time the time per seed; every
+    scenario's stage-0 models are trained once, every robot process started once."""
+    every = list(range(6))
+    runs: list[RunSpec] = []
+    for seed in SEEDS:
+        runs.append(RunSpec("default", "rrf-100", seed, ALL, FULL_N, every,
+                            upper_bound=seed == 0, part="-all"))
+        runs += [RunSpec(lv, "rrf-100", seed, PAPERS, [1, 5, 20, 100], every, part="-all")
+                 for lv in ("medium", "hard")]
+    runs += [RunSpec("default", v, 0, ABLATION, [5, 20, 100], every, part="-all")
+             for v in ("cpm-100", "rrf-64")]
     return runs
 
 
@@ -152,14 +174,12 @@ class RunRecord:
     conditions: int
     status: str = "pending"
     wall_seconds: float = 0.0
+    refs_seconds: float = 0.0  # the stage references after the run (in-process, not the fleet)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
 def execute(spec: RunSpec, runs_dir: Path) -> RunRecord:
     """`fleet up` one run (skipped if its results.csv exists), then its stage references."""
-    from fleet.ccl_ceilings import stage_references
-    from fleet.scenario import parse
-
     rec = RunRecord(spec.name, spec.level, spec.variant, spec.seed, spec.conditions)
     out = runs_dir / spec.name
     toml = runs_dir / f"{spec.name}.toml"
@@ -182,12 +202,38 @@ def execute(spec: RunSpec, runs_dir: Path) -> RunRecord:
         known = sibling_refs(spec, runs_dir)
         todo = [j for j in spec.scenarios if str(j) not in known]
         if todo:
-            sc = parse(toml.read_text(), str(toml))
-            known.update(stage_references(sc.world, sc.learning, sc.seed, todo,
-                                          sc.ccl.teachers))
+            t0 = time.monotonic()
+            known.update(references(toml, todo))
+            (runs_dir / f"{spec.name}.refs").write_text(f"{time.monotonic() - t0:.1f}\n")
         refs.write_text(json.dumps({str(j): known[str(j)] for j in spec.scenarios}))
+    secs = runs_dir / f"{spec.name}.refs"
+    rec.refs_seconds = float(secs.read_text()) if secs.exists() else 0.0
     rec.status = "ok"
     return rec
+
+
+def _references_of(toml: str, j: int) -> dict[str, Any]:
+    from fleet.ccl_ceilings import stage_references
+    from fleet.scenario import parse
+
+    sc = parse(Path(toml).read_text(), toml)
+    return stage_references(sc.world, sc.learning, sc.seed, [j], sc.ccl.teachers)
+
+
+def references(toml: Path, scenarios: list[int]) -> dict[str, Any]:
+    """The stage references of these scenarios, two at a time in their own processes (each
+    scenario's are computed on their own, so the split changes no value; training is
+    single-threaded, so one process would leave a core idle)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    if len(scenarios) == 1:
+        return _references_of(str(toml), scenarios[0])
+    out: dict[str, Any] = {}
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        for part in pool.map(_references_of, [str(toml)] * len(scenarios), scenarios):
+            out.update(part)
+    return out
 
 
 def sibling_refs(spec: RunSpec, runs_dir: Path) -> dict[str, Any]:
@@ -204,10 +250,14 @@ def sibling_refs(spec: RunSpec, runs_dir: Path) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fleet.ccl_science", description=__doc__)
     ap.add_argument("--out", default="docs/results/ccl")
-    ap.add_argument("--plan", choices=["full", "reduced"], default="full")
-    ap.add_argument("--jobs", type=int, default=2, help="runs at the same time")
+    ap.add_argument("--plan", choices=["seeds", "full", "reduced"], default="full")
+    ap.add_argument("--jobs", type=int, default=None,
+                    help="runs at the same time (default: 1 for plan seeds, whose runs keep "
+                    "both cores busy; 2 for the smaller runs of the other plans)")
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args(argv)
+    if args.jobs is None:
+        args.jobs = 1 if args.plan == "seeds" else 2
     out = Path(args.out)
     runs_dir = out / RUNS
     runs_dir.mkdir(parents=True, exist_ok=True)
@@ -218,8 +268,9 @@ def main(argv: list[str] | None = None) -> int:
                              "ok" if (runs_dir / s.name / "stage_refs.json").exists()
                              else "not run") for s in specs]
         for r in records:
-            wall = runs_dir / f"{r.name}.wall"
+            wall, secs = runs_dir / f"{r.name}.wall", runs_dir / f"{r.name}.refs"
             r.wall_seconds = float(wall.read_text()) if wall.exists() else 0.0
+            r.refs_seconds = float(secs.read_text()) if secs.exists() else 0.0
     else:
         with ThreadPoolExecutor(max(1, args.jobs)) as pool:
             records = list(pool.map(lambda s: execute(s, runs_dir), specs))

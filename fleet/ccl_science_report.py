@@ -111,14 +111,22 @@ def _what_ran(rows: list[dict]) -> str:
             f"{len({r['strategy'] for r in rows})} strategies")
 
 
-def per_seed(runs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+def per_seed(runs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Seed -> its runs' conditions and summed wall seconds (runs at the same time overlap:
-    the sum is of each run's own wall time, as `wall_seconds` is)."""
-    out: dict[str, dict[str, float]] = {}
+    the sum is of each run's own wall time, as `wall_seconds` is), the stage references'
+    seconds, and the same for the default level alone (`default_level`: with plan `seeds`
+    one `fleet up`, the extended sweep of the science issue for that seed)."""
+    out: dict[str, dict[str, Any]] = {}
     for r in sorted(runs, key=lambda r: r["seed"]):
-        s = out.setdefault(str(r["seed"]), {"conditions": 0, "wall_seconds": 0.0})
-        s["conditions"] += r["conditions"]
-        s["wall_seconds"] = round(s["wall_seconds"] + r["wall_seconds"], 1)
+        s = out.setdefault(str(r["seed"]), {"conditions": 0, "wall_seconds": 0.0,
+                                            "refs_seconds": 0.0,
+                                            "default_level": {"conditions": 0,
+                                                              "wall_seconds": 0.0}})
+        parts = [s] + ([s["default_level"]] if (r["level"], r["variant"]) == MAIN else [])
+        for part in parts:
+            part["conditions"] += r["conditions"]
+            part["wall_seconds"] = round(part["wall_seconds"] + r["wall_seconds"], 1)
+        s["refs_seconds"] = round(s["refs_seconds"] + r.get("refs_seconds", 0.0), 1)
     return out
 
 
@@ -201,10 +209,15 @@ def _write_summary(out: Path, specs, meta, rows, levels, main_refs) -> None:
             for name, rs in ((variant, abl), ("rrf-100 (default)", ref)):
                 lines += [f"**{name}**", *grid_tables(rs, count=2)[1:], ""]
     lines += ["", "## Runs and wall times", "", *_runs_table(meta), "",
-              f"Sum of run wall times: {meta['wall_seconds'] / 60:.1f} min (two runs at a "
-              "time on the shared 2-core machine); per seed: "
+              f"Sum of run wall times: {meta['wall_seconds'] / 60:.1f} min (runs that ran at "
+              "the same time overlap in it); per seed: "
               + "; ".join(f"seed {k}: {v['conditions']} conditions, "
-                          f"{v['wall_seconds'] / 60:.1f} min" for k, v in meta["per_seed"].items())
+                          f"{v['wall_seconds'] / 60:.1f} min, of which the default level "
+                          f"{v['default_level']['conditions']} conditions, "
+                          f"{v['default_level']['wall_seconds'] / 60:.1f} min"
+                          for k, v in meta["per_seed"].items())
+              + "; the stage references after the runs (in-process): "
+              + f"{sum(v['refs_seconds'] for v in meta['per_seed'].values()) / 60:.1f} min"
               + ". The command's own wall time, per "
               "invocation: " + "; ".join(f"{d['started']}: {d['wall_seconds'] / 60:.1f} min"
                                         for d in meta.get("driver", [])) + "."]

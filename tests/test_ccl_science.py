@@ -43,6 +43,18 @@ def test_plans_validate_and_cover_the_issue() -> None:
         assert sc.world.grid_classes == ("populated" if spec.variant == "rrf-64" else "all")
     hard = parse(ccl_science.scenario_text(next(s for s in full if s.level == "hard")))
     assert hard.world.embed_label_noise == 0.5 and hard.world.route_region == 0.4
+    # Plan seeds: the same conditions, one run per (level, variant, seed) on its whole grid,
+    # under names no run of the other plans has (the two can share an output folder).
+    seeds = ccl_science.plan("seeds")
+    assert len(seeds) == 11 and sum(s.conditions for s in seeds) == 2538
+    for level, variant in {(s.level, s.variant) for s in full}:
+        assert sorted(cells(seeds, level, variant)) == sorted(cells(full, level, variant))
+    assert not {s.name for s in seeds} & {s.name for s in full}
+    assert [s.name for s in seeds if s.upper_bound] == ["default-rrf-100-s0-all"]
+    ext = parse(ccl_science.scenario_text(seeds[0]))  # the extended sweep, seed 0
+    base = parse(ccl_science.BASE.read_text())
+    assert (ext.sweep.strategies, ext.sweep.n, ext.sweep.scenarios) == (
+        base.sweep.strategies, base.sweep.n, base.sweep.scenarios)
     with pytest.raises(ValueError):
         ccl_science.plan("bigger")
 
@@ -98,8 +110,9 @@ def test_reports_from_runs(tmp_path) -> None:
             {"stage": s, "known": 10 * (s + 1), "coverage": 0.2 * (s + 1),
              "joint_accuracy": 0.15 * (s + 1), "joint_macro": 0.1} for s in range(4)]}))
     meta = {"command": "python -m fleet.ccl_science", "plan": "reduced",
-            "runs": [{"name": s.name, "seed": s.seed, "conditions": s.conditions,
-                      "status": "ok", "wall_seconds": 60.0} for s in specs]}
+            "runs": [{"name": s.name, "level": s.level, "variant": s.variant, "seed": s.seed,
+                      "conditions": s.conditions, "status": "ok", "wall_seconds": 60.0,
+                      "refs_seconds": 5.0} for s in specs]}
     ccl_science_report.write_all(tmp_path, specs, meta, runs=ccl_science.RUNS,
                                  knobs=ccl_science.LEVELS)
     summary = (tmp_path / "summary.md").read_text()
@@ -113,9 +126,13 @@ def test_reports_from_runs(tmp_path) -> None:
     assert res["seeds"] == [0, 1] and res["wall_seconds"] == 180.0
     for seed in ("0", "1"):  # each seed's runs: their conditions and summed wall times
         mine = [s for s in specs if str(s.seed) == seed]
-        assert res["per_seed"][seed] == {"conditions": sum(s.conditions for s in mine),
-                                         "wall_seconds": 60.0 * len(mine)}
-    assert "per seed: seed 0: " in summary
+        main = [s for s in mine if (s.level, s.variant) == ("default", "rrf-100")]
+        assert res["per_seed"][seed] == {
+            "conditions": sum(s.conditions for s in mine), "wall_seconds": 60.0 * len(mine),
+            "refs_seconds": 5.0 * len(mine),
+            "default_level": {"conditions": sum(s.conditions for s in main),
+                              "wall_seconds": 60.0 * len(main)}}
+    assert "per seed: seed 0: " in summary and "of which the default level" in summary
     with open(tmp_path / "results.csv") as fh:
         got = list(csv.DictReader(fh))
     assert {r["level"] for r in got} == {"default", "hard"} and "seed" in got[0]
