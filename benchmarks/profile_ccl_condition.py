@@ -76,6 +76,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hidden", type=int, default=4096)
     ap.add_argument("--grid-size", type=int, default=10)
+    ap.add_argument("--grid-classes", choices=["all", "populated"], default="all",
+                    help="all: the science run's 100-class grid (scenarios/paper_ccl.toml)")
     ap.add_argument("--start-repeat", type=int, default=3)
     args = ap.parse_args()
     print(f"load average before: {load()}")
@@ -98,11 +100,12 @@ def main() -> None:
     charge(encounter, "prior_queries", "student: Prior queries")
     charge(pipeline, "self_invert", "student: self-inversion I(M)")
     charge(pipeline, "distill", "student: distillation")
-    charge(experiment, "evaluate", "student: evaluation (test session)")
+    charge(experiment, "evaluate_retention", "student: evaluation (test session)")
 
     cfg = ExperimentConfig(train=mlp.TrainConfig(hidden=args.hidden))
     w, c = time.perf_counter(), time.thread_time()
-    world = World(WorldConfig(grid_size=args.grid_size), seed=args.seed)
+    world = World(WorldConfig(grid_size=args.grid_size, grid_classes=args.grid_classes),
+                  seed=args.seed)
     sessions = LazySessions(world)
     for i in range(cfg.num_teachers + 1):  # the sessions the scenario's four robots read
         sessions[world.training_dates[(6 * i + args.scenario) % 25]]

@@ -255,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="runs at the same time (default: 1 for plan seeds, whose runs keep "
                     "both cores busy; 2 for the smaller runs of the other plans)")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--only", nargs="+", metavar="RUN",
+                    help="run only these runs of the plan (by name, e.g. default-rrf-100-s0-all)")
     args = ap.parse_args(argv)
     if args.jobs is None:
         args.jobs = 1 if args.plan == "seeds" else 2
@@ -262,6 +264,12 @@ def main(argv: list[str] | None = None) -> int:
     runs_dir = out / RUNS
     runs_dir.mkdir(parents=True, exist_ok=True)
     specs = plan(args.plan)
+    if args.only:
+        unknown = sorted(set(args.only) - {s.name for s in specs})
+        if unknown:
+            ap.error(f"no run {', '.join(unknown)} in plan {args.plan}; its runs: "
+                     + ", ".join(s.name for s in specs))
+        specs = [s for s in specs if s.name in args.only]
     t0, started = time.monotonic(), time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     if args.report_only:
         records = [RunRecord(s.name, s.level, s.variant, s.seed, s.conditions,

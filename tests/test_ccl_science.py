@@ -152,3 +152,18 @@ def test_stage_references_are_reused_per_seed_and_scenario(tmp_path) -> None:
             b.name: {"0": [{"stage": 0, "v": 1}], "1": [{"stage": 0, "v": 2}]}}
     assert ccl_science_report.ref_rows(specs, refs, "default", "rrf-100") == [
         {"stage": 0, "v": 1}, {"stage": 0, "v": 2}]
+
+
+def test_references_two_at_a_time_are_the_serial_ones(tmp_path) -> None:
+    # Plan seeds computes a run's stage references in two processes; each scenario's are
+    # computed on their own, so they must equal one in-process call over both scenarios.
+    from fleet.ccl_ceilings import stage_references
+
+    spec = ccl_science.RunSpec("default", "rrf-100", 0, ["rr"], [1], [0, 1])
+    toml = tmp_path / "small.toml"
+    toml.write_text(ccl_science.scenario_text(spec).replace("hidden = 4096", "hidden = 16"))
+    sc = parse(toml.read_text())
+    assert sc.learning.hidden == 16
+    serial = stage_references(sc.world, sc.learning, sc.seed, [0, 1], sc.ccl.teachers)
+    assert ccl_science.references(toml, [0, 1]) == serial
+    assert ccl_science.references(toml, [1]) == {"1": serial["1"]}
