@@ -107,6 +107,15 @@ def rows_fleet(out: str) -> list[Row]:
                 "s", "in-process engine")]
 
 
+def rows_heap(out: str) -> list[Row]:
+    def cpu(arm: str) -> float:
+        return _f(_find(rf"^\s*heap setting {arm}\s*: CPU per distillation .*?median {NUM} s",
+                        out)[1])
+
+    return [Row("heap", "CPU per distillation, heap setting on, s", cpu("on"), cpu("off"), "s",
+                "the same with glibc's defaults")]
+
+
 @dataclass(frozen=True)
 class Bench:
     name: str
@@ -126,6 +135,7 @@ BENCHES = [
     Bench("world", ["benchmarks/bench_world.py"], rows_world),
     Bench("ccl", ["benchmarks/bench_ccl_inprocess.py", "--skip-distill", "--strategies", "rr",
                   "--n", "5"], rows_ccl),
+    Bench("heap", ["benchmarks/bench_heap.py", "--rounds", "2", "--n", "1000"], rows_heap),
     Bench("fleet", ["benchmarks/bench_fleet_vs_inprocess.py", "--strategies", "rr", "--n", "2",
                     "--hidden", "256"], rows_fleet),
 ]
