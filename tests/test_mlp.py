@@ -179,3 +179,25 @@ def test_fused_adam_is_the_loop_up_to_rounding_and_deterministic() -> None:
     assert state_digest(loop) != state_digest(fused[0])  # rounded in another order ...
     np.testing.assert_allclose(predict_proba(loop, X), predict_proba(fused[0], X), atol=1e-3)
     assert np.array_equal(predict_proba(loop, X).argmax(1), predict_proba(fused[0], X).argmax(1))
+
+
+def test_the_heap_setting_changes_no_bit_of_a_model() -> None:
+    # agents/learning/heap.py changes where freed buffers go, never a value: the same
+    # training in a process with glibc's defaults and in one with the setting.
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from agents.learning import heap\n"
+            "from agents.learning.mlp import TrainConfig, state_digest, train_supervised\n"
+            "if sys.argv[1] == 'off':\n"
+            "    heap.keep_freed_memory = lambda: False\n"
+            "rng = np.random.default_rng(5)\n"
+            "X = rng.random((300, 20)).astype(np.float32)\n"
+            "y = rng.integers(0, 5, 300)\n"
+            "m = train_supervised(X, y, 5, seed=1, config=TrainConfig(hidden=64, steps=40))\n"
+            "print(heap._state, state_digest(m))\n")
+    out = {arm: subprocess.run([sys.executable, "-c", code, arm], check=True, text=True,
+                               capture_output=True).stdout.split() for arm in ("on", "off")}
+    assert out["on"][0] == "True" and out["off"][0] == "None"  # set in one, untouched in the other
+    assert out["on"][1] == out["off"][1]

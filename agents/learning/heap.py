@@ -21,20 +21,19 @@ M_MMAP_THRESHOLD = -3
 MMAP_THRESHOLD = 32 << 20  # glibc's largest (HEAP_MAX / 2 on 64-bit): every training buffer
 TRIM_THRESHOLD = 1 << 30  # trim the heap's top only when a GiB of it is free
 
-_done = False
+_state: bool | None = None  # None: not tried yet in this process
 
 
 def keep_freed_memory() -> bool:
     """Set the thresholds once per process; False where the C library has no mallopt (not
-    glibc), which leaves the allocator as it was."""
-    global _done
-    if _done:
-        return True
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    _done = bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(
-        mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
-    return _done
+    glibc), which leaves the allocator as it was (and is not tried again)."""
+    global _state
+    if _state is None:
+        try:
+            mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+        except (OSError, AttributeError):
+            _state = False
+        else:
+            _state = bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(
+                mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+    return _state
