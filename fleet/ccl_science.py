@@ -178,7 +178,7 @@ class RunRecord:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def execute(spec: RunSpec, runs_dir: Path) -> RunRecord:
+def execute(spec: RunSpec, runs_dir: Path, prune_logs: bool = False) -> RunRecord:
     """`fleet up` one run (skipped if its results.csv exists), then its stage references."""
     rec = RunRecord(spec.name, spec.level, spec.variant, spec.seed, spec.conditions)
     out = runs_dir / spec.name
@@ -208,8 +208,32 @@ def execute(spec: RunSpec, runs_dir: Path) -> RunRecord:
         refs.write_text(json.dumps({str(j): known[str(j)] for j in spec.scenarios}))
     secs = runs_dir / f"{spec.name}.refs"
     rec.refs_seconds = float(secs.read_text()) if secs.exists() else 0.0
+    if prune_logs:
+        prune(out)
     rec.status = "ok"
     return rec
+
+
+KEPT = ("levels.json", "results.csv", "results.json", "scenario.toml", "stage_refs.json")
+
+
+def prune(run_dir: Path) -> list[str]:
+    """Delete what a finished run folder holds beyond the files the reports read (KEPT): the
+    robots' logs and MCAPs, the fleet's recording, its plot and summary. For committing a
+    sweep (docs/results/ccl keeps only these); returns the names removed."""
+    import shutil
+
+    if not all((run_dir / f).exists() for f in KEPT):
+        raise FileNotFoundError(f"{run_dir} is not a finished run (it lacks one of {KEPT})")
+    gone = []
+    for f in sorted(run_dir.iterdir()):
+        if f.name not in KEPT:
+            if f.is_dir():
+                shutil.rmtree(f)
+            else:
+                f.unlink()
+            gone.append(f.name)
+    return gone
 
 
 def _references_of(toml: str, j: int) -> dict[str, Any]:
@@ -255,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="runs at the same time (default: 1 for plan seeds, whose runs keep "
                     "both cores busy; 2 for the smaller runs of the other plans)")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--prune", action="store_true",
+                    help="keep only the files the reports read in each finished run folder "
+                    "(drops the robots' logs and MCAPs: for committing a sweep)")
     ap.add_argument("--only", nargs="+", metavar="RUN",
                     help="run only these runs of the plan (by name, e.g. default-rrf-100-s0-all)")
     args = ap.parse_args(argv)
@@ -281,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
             r.refs_seconds = float(secs.read_text()) if secs.exists() else 0.0
     else:
         with ThreadPoolExecutor(max(1, args.jobs)) as pool:
-            records = list(pool.map(lambda s: execute(s, runs_dir), specs))
+            records = list(pool.map(lambda s: execute(s, runs_dir, args.prune), specs))
         sessions = runs_dir / "driver.json"  # every invocation that ran runs, appended
         past = json.loads(sessions.read_text()) if sessions.exists() else []
         past.append({"started": started, "wall_seconds": round(time.monotonic() - t0, 1),

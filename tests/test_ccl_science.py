@@ -167,3 +167,18 @@ def test_references_two_at_a_time_are_the_serial_ones(tmp_path) -> None:
     serial = stage_references(sc.world, sc.learning, sc.seed, [0, 1], sc.ccl.teachers)
     assert ccl_science.references(toml, [0, 1]) == serial
     assert ccl_science.references(toml, [1]) == {"1": serial["1"]}
+
+
+def test_prune_keeps_what_the_reports_read(tmp_path) -> None:
+    run = tmp_path / "default-rrf-100-s0-all"
+    (run / "robots").mkdir(parents=True)
+    (run / "robots" / "j0-student0.mcap").write_bytes(b"x")
+    (run / "fleet.mcap").write_bytes(b"x")
+    with pytest.raises(FileNotFoundError):  # not finished: nothing is removed
+        ccl_science.prune(run)
+    assert (run / "fleet.mcap").exists()
+    for f in ccl_science.KEPT:
+        (run / f).write_text("{}")
+    assert ccl_science.prune(run) == ["fleet.mcap", "robots"]
+    assert sorted(p.name for p in run.iterdir()) == sorted(ccl_science.KEPT)
+    assert ccl_science.prune(run) == []  # a pruned folder stays as it is
