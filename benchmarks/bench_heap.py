@@ -6,8 +6,9 @@ Each round starts two child processes, one with heap.keep_freed_memory() as the 
 code calls it and one with it turned into a no-op (the allocator as glibc leaves it), in
 alternating order. Each child distils the same k-hot set (|C| = 100, k = 10, the protocol's
 step count) three times and reports its thread CPU time per distillation, its minor page
-faults and the digest of the last model (the setting must not change a bit of it). The
-first distillation of a process carries its warm-up, so the ratio is taken on the other two.
+faults, its peak RSS and the digest of the last model (the setting must not change a bit of
+it). The first distillation of a process carries its warm-up, so the ratio is taken on the
+other two.
 """
 
 from __future__ import annotations
@@ -50,7 +51,8 @@ def child(heap_on: bool, n: int, sparse: bool) -> dict[str, object]:
             model = distill(X, P, C, seed=0)
             cpu.append(time.thread_time() - t)
     faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
-    return {"cpu": cpu, "faults": faults, "digest": state_digest(model)}
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
+    return {"cpu": cpu, "faults": faults, "digest": state_digest(model), "peak_mb": peak_mb}
 
 
 def main() -> None:
@@ -81,7 +83,8 @@ def main() -> None:
         med[arm] = statistics.median(later)
         print(f"  heap setting {arm:3s}: CPU per distillation (2nd, 3rd) median {med[arm]:.3f} s,"
               f" first {statistics.median(first):.3f} s, minor page faults per process "
-              f"{statistics.median([row['faults'] for row in rows]):,.0f}")  # type: ignore[misc]
+              f"{statistics.median([row['faults'] for row in rows]):,.0f}, peak RSS "
+              f"{statistics.median([row['peak_mb'] for row in rows]):.0f} MB")  # type: ignore[misc]
     digests = {row["digest"] for arm in res for row in res[arm]}
     print(f"ratio on/off (CPU, 2nd and 3rd distillations): {med['on'] / med['off']:.3f}")
     print(f"models identical across arms and processes: {len(digests) == 1}")
