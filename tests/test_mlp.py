@@ -151,8 +151,7 @@ def test_sparse_rows_of_khot_inputs_and_none_for_dense() -> None:
     rebuilt = np.zeros_like(X)
     np.add.at(rebuilt, (np.arange(50)[:, None], idx), val)
     np.testing.assert_array_equal(rebuilt, X)
-    with use_kernels(Kernels(sparse_input=False)):
-        assert sparse_rows(X) is None  # the dense product when the embedding bag is off
+    assert sparse_rows(X) is None  # the embedding bag is off by default
 
 
 def test_embedding_bag_computes_the_dense_layer() -> None:

@@ -29,13 +29,17 @@ class Kernels:
     RRF of Sec. V-A (7): k = 10 of |C|) enter the first layer as an embedding bag, the sum of
     their k weighted rows of W1^T, instead of a dense |C| x hidden product; W1 is then stored
     column-major so that each class's row of W1^T is contiguous. Dense rows (the CPM input, US
-    queries) keep the dense product. On the 2-vCPU VMs of 2026-12-21 it took 14-25 % less CPU
-    per distillation than MKL's dense product at |C| = 100 (benchmarks/bench_first_layer.py,
-    docs/benchmarks.md); on the machine of 2026-12-15 it was no faster, so it was off until then.
+    queries) keep the dense product. On the machine of 2026-12-15 it was no faster than MKL's
+    dense product; on the VM of 2026-12-21 it took 11-14 % less CPU per distillation at
+    |C| = 100 in-process (benchmarks/bench_first_layer.py), but through the fleet, together
+    with agents/learning/heap.py, three same-run A/Bs gave 0.70, 0.99 and 0.92 of the earlier
+    CPU time (benchmarks/bench_fleet_revs.py, docs/benchmarks.md). It changes float rounding,
+    so the committed results would change with it: it stays off until it is shown to pay
+    through the fleet and the science is re-run with it.
     """
 
     fused_adam: bool = True
-    sparse_input: bool = True
+    sparse_input: bool = False
     sparse_max_fill: float = 0.25
 
     @staticmethod
