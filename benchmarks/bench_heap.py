@@ -59,7 +59,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--n", type=int, default=2000)
-    ap.add_argument("--sparse", type=int, choices=[0, 1], default=1)
+    from agents.learning.kernels import Kernels
+
+    ap.add_argument("--sparse", type=int, choices=[0, 1], default=int(Kernels().sparse_input),
+                    help="embedding bag on or off (default: as the training code runs)")
     ap.add_argument("--child", choices=["on", "off"], help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:

@@ -193,8 +193,7 @@ def execute(spec: RunSpec, runs_dir: Path, prune_logs: bool = False) -> RunRecor
         if proc.returncode != 0 or not (out / "results.csv").exists():
             rec.status = f"failed (exit {proc.returncode})"
             return rec
-    wall = runs_dir / f"{spec.name}.wall"
-    rec.wall_seconds = float(wall.read_text()) if wall.exists() else rec.wall_seconds
+    rec.wall_seconds = _seconds(runs_dir / f"{spec.name}.wall") or rec.wall_seconds
     refs = out / "stage_refs.json"
     if not refs.exists():
         # The references depend on (level, variant, seed, scenario), not on N: reuse what a
@@ -206,8 +205,7 @@ def execute(spec: RunSpec, runs_dir: Path, prune_logs: bool = False) -> RunRecor
             known.update(references(toml, todo))
             (runs_dir / f"{spec.name}.refs").write_text(f"{time.monotonic() - t0:.1f}\n")
         refs.write_text(json.dumps({str(j): known[str(j)] for j in spec.scenarios}))
-    secs = runs_dir / f"{spec.name}.refs"
-    rec.refs_seconds = float(secs.read_text()) if secs.exists() else 0.0
+    rec.refs_seconds = _seconds(runs_dir / f"{spec.name}.refs")
     if prune_logs:
         prune(out)
     rec.status = "ok"
@@ -236,28 +234,34 @@ def prune(run_dir: Path) -> list[str]:
     return gone
 
 
-def _references_of(toml: str, j: int) -> dict[str, Any]:
+def _references_of(toml: str, scenarios: list[int]) -> dict[str, Any]:
     from fleet.ccl_ceilings import stage_references
     from fleet.scenario import parse
 
     sc = parse(Path(toml).read_text(), toml)
-    return stage_references(sc.world, sc.learning, sc.seed, [j], sc.ccl.teachers)
+    return stage_references(sc.world, sc.learning, sc.seed, scenarios, sc.ccl.teachers)
 
 
 def references(toml: Path, scenarios: list[int]) -> dict[str, Any]:
-    """The stage references of these scenarios, two at a time in their own processes (each
-    scenario's are computed on their own, so the split changes no value; training is
-    single-threaded, so one process would leave a core idle)."""
+    """The stage references of these scenarios, in two processes of their own (every other
+    scenario each, so each builds the world once; each scenario's references are computed on
+    their own, so the split changes no value; training is single-threaded, so one process
+    would leave a core idle)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     if len(scenarios) == 1:
-        return _references_of(str(toml), scenarios[0])
+        return _references_of(str(toml), scenarios)
     out: dict[str, Any] = {}
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        for part in pool.map(_references_of, [str(toml)] * len(scenarios), scenarios):
+        for part in pool.map(_references_of, [str(toml)] * 2, [scenarios[0::2], scenarios[1::2]]):
             out.update(part)
-    return out
+    return {str(j): out[str(j)] for j in scenarios}
+
+
+def _seconds(path: Path) -> float:
+    """A run's recorded seconds (OUT/sweep-runs/<name>.wall or .refs); 0.0 if not recorded."""
+    return float(path.read_text()) if path.exists() else 0.0
 
 
 def sibling_refs(spec: RunSpec, runs_dir: Path) -> dict[str, Any]:
@@ -303,9 +307,8 @@ def main(argv: list[str] | None = None) -> int:
                              "ok" if (runs_dir / s.name / "stage_refs.json").exists()
                              else "not run") for s in specs]
         for r in records:
-            wall, secs = runs_dir / f"{r.name}.wall", runs_dir / f"{r.name}.refs"
-            r.wall_seconds = float(wall.read_text()) if wall.exists() else 0.0
-            r.refs_seconds = float(secs.read_text()) if secs.exists() else 0.0
+            r.wall_seconds = _seconds(runs_dir / f"{r.name}.wall")
+            r.refs_seconds = _seconds(runs_dir / f"{r.name}.refs")
     else:
         with ThreadPoolExecutor(max(1, args.jobs)) as pool:
             records = list(pool.map(lambda s: execute(s, runs_dir, args.prune), specs))
