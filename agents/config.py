@@ -40,6 +40,8 @@ class LearningConfig(BaseModel):
     r: int = Field(1, ge=0, le=1000, description="Mixup: replay samples per class (R)")
     base: Literal["rr", "entropy"] = Field("rr", description="Mixup: strategy of the N - R")
     mix: float = Field(0.5, ge=0.0, le=1.0, description="Boundary: share of student classes")
+    distill_steps: int = Field(200, ge=1, le=1_000_000,
+                               description="the student's distillation: optimiser steps (at least)")
 
     def experiment_config(self):  # -> agents.learning.ccl.config.ExperimentConfig
         from agents.learning.ccl.config import ExperimentConfig
@@ -48,7 +50,8 @@ class LearningConfig(BaseModel):
         return ExperimentConfig(k_classes=self.classes_per_robot, rr_k=self.rr_k,
                                 input_repr=self.input_repr, oversample=self.oversample,
                                 r=self.r, base=self.base, mix=self.mix,
-                                train=TrainConfig(hidden=self.hidden))
+                                train=TrainConfig(hidden=self.hidden),
+                                distill_steps=self.distill_steps)
 
 
 class RobotConfig(BaseModel):

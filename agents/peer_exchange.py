@@ -168,7 +168,8 @@ def warm_up(X: np.ndarray, y: np.ndarray, num_classes: int, strategy: str) -> No
     from agents.learning.ccl.config import model_inputs
     from agents.learning.mlp import TrainConfig, evaluate
 
-    cfg = ExperimentConfig(train=TrainConfig(hidden=8, steps=2, min_epochs=1, max_epochs=1))
+    cfg = ExperimentConfig(train=TrainConfig(hidden=8, steps=2, min_epochs=1, max_epochs=1),
+                           distill_steps=2)
     a = own_student(X, y, num_classes, seed=0, index=0, cfg=cfg, strategy=strategy)
     b = own_student(X, y, num_classes, seed=0, index=1, cfg=cfg, strategy=strategy)
     spec = EncounterSpec(strategy, 1, WireEncoding(), seed=0, scenario=0, stage=1)

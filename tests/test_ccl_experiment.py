@@ -97,3 +97,35 @@ def test_raw_cpm_inputs_and_us_queries(data) -> None:
     assert all(r["bytes"] == r["pseudo_samples"] * 8 * C for r in rows[1:])
     with pytest.raises(ValueError, match="input_repr"):
         ExperimentConfig(input_repr="pixels")
+
+
+def test_distill_steps_set_the_students_distillation_only(data, monkeypatch) -> None:
+    """`distill_steps` is the budget of L-bar; the stage-0 and teacher models keep train.steps."""
+    import dataclasses
+
+    from agents.learning.ccl import experiment, pipeline
+
+    seen: dict[str, list[int]] = {"distill": [], "supervised": []}
+    real_distill, real_sup = pipeline.distill, experiment.train_supervised
+
+    def distill(*a, config=None, **k):
+        seen["distill"].append(config.steps)
+        return real_distill(*a, config=config, **k)
+
+    def supervised(*a, config=None, **k):
+        seen["supervised"].append(config.steps)
+        return real_sup(*a, config=config, **k)
+
+    monkeypatch.setattr(pipeline, "distill", distill)
+    monkeypatch.setattr(experiment, "train_supervised", supervised)
+    by_date, test = data
+    rows = {}
+    for steps in (None, 7):
+        cfg = dataclasses.replace(CFG, distill_steps=steps)
+        rows[steps] = run_condition(by_date, test, C, "rr", 2, 0, seed=0, config=cfg)
+    assert seen["distill"] == [30] * 3 + [7] * 3  # None: train.steps
+    assert seen["supervised"] and set(seen["supervised"]) == {30}
+    assert rows[None][0]["accuracy"] == rows[7][0]["accuracy"]  # the same stage-0 student
+    assert _strip(rows[None][1:]) != _strip(rows[7][1:])  # another budget, another student
+    with pytest.raises(ValueError, match="distill_steps"):
+        ExperimentConfig(distill_steps=0)

@@ -35,6 +35,7 @@ def test_typo_in_key_names_key_and_line():
         ('name = "x"\n[ccl]\nn = 0\n', "ccl.n"),
         ('name = "x"\n[ccl]\nstrategy = "telepathy"\n', "unknown strategy"),
         ('name = "x"\n[world]\ngrid_size = 1\n', "world.grid_size"),
+        ('name = "x"\n[learning]\ndistill_steps = 0\n', "learning.distill_steps"),
         ('name = "x"\n[wrld]\n', "wrld"),
         ('name = "a/b"\n', "scenario name"),
         ('seed = 1\n', "name"),

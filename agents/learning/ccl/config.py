@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -26,12 +26,25 @@ class ExperimentConfig:
     base: str = "rr"  # Mixup base strategy
     mix: float = 0.5  # Boundary: share of rank 2..k slots given to student classes
     train: TrainConfig = field(default_factory=TrainConfig)
+    # The student's distillation budget: at least this many optimiser steps (and at least
+    # train.min_epochs passes; None: train.steps); the stage-0 and teacher models keep
+    # train.steps (docs/ccl.md, "The model").
+    distill_steps: int | None = None
 
     def __post_init__(self) -> None:
         if self.input_repr not in ("rrf", "cpm"):
             raise ValueError(f"input_repr must be 'rrf' or 'cpm', got {self.input_repr!r}")
         if self.k_classes < 1 or not 0 <= self.num_teachers <= 3:
             raise ValueError("k_classes must be >= 1 and num_teachers in 0..3")
+        if self.distill_steps is not None and self.distill_steps < 1:
+            raise ValueError(f"distill_steps must be >= 1, got {self.distill_steps}")
+
+    @property
+    def distill_train(self) -> TrainConfig:
+        """The optimisation settings of the student's distillation L-bar."""
+        if self.distill_steps is None:
+            return self.train
+        return replace(self.train, steps=self.distill_steps)
 
 
 def derive_seed(seed: int, scenario: int, stage: int, role: str) -> int:

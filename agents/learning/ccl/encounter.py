@@ -152,5 +152,5 @@ def meet(student: StudentState, teacher: TeacherPort, spec: EncounterSpec,
         sent, qbytes, queries = sent + len(answer.cpms.p), len(block.x), queries + own.n
         req = replace(req, strategy=spec.strategy)
     res = ccl_stage(student, pseudo, tc, strategy_req=req, seed=spec.seed_of("distill"),
-                    config=cfg.train)
+                    config=cfg.distill_train)
     return EncounterResult(res.student, pseudo.n, sent, qbytes, res.self_pseudo.n, queries)
