@@ -40,7 +40,7 @@ class LearningConfig(BaseModel):
     r: int = Field(1, ge=0, le=1000, description="Mixup: replay samples per class (R)")
     base: Literal["rr", "entropy"] = Field("rr", description="Mixup: strategy of the N - R")
     mix: float = Field(0.5, ge=0.0, le=1.0, description="Boundary: share of student classes")
-    distill_steps: int = Field(200, ge=1, le=1_000_000,
+    distill_steps: int = Field(100, ge=1, le=1_000_000,
                                description="the student's distillation: optimiser steps (at least)")
 
     def experiment_config(self):  # -> agents.learning.ccl.config.ExperimentConfig

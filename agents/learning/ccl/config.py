@@ -29,7 +29,7 @@ class ExperimentConfig:
     # The student's distillation budget: at least this many optimiser steps (and at least
     # train.min_epochs passes; None: train.steps); the stage-0 and teacher models keep
     # train.steps (docs/ccl.md, "The model").
-    distill_steps: int | None = None
+    distill_steps: int | None = 100
 
     def __post_init__(self) -> None:
         if self.input_repr not in ("rrf", "cpm"):
