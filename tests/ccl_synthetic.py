@@ -9,7 +9,8 @@ from agents.learning.ccl.synthetic import synthetic_sessions
 from agents.learning.mlp import TrainConfig
 
 C = 16
-CFG = ExperimentConfig(k_classes=4, train=TrainConfig(hidden=32, steps=30, min_epochs=2))
+CFG = ExperimentConfig(k_classes=4, train=TrainConfig(hidden=32, steps=30, min_epochs=2),
+                       distill_steps=30)
 
 
 def synthetic_by_date() -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], tuple]:

@@ -89,7 +89,7 @@ def test_bad_condition_arguments(data) -> None:
 def test_raw_cpm_inputs_and_us_queries(data) -> None:
     by_date, test = data
     cfg = ExperimentConfig(k_classes=4, input_repr="cpm",
-                           train=TrainConfig(hidden=32, steps=30, min_epochs=2))
+                           train=TrainConfig(hidden=32, steps=30, min_epochs=2), distill_steps=30)
     rows = run_condition(by_date, test, C, "us", 2, 3, seed=0, config=cfg,
                          encoding=WireEncoding(x_dense="f32", p="f32"))
     assert [r["stage"] for r in rows] == [0, 1, 2, 3]
