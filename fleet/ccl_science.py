@@ -1,12 +1,12 @@
 """The CCL science run (issue 17): every seed x difficulty level x ablation through `fleet up`.
 
-    python -m fleet.ccl_science --out docs/results/ccl [--plan seeds|full|reduced] [--jobs 1]
+    python -m fleet.ccl_science --out docs/results/ccl [--plan seeds|full|reduced] [--prune]
 
 Each run is one `fleet up` of a scenario derived from scenarios/paper_ccl.toml (its own seed,
 world level and model input), into OUT/sweep-runs/<name>/; a run whose results.csv exists is kept
-(resume). Plan `seeds` runs one `fleet up` per level, variant and seed (11 runs, one at a time:
-each keeps both cores busy with two scenario fleets); `full` and `reduced` are the 42 smaller
-runs the results of 2026-12-15 were made with. After each run its per-stage references
+(resume). Plan `seeds` (the default) runs one `fleet up` per level, variant and seed (11 runs,
+one at a time: each keeps both cores busy with two scenario fleets); `full` and `reduced` are
+the 42 smaller runs of the results of 2026-12-15. After each run its per-stage references
 (fleet.ccl_ceilings, two scenarios at a time), then the reports (fleet.ccl_science_report):
 results.csv, results.json, summary.md, plots, difficulty.md.
 `--report-only` rebuilds the reports from the runs present.
@@ -278,7 +278,9 @@ def sibling_refs(spec: RunSpec, runs_dir: Path) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fleet.ccl_science", description=__doc__)
     ap.add_argument("--out", default="docs/results/ccl")
-    ap.add_argument("--plan", choices=["seeds", "full", "reduced"], default="full")
+    ap.add_argument("--plan", choices=["seeds", "full", "reduced"], default="seeds",
+                    help="seeds (default): 11 runs, one per level, variant and seed; full and "
+                    "reduced: the 42 smaller runs of the results of 2026-12-15")
     ap.add_argument("--jobs", type=int, default=None,
                     help="runs at the same time (default: 1 for plan seeds, whose runs keep "
                     "both cores busy; 2 for the smaller runs of the other plans)")
