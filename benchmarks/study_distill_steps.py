@@ -3,22 +3,21 @@
     python benchmarks/study_distill_steps.py [--steps 200 100 50] [--strategies rr ...]
         [--n 5 20 100] [--scenarios 0 2 4]
 
-A study for a possible change of the method (issue 16: the sweep's CPU is ~80 % distillation,
-and almost every distillation runs TrainConfig.steps = 200 optimiser steps). Each budget runs
+A study for a change of the method (issue 16: distillation is most of the sweep's CPU, and
+almost every distillation ran the 200-step floor; the method now uses 100). Each budget runs
 every condition in-process in a spawned process of its own (two at a time, one per core), on
 the science run's world (scenarios/paper_ccl.toml: 10 x 10 grid, |C| = 100, f16 P); only the
-student's distillation gets the budget (its `steps`; the stage-0 and teacher models keep the
-default, so every budget meets the same teachers). Prints, per budget: distillation CPU against
+student's distillation gets the budget (`ExperimentConfig.distill_steps`; the stage-0 and
+teacher models keep train.steps, so every budget meets the same teachers). Prints, per budget:
+distillation CPU against
 the first budget's (the baseline, measured in the same run), top-1 and retention after the
 third teacher (mean +- sd over conditions, per strategy), and the differences to the baseline
-condition by condition. Changes nothing in the engine: the budget is set by wrapping
-`pipeline.distill` at run time.
+condition by condition. `pipeline.distill` is wrapped at run time only to time it.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import multiprocessing as mp
 import statistics
 import sys
@@ -42,20 +41,19 @@ def run_budget(steps: int, strategies: list[str], ns: list[int], scenarios: list
     from bus_sim.world import World, WorldConfig
 
     real = pipeline.distill
-    cpu = [0.0, 0]
+    cpu = [0.0]
 
-    def distill(*a: Any, config: Any = None, **k: Any) -> Any:
+    def distill(*a: Any, **k: Any) -> Any:
         c0 = time.thread_time()
         try:
-            return real(*a, config=dataclasses.replace(config, steps=steps), **k)
+            return real(*a, **k)
         finally:
             cpu[0] += time.thread_time() - c0
-            cpu[1] += 1
 
     pipeline.distill = distill  # type: ignore[assignment]
     world = World(WorldConfig(grid_size=10, grid_classes="all"), seed=seed)
     sessions, test = LazySessions(world), world.features(world.test_date)
-    cfg, cache = ExperimentConfig(), {}
+    cfg, cache = ExperimentConfig(distill_steps=steps), {}
     rows = {}
     for sc in scenarios:
         for s in strategies:
@@ -64,7 +62,7 @@ def run_budget(steps: int, strategies: list[str], ns: list[int], scenarios: list
                                                 seed=seed, encoding=WireEncoding(p="f16"),
                                                 config=cfg, cache=cache)[-1]
                 rows[f"{s}/{n}/{sc}"] = (last["accuracy"], last["retention"])
-    return {"steps": steps, "rows": rows, "distill_cpu": cpu[0], "distillations": cpu[1]}
+    return {"steps": steps, "rows": rows, "distill_cpu": cpu[0]}
 
 
 def _sd(xs: list[float]) -> float:
@@ -83,7 +81,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"load average before: {load()}", flush=True)
     t0 = time.perf_counter()
-    # One fresh process per budget: run_budget wraps pipeline.distill in the process it runs in.
+    # One fresh process per budget: run_budget wraps pipeline.distill (its timer) where it runs.
     with mp.get_context("spawn").Pool(2, maxtasksperchild=1) as pool:
         jobs = [pool.apply_async(run_budget, (st, args.strategies, args.n, args.scenarios,
                                               args.seed)) for st in args.steps]
