@@ -2,29 +2,15 @@
 
 from __future__ import annotations
 
-from typing import TypeVar
-
-from agents.learning.ccl.wire import WireEncoding
+from agents.teacher_endpoints import B, WirePort
 from bus_sim.bus import Bus
 from bus_sim.link import LinkSession
 from protocol import keys
 from protocol import messages as m
-from protocol.ccl import (
-    CPM_REPLY,
-    PSEUDO_REPLY,
-    CpmQuery,
-    CpmReply,
-    ProgramQuery,
-    ProgramRequest,
-    PseudoReply,
-)
 from protocol.envelope import ProtocolError
-from protocol.pseudo import QueryBlock
-
-B = TypeVar("B", bound=m.Body)
 
 
-class BusTeacher:
+class BusTeacher(WirePort):
     """agents.learning.ccl.encounter.TeacherPort over `bus`: every call is one request to the
     teacher's endpoint, across the encounter's simulated `link` (None = ideal); `duplicate`
     (a fault) sends each request twice."""
@@ -34,7 +20,7 @@ class BusTeacher:
         self.bus, self.teacher = bus, teacher
         self._ask = {"timeout": timeout, "link": link, "duplicate": duplicate}
 
-    def _request(self, endpoint: str, body: m.Body, kind: str, cls: type[B]) -> B:
+    def _send(self, endpoint: str, body: m.Body, kind: str, cls: type[B]) -> B:
         _, reply = self.bus.request(self.teacher, endpoint, body, accept={kind}, **self._ask)
         if not isinstance(reply, cls):  # the registry maps `kind` to `cls`: cannot happen
             raise ProtocolError("unexpected_kind", f"{self.teacher} answered "
@@ -42,12 +28,4 @@ class BusTeacher:
         return reply
 
     def classes(self) -> m.ClassesReply:
-        return self._request(keys.CLASSES, m.ClassesQuery(), m.CLASSES_REPLY, m.ClassesReply)
-
-    def program(self, request: ProgramRequest, enc: WireEncoding) -> PseudoReply:
-        body = ProgramQuery(request=request, x_dense=enc.x_dense, p_enc=enc.p, p_k=enc.p_k)
-        return self._request(keys.PROGRAM, body, PSEUDO_REPLY, PseudoReply)
-
-    def cpm(self, queries: QueryBlock, enc: WireEncoding) -> CpmReply:
-        body = CpmQuery(queries=queries, p_enc=enc.p, p_k=enc.p_k)
-        return self._request(keys.CPM, body, CPM_REPLY, CpmReply)
+        return self._send(keys.CLASSES, m.ClassesQuery(), m.CLASSES_REPLY, m.ClassesReply)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.budget import fit_budget
 from agents.learning.ccl.config import derive_seed, model_inputs
 from agents.learning.ccl.encounter import EncounterSpec
 from agents.learning.ccl.wire import WireEncoding
@@ -26,24 +27,22 @@ from agents.learning.mlp import evaluate
 from agents.peer_config import PeerParams
 from agents.peer_exchange import (
     Request,
-    answer_cpm,
-    answer_program,
     finish_exchange,
     own_student,
     plan_exchange,
+    teacher_view,
 )
 from agents.peer_policy import Candidate, choose
 from agents.peer_world import features, shared_world
 from agents.robot import Robot
-from agents.student import fit_budget
+from agents.teacher_endpoints import TeacherEndpoints
 from bus_sim.bus import AskResult
 from bus_sim.link import LinkSession
 from bus_sim.motion import Pose, Track, offset_s, predicted_window
 from protocol import keys
 from protocol import live as lv
 from protocol import messages as m
-from protocol.ccl import CPM_QUERY, PROGRAM_QUERY, CpmQuery, ProgramQuery
-from protocol.envelope import Envelope, ProtocolError
+from protocol.envelope import Envelope
 
 
 @dataclass
@@ -114,9 +113,9 @@ class PeerRobot(Robot):
 
     # ------------------------------------------------------------------ the bus
     def endpoints(self) -> None:
-        self.bus.serve(keys.PROGRAM, self.program, {PROGRAM_QUERY})
-        self.bus.serve(keys.CPM, self.cpm, {CPM_QUERY})
-        self.bus.serve(keys.CLASSES, self.classes, {m.CLASSES_QUERY})
+        # A teacher from its current model. Not inline: queries are handled in arrival order
+        # with the ticks and poses, so an answer comes from the model of the tick it was asked.
+        TeacherEndpoints(lambda: teacher_view(self.student)).serve(self.bus, inline=False)
         self.bus.subscribe(keys.CLOCK, self.on_tick, {lv.TICK}, robot=lv.CLOCK_ROBOT)
         self.bus.subscribe(keys.POSE, self.on_pose, {lv.POSE})
         self.bus.watch_alive(lambda robot, alive: self._presence.put((robot, alive)))
@@ -132,25 +131,6 @@ class PeerRobot(Robot):
             while not self._presence.empty():
                 self._presence_change(*self._presence.get())
         self.log("shutdown requested")
-
-    def classes(self, env: Envelope, body: m.Body) -> m.Body:
-        return m.ClassesReply(classes=self.student.known.tolist(), num_classes=self.C)
-
-    def program(self, env: Envelope, body: m.Body) -> m.Body:
-        if not isinstance(body, ProgramQuery):
-            raise ProtocolError("unexpected_kind", f"program endpoint got {type(body).__name__}")
-        try:
-            return answer_program(self.student, body)
-        except (TypeError, ValueError) as e:
-            raise ProtocolError("rejected", f"program request: {e}") from None
-
-    def cpm(self, env: Envelope, body: m.Body) -> m.Body:
-        if not isinstance(body, CpmQuery):
-            raise ProtocolError("unexpected_kind", f"cpm endpoint got {type(body).__name__}")
-        try:
-            return answer_cpm(self.student, body)
-        except ValueError as e:
-            raise ProtocolError("invalid_body", f"queries: {e}") from None
 
     # ------------------------------------------------------------------ a tick
     def on_tick(self, env: Envelope, tick: lv.Tick) -> None:

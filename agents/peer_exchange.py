@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 
+from agents import teacher_endpoints
 from agents.learning.ccl.base import TeacherState
 from agents.learning.ccl.config import ExperimentConfig, derive_seed
 from agents.learning.ccl.encounter import (
@@ -24,26 +25,15 @@ from agents.learning.ccl.encounter import (
     EncounterResult,
     EncounterSpec,
     FitBudget,
-    LocalTeacher,
     meet,
 )
 from agents.learning.ccl.experiment import BUFFER_STRATEGIES, model_data
 from agents.learning.ccl.pipeline import StudentState
-from agents.learning.ccl.registry import get_strategy
 from agents.learning.ccl.wire import WireEncoding
 from agents.learning.mlp import train_supervised
-from protocol import keys
-from protocol.ccl import (
-    CPM_REPLY,
-    PSEUDO_REPLY,
-    CpmQuery,
-    CpmReply,
-    ProgramQuery,
-    ProgramRequest,
-    PseudoReply,
-)
+from agents.teacher_endpoints import B, WirePort
+from protocol.ccl import CpmQuery, CpmReply, ProgramQuery, PseudoReply
 from protocol.messages import Body, ClassesReply
-from protocol.pseudo import QueryBlock
 
 
 def own_student(X: np.ndarray, y: np.ndarray, num_classes: int, *, seed: int, index: int,
@@ -64,16 +54,13 @@ def teacher_view(s: StudentState) -> TeacherState:
 
 
 def answer_program(s: StudentState, body: ProgramQuery) -> PseudoReply:
-    """Teacher side of a program query (ValueError: refused), as agents.teacher answers it."""
-    enc = WireEncoding(x_dense=body.x_dense, p=body.p_enc, p_k=body.p_k)
-    if get_strategy(body.request.strategy).student_side:
-        raise ValueError(f"{body.request.strategy!r} is student-side: send cpm queries")
-    return LocalTeacher(teacher_view(s)).program(body.request, enc)
+    """What a peer's program endpoint answers from its model `s` (ValueError: refused)."""
+    return teacher_endpoints.answer_program(teacher_view(s), body)
 
 
 def answer_cpm(s: StudentState, body: CpmQuery) -> CpmReply:
-    return LocalTeacher(teacher_view(s)).cpm(body.queries, WireEncoding(p=body.p_enc,
-                                                                        p_k=body.p_k))
+    """What a peer's cpm endpoint answers from its model `s` (ValueError: unusable queries)."""
+    return teacher_endpoints.answer_cpm(teacher_view(s), body)
 
 
 @dataclass(frozen=True)
@@ -93,7 +80,7 @@ class _Captured(Exception):
         self.endpoint, self.body, self.answer_kind = endpoint, body, answer_kind
 
 
-class _CapturePort:
+class _CapturePort(WirePort):
     """First pass: the teacher's classes (from its published pose); the request is caught."""
 
     def __init__(self, classes: ClassesReply) -> None:
@@ -102,13 +89,8 @@ class _CapturePort:
     def classes(self) -> ClassesReply:
         return self._classes
 
-    def program(self, request: ProgramRequest, enc: WireEncoding) -> PseudoReply:
-        raise _Captured(keys.PROGRAM, ProgramQuery(request=request, x_dense=enc.x_dense,
-                                                   p_enc=enc.p, p_k=enc.p_k), PSEUDO_REPLY)
-
-    def cpm(self, queries: QueryBlock, enc: WireEncoding) -> CpmReply:
-        raise _Captured(keys.CPM, CpmQuery(queries=queries, p_enc=enc.p, p_k=enc.p_k),
-                        CPM_REPLY)
+    def _send(self, endpoint: str, body: Body, kind: str, cls: type[B]) -> B:
+        raise _Captured(endpoint, body, kind)
 
 
 class _AnswerPort(_CapturePort):
@@ -118,20 +100,12 @@ class _AnswerPort(_CapturePort):
         super().__init__(classes)
         self.sent, self.answer = sent, answer
 
-    def _check(self, body: Body, cls: type) -> Body:
+    def _send(self, endpoint: str, body: Body, kind: str, cls: type[B]) -> B:
         if msgspec.msgpack.encode(body) != msgspec.msgpack.encode(self.sent.body):
             raise BadAnswer("the encounter's second pass asked another request than was sent")
         if not isinstance(self.answer, cls):
             raise BadAnswer(f"answer is {type(self.answer).__name__}, expected {cls.__name__}")
         return self.answer
-
-    def program(self, request: ProgramRequest, enc: WireEncoding) -> PseudoReply:
-        return self._check(ProgramQuery(request=request, x_dense=enc.x_dense, p_enc=enc.p,
-                                        p_k=enc.p_k), PseudoReply)  # type: ignore[return-value]
-
-    def cpm(self, queries: QueryBlock, enc: WireEncoding) -> CpmReply:
-        return self._check(CpmQuery(queries=queries, p_enc=enc.p, p_k=enc.p_k),
-                           CpmReply)  # type: ignore[return-value]
 
 
 def plan_exchange(student: StudentState, classes: ClassesReply, spec: EncounterSpec,

@@ -2,7 +2,7 @@
 
 Every robot of a living fleet needs the same world (its session's frames, the test session,
 the embedding model). `shared_world` memoises it per (config, seed) in the process, and
-`prebuild` fills it for a list of sessions: a zygote (fleet/zygote.py) calls `prebuild` once
+`prebuild` fills it for a list of sessions: a zygote (fleet/deploy/zygote.py) calls `prebuild` once
 and forks the robots, which then find everything built and share its memory pages
 copy-on-write. A robot started as a fresh interpreter builds only what it reads.
 """

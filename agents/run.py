@@ -46,7 +46,7 @@ def _lifetime(cfg: RobotConfig) -> None:
 
 def _die_with_parent(parent_pid: int) -> None:
     # If the supervisor dies (even by SIGKILL) the kernel sends us SIGTERM: no orphans. A
-    # SIGSTOPped robot cannot act on it; the run's watchdog (fleet/watchdog.py) continues it.
+    # SIGSTOPped robot cannot act on it; the run's watchdog (fleet/run/watchdog.py) continues it.
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
     except OSError:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.budget import fit_budget
 from agents.bus_teacher import BusTeacher
 from agents.experience import LazySessions
 from agents.learning.ccl.config import derive_seed, model_inputs
@@ -24,7 +25,6 @@ from bus_sim.bus import BusUnavailable
 from bus_sim.link import LinkSession, Lost, WindowClosed
 from bus_sim.world import World, WorldConfig
 from protocol import messages as m
-from protocol import pseudo
 from protocol.envelope import Envelope, ProtocolError
 
 
@@ -154,29 +154,3 @@ class StudentRobot(Robot):
         self.student = res.student
         return res
 
-
-# Bytes of a program answer / query besides the pseudo-sample rows (envelope, headers,
-# class list and counts): measured on this protocol, rounded up.
-ANSWER_OVERHEAD = 400
-REQUEST_BYTES = 300
-
-
-def fit_budget(link: LinkSession, strategy: str, n: int, p_enc: str, teacher_classes: int,
-               own_classes: int, C: int, e: m.Encounter, k: int) -> tuple[int, str]:
-    """The largest N (<= the asked N) and the first encoding (the asked one, then top-k) whose
-    answer fits in what is left of the window, with one attempt's latency each way."""
-    left = (link.window_s - link.t - 2 * link.spec.latency_s) * link.bandwidth_bps / 8
-    left = 0.9 * left - ANSWER_OVERHEAD - REQUEST_BYTES  # a margin for the unforeseen
-    for enc in dict.fromkeys((p_enc, "topk")):
-        p_row = pseudo.p_row_bytes(enc, C, e.p_k)
-        if strategy in ("us", "replay"):
-            row = pseudo.x_row_bytes(e.x_dense, C, k) + p_row
-        elif strategy.startswith("prior"):  # our own rows go out, CPMs come back
-            row = pseudo.x_row_bytes(e.x_dense, C, k) + p_row
-        else:
-            row = pseudo.khot_row_bytes(k, C) + p_row
-        classes = own_classes if strategy.startswith("prior") else teacher_classes
-        fit = int(left // max(1, row * classes))
-        if fit >= 1:
-            return min(n, fit), enc
-    return 1, "topk"  # nothing fits: ask for the least and let the window decide

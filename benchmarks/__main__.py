@@ -16,12 +16,8 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.common import Row, load, python  # noqa: E402
+from benchmarks.common import Row, load, python
 
 NUM = r"([-+0-9.,e]+)"
 
@@ -124,19 +120,19 @@ class Bench:
 
 
 BENCHES = [
-    Bench("roundtrip", ["benchmarks/bench_roundtrip.py", "--n", "1000"], rows_roundtrip),
-    Bench("throughput", ["benchmarks/bench_throughput.py", "--seconds", "3", "--rounds", "2"],
+    Bench("roundtrip", ["-m", "benchmarks.bench_roundtrip", "--n", "1000"], rows_roundtrip),
+    Bench("throughput", ["-m", "benchmarks.bench_throughput", "--seconds", "3", "--rounds", "2"],
           rows_throughput),
-    Bench("encodings", ["benchmarks/bench_encodings.py", "--classes", "64", "--n", "500"],
+    Bench("encodings", ["-m", "benchmarks.bench_encodings", "--classes", "64", "--n", "500"],
           rows_encodings),
-    Bench("dsi", ["benchmarks/bench_dsi.py", "--dim", "1024", "--classes", "64", "--samples",
+    Bench("dsi", ["-m", "benchmarks.bench_dsi", "--dim", "1024", "--classes", "64", "--samples",
                   "2000", "--repeat", "3", "--parts", "solve"], rows_dsi),
     Bench("fuzz", ["-m", "benchmarks.bench_fuzz", "--count", "1000"], rows_fuzz),
-    Bench("world", ["benchmarks/bench_world.py"], rows_world),
-    Bench("ccl", ["benchmarks/bench_ccl_inprocess.py", "--skip-distill", "--strategies", "rr",
+    Bench("world", ["-m", "benchmarks.bench_world"], rows_world),
+    Bench("ccl", ["-m", "benchmarks.bench_ccl_inprocess", "--skip-distill", "--strategies", "rr",
                   "--n", "5"], rows_ccl),
-    Bench("heap", ["benchmarks/bench_heap.py", "--rounds", "2", "--n", "1000"], rows_heap),
-    Bench("fleet", ["benchmarks/bench_fleet_vs_inprocess.py", "--strategies", "rr", "--n", "2",
+    Bench("heap", ["-m", "benchmarks.bench_heap", "--rounds", "2", "--n", "1000"], rows_heap),
+    Bench("fleet", ["-m", "benchmarks.bench_fleet_vs_inprocess", "--strategies", "rr", "--n", "2",
                     "--hidden", "256"], rows_fleet),
 ]
 

@@ -1,6 +1,6 @@
 """In-process CCL timing: one distillation at the protocol's largest size, and whole conditions.
 
-Run: python benchmarks/bench_ccl_inprocess.py [--world] [--strategies rr boundary] [--n 20]
+Run: python -m benchmarks.bench_ccl_inprocess [--world] [--strategies rr boundary] [--n 20]
   --world uses bus_sim.world.World(seed) features (the project's simulated NCLT campus);
   without it, synthetic CPM sessions (agents.learning.ccl.synthetic) are used.
 Baseline in the same run: supervised training of one K = 10-class model.

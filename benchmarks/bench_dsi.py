@@ -1,6 +1,6 @@
 """DSI benchmarks: solve time vs baselines, bytes per statistics message, Aggregator throughput.
 
-Run: python benchmarks/bench_dsi.py [--dim 4096 --classes 100]
+Run: python -m benchmarks.bench_dsi [--dim 4096 --classes 100]
 Speed is printed as ratios to baselines measured in the same run (one BLAS thread).
 """
 

@@ -1,6 +1,6 @@
 """Bytes per DSI node update against samples per update: raw samples, dense triangle, the smaller.
 
-    python benchmarks/bench_dsi_bytes.py [--dims 256 4096] [--classes 23]
+    python -m benchmarks.bench_dsi_bytes [--dims 256 4096] [--classes 23]
         [--out docs/results/dsi]
 
 For every n (samples in one update) it builds the update a node publishes — `Statistics` of n
@@ -21,13 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from agents.learning.analytic import Statistics  # noqa: E402
-from benchmarks.common import REPO, load  # noqa: E402
-from protocol import chunks, stats  # noqa: E402
-from protocol.envelope import encode  # noqa: E402
+from agents.learning.analytic import Statistics
+from benchmarks.common import REPO, load
+from protocol import chunks, stats
+from protocol.envelope import encode
 
 RUN = "paper-dsi-0123abcd"  # an id of the length fleet up gives (name + 8 hex digits)
 NS = [1, 10, 30, 100, 200, 300, 1000, 2000, 3000, 5000, 10000, 30000]
@@ -117,7 +114,7 @@ def table(r: dict) -> str:
     C = r["classes"]
     out = ["# Bytes per DSI node update against samples per update",
            "",
-           "Command: `python benchmarks/bench_dsi_bytes.py --out docs/results/dsi` "
+           "Command: `python -m benchmarks.bench_dsi_bytes --out docs/results/dsi` "
            f"(C = {C} classes, one-hot labels, float32 descriptors). Every number is the sum of "
            "the envelopes a node publishes for one update (one sample, or 1 MiB chunks), "
            "encoded by the fleet's own code (`protocol.chunks.split`, "

@@ -2,7 +2,7 @@
 was ever mapped into a DSI robot. Baseline, measured in the same run: one bare interpreter
 that imports torch (what every CCL robot carries) and one that imports numpy and zenoh.
 
-    python benchmarks/bench_dsi_memory.py scenarios/dsi_quick.toml [MORE.toml ...]
+    python -m benchmarks.bench_dsi_memory scenarios/dsi_quick.toml [MORE.toml ...]
         [--out DIR] [--interval 1.0]
 
 Each scenario runs as `fleet up SCENARIO --out DIR/<name> --quiet` in a fresh interpreter; its
@@ -21,11 +21,8 @@ import sys
 import time
 from pathlib import Path
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.common import REPO, load, python  # noqa: E402
-from fleet.robot_pids import robot_pids  # noqa: E402
+from benchmarks.common import REPO, load, python
+from fleet.deploy.pids import robot_pids
 
 
 def rollup(pid: int) -> tuple[int, int, int] | None:
@@ -61,7 +58,7 @@ def baseline(code: str) -> tuple[int, int]:
 def measure(scenario: Path, out: Path, interval: float) -> dict:
     run_dir = out / scenario.stem
     t0 = time.monotonic()
-    proc = python(["-m", "fleet.cli", "up", str(scenario), "--out", str(run_dir), "--quiet"])
+    proc = python(["-m", "fleet.cli.main", "up", str(scenario), "--out", str(run_dir), "--quiet"])
     peak: dict[str, dict] = {}
     total_peak = {"rss_kb": 0, "pss_kb": 0, "processes": 0}
     loads = []

@@ -1,6 +1,6 @@
 """Bytes per CCL pseudo-sample for every wire encoding vs the paper's "< 128 bits" k-hot RRF.
 
-Run: python benchmarks/bench_encodings.py [--classes 100 64] [--n 2000]
+Run: python -m benchmarks.bench_encodings [--classes 100 64] [--n 2000]
 Byte counts are exact (predicted_bytes, checked against a real encode); speeds are measured
 in this run, with dense-float32 tobytes/frombuffer as the baseline.
 """
@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from benchmarks.common import random_probs
 from protocol.pseudo import (
     decode_pseudo,
     encode_pseudo,
@@ -27,9 +28,7 @@ PAPER_BITS = 128  # Sec. V-A (7): a 100-dim k-hot RRF sample costs less than 128
 def _data(n: int, C: int, k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     idx = np.argsort(rng.random((n, C)), axis=1)[:, :k]
-    z = 3 * rng.standard_normal((n, C))
-    P = np.exp(z - z.max(1, keepdims=True))
-    P = (P / P.sum(1, keepdims=True)).astype(np.float32)
+    P = random_probs(rng, n, C)
     dense = np.zeros((n, C), np.float32)
     dense[np.arange(n)[:, None], idx] = 1.0 / np.arange(1, k + 1)
     return idx, dense, P

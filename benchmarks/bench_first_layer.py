@@ -1,6 +1,6 @@
 """The MLP's kernels, interleaved: dense first layer vs embedding bag, Adam loop vs fused.
 
-    python benchmarks/bench_first_layer.py [--classes 64 103] [--rounds 5]
+    python -m benchmarks.bench_first_layer [--classes 64 103] [--rounds 5]
 
 On k-hot RRF inputs (k = 10, Sec. V-A (7)) with the paper's 4,096 hidden units, one thread:
 a distillation of n samples (the protocol's step count, TrainConfig) at a small set (n = 40,
@@ -16,16 +16,11 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from benchmarks.common import load  # noqa: E402
+from benchmarks.common import load, random_probs
 
 VARIANTS = {
     "baseline: dense, Adam loop": dict(fused_adam=False, sparse_input=False),
@@ -56,9 +51,7 @@ def main() -> None:
         sets = {}
         for n in (40, 2000):
             X = khot(rng, n, C)
-            z = 3 * rng.standard_normal((n, C))
-            P = np.exp(z - z.max(1, keepdims=True))
-            sets[n] = (X, (P / P.sum(1, keepdims=True)).astype(np.float32))
+            sets[n] = (X, random_probs(rng, n, C))
         Q = khot(rng, 4000, C)
         tasks = {f"distill n={n} ({cfg.epochs_for(n)} epochs)": (lambda X=X, P=P, C=C: distill(
             X, P, C, seed=0, config=cfg)) for n, (X, P) in sets.items()}

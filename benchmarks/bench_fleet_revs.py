@@ -1,6 +1,6 @@
 """The same `fleet up` on two revisions of this repository, interleaved: wall and CPU time.
 
-    python benchmarks/bench_fleet_revs.py [--baseline REV] [--scenario FILE] [--rounds 2]
+    python -m benchmarks.bench_fleet_revs [--baseline REV] [--scenario FILE] [--rounds 2]
 
 The baseline revision (default: the commit before the speed work of 2026-12-21) is checked
 out into a temporary git worktree; each round runs the scenario once from it and once from
@@ -24,10 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.common import REPO, load  # noqa: E402
+from benchmarks.common import REPO, load
 
 BASELINE = "02a7e6e"  # main before the embedding bag went on and agents/learning/heap.py
 SCENARIO = REPO / "benchmarks" / "scenarios" / "ccl_ab.toml"
@@ -37,8 +34,10 @@ def run(checkout: Path, scenario: Path, out: Path) -> tuple[float, float]:
     """(wall s, CPU s of the run's processes) of one `fleet up` started in `checkout`."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "fleet.cli", "up", str(scenario), "--out", str(out),
-                    "--quiet"], cwd=checkout, check=True, env={**os.environ, "PYTHONPATH": ""})
+    # Before the package was reorganised by concern, the command line was fleet/cli.py.
+    cli = "fleet.cli.main" if (checkout / "fleet" / "cli" / "main.py").exists() else "fleet.cli"
+    subprocess.run([sys.executable, "-m", cli, "up", str(scenario), "--out", str(out), "--quiet"],
+                   cwd=checkout, check=True, env={**os.environ, "PYTHONPATH": ""})
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)

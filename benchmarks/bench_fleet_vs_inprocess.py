@@ -1,6 +1,6 @@
 """The same CCL conditions in-process (no bus) and through the fleet (4 processes, Zenoh, MCAP).
 
-    python benchmarks/bench_fleet_vs_inprocess.py [--strategies rr,entropy] [--n 10] [--hidden 4096]
+    python -m benchmarks.bench_fleet_vs_inprocess [--strategies rr,entropy] [--n 10] [--hidden 4096]
 
 Both runs do the same learning (the numbers are asserted equal), one scenario, in the same
 session of this script, so the printed ratio is measured under the same machine load.
@@ -60,7 +60,7 @@ hidden = {args.hidden}
         path = Path(tmp) / "bench.toml"
         path.write_text(toml)
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "fleet.cli", "up", str(path), "--out",
+        subprocess.run([sys.executable, "-m", "fleet.cli.main", "up", str(path), "--out",
                         str(Path(tmp) / "run"), "--quiet"], check=True)
         t_fleet = time.perf_counter() - t0
         with open(Path(tmp) / "run" / "results.csv") as fh:

@@ -17,8 +17,8 @@ import time
 
 import msgpack
 
+from agents.fuzzing import build_robot, fuzz, seeds
 from protocol import keys
-from tests.fuzzing import build_robot, fuzz, seeds
 
 
 def main() -> None:

@@ -1,6 +1,6 @@
 """The allocator setting of agents/learning/heap.py, on and off, in fresh processes, interleaved.
 
-    python benchmarks/bench_heap.py [--rounds 4] [--n 2000] [--sparse 0|1]
+    python -m benchmarks.bench_heap [--rounds 4] [--n 2000] [--sparse 0|1]
 
 Each round starts two child processes, one with heap.keep_freed_memory() as the training
 code calls it and one with it turned into a no-op (the allocator as glibc leaves it), in
@@ -20,12 +20,8 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.common import REPO, load  # noqa: E402
+from benchmarks.common import REPO, load
 
 
 def child(heap_on: bool, n: int, sparse: bool) -> dict[str, object]:
@@ -72,9 +68,9 @@ def main() -> None:
     res: dict[str, list[dict[str, object]]] = {"on": [], "off": []}
     for r in range(args.rounds):
         for arm in (("on", "off") if r % 2 == 0 else ("off", "on")):
-            out = subprocess.run([sys.executable, __file__, "--child", arm, "--n", str(args.n),
-                                  "--sparse", str(args.sparse)], cwd=REPO, check=True,
-                                 capture_output=True, text=True).stdout
+            out = subprocess.run([sys.executable, "-m", "benchmarks.bench_heap", "--child", arm,
+                                  "--n", str(args.n), "--sparse", str(args.sparse)], cwd=REPO,
+                                 check=True, capture_output=True, text=True).stdout
             res[arm].append(json.loads(out.splitlines()[-1]))
     print(f"distill n={args.n}, |C| = 100, embedding bag {'on' if args.sparse else 'off'}, "
           f"{args.rounds} processes per arm")

@@ -1,6 +1,6 @@
 """Query round trip on loopback: the agent stack vs raw zenoh get, interleaved in one run.
 
-    python benchmarks/bench_roundtrip.py [--n 2000] [--bytes 1024] [--block 1] [--chunk B]
+    python -m benchmarks.bench_roundtrip [--n 2000] [--bytes 1024] [--block 1] [--chunk B]
                                           [--inprocess]
 
 Topology, the same for both sides: a router-mode hub in this process; a server process (a
@@ -42,39 +42,53 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.common import Row, load, median, p90, python  # noqa: E402
-from bus_sim.zenoh_bus import ZenohBus  # noqa: E402
-from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config  # noqa: E402
-from protocol import ccl, keys, pseudo  # noqa: E402
-from recordings.ledger import Ledger  # noqa: E402
-from recordings.mcap_io import ROBOT_CHUNK_BYTES  # noqa: E402
+from benchmarks.common import (
+    RawServer,
+    Row,
+    first_reply,
+    load,
+    match_raw_sizes,
+    median,
+    p90,
+    python,
+    raw_get,
+)
+from bus_sim.zenoh_bus import ZenohBus
+from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config
+from protocol import ccl, keys, pseudo
+from recordings.ledger import Ledger
+from recordings.mcap_io import ROBOT_CHUNK_BYTES
 
 RUN, STUDENT, TEACHER = "bench", "student0", "teacher1"
-RAW_KEY, RAW_CONFIG = "bench/raw/cpm", "bench/raw/config"
-ENCODING = zenoh.Encoding("application/msgpack")
-BLOCK = zenoh.CongestionControl.BLOCK
-NO_CONSOLIDATION = zenoh.ConsolidationMode.NONE  # the bus's get options, on the raw side too
-
-
-def first_reply(replies: zenoh.Handler[zenoh.Reply]) -> list[bytes]:
-    """What ZenohBus does with a get's replies: the first answer, as soon as it arrives."""
-    for r in replies:
-        if r.ok is not None:
-            return [r.ok.payload.to_bytes()]
-    return []
+RAW_KEY = "bench/raw/cpm"
 
 
 def n_floats(nbytes: int) -> int:
+    """CPM floats of a message of about `nbytes` bytes."""
     return max(1, (nbytes - 120) // 4)
 
 
+def cpm_query(floats: int) -> ccl.CpmQuery:
+    """The student's CPM query of one dense sample of `floats` floats."""
+    q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
+                              x_enc="f32")
+    return ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
+
+
 def cpm_reply(floats: int) -> ccl.CpmReply:
+    """The teacher's CPM reply to it."""
     cpms = pseudo.encode_cpms(np.full((1, floats), 1.0 / floats, np.float32),
                               num_classes=floats, p_enc="f32")
     return ccl.CpmReply(classes=[0], cpms=cpms)
+
+
+def warm_up(bus: ZenohBus, raw: zenoh.Session, body: ccl.CpmQuery,
+            warmup: int) -> tuple[bytes, int]:
+    """`warmup` agent queries to the teacher, then the raw server set to the agent's sizes:
+    returns the raw request (as long as the agent's) and the reply size."""
+    for _ in range(warmup):
+        bus.request(TEACHER, keys.CPM, body, timeout=5)
+    return match_raw_sizes(raw, bus.ledger)
 
 
 Span = tuple[float, float]  # perf_counter: CLOCK_MONOTONIC, the same clock in every process
@@ -103,26 +117,13 @@ def serve(hub: str, floats: int, build_reply: bool, log_dir: str | None,
           stop: threading.Event, ready: threading.Event, inline: bool = True,
           chunk: int = ROBOT_CHUNK_BYTES, spans: list[Span] | None = None) -> None:
     """The server robot: a raw echo-like queryable and a teacher bus, until `stop`."""
-    raw_reply = [b""]
-
-    def on_raw(q: zenoh.Query) -> None:
-        q.payload.to_bytes()  # the agent side reads every request too
-        q.reply(RAW_KEY, raw_reply[0], encoding=ENCODING)
-        q.drop()
-
-    def on_config(q: zenoh.Query) -> None:
-        raw_reply[0] = b"\x01" * int(q.payload.to_bytes())
-        q.reply(RAW_CONFIG, b"ok")
-        q.drop()
-
     fixed = cpm_reply(floats)
 
     def answer(env: object, body: object) -> ccl.CpmReply:
         return cpm_reply(floats) if build_reply else fixed
 
     with zenoh.open(robot_config(hub)) as raw:
-        entities = [raw.declare_queryable(RAW_KEY, on_raw),
-                    raw.declare_queryable(RAW_CONFIG, on_config)]
+        entities = RawServer().declare(raw, RAW_KEY)
         bus = ZenohBus(RUN, TEACHER, Ledger(TEACHER, RUN, log_dir, chunk_size=chunk), hub=hub)
         if spans is not None:
             time_chunk_writes(bus.ledger, spans)
@@ -181,7 +182,7 @@ def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
             if not ready.wait(30):
                 raise RuntimeError("in-process server did not start")
         else:
-            server = python([str(Path(__file__).resolve()), "--serve", hub, "--floats",
+            server = python(["-m", "benchmarks.bench_roundtrip", "--serve", hub, "--floats",
                              str(floats)] + (["--build-reply"] if build_reply else [])
                             + ([] if mcap else ["--no-mcap"])
                             + ([] if inline else ["--handoff"]) + ["--chunk", str(chunk)]
@@ -208,9 +209,7 @@ def measure(n: int, nbytes: int = 1024, block: int = 1, warmup: int = 200,
 def _client(hub: str, floats: int, n: int, block: int, warmup: int,
             tmp: str | None, chunk: int = ROBOT_CHUNK_BYTES,
             tail: bool = False) -> dict[str, object]:
-    q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
-                              x_enc="f32")
-    body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
+    body = cpm_query(floats)
     with zenoh.open(robot_config(hub)) as raw:
         bus = ZenohBus(RUN, STUDENT, Ledger(STUDENT, RUN, tmp, chunk_size=chunk), hub=hub)
         client_spans: list[Span] = []
@@ -225,19 +224,11 @@ def _client(hub: str, floats: int, n: int, block: int, warmup: int,
                 bus.request(TEACHER, keys.CPM, body, timeout=5)
                 return time.perf_counter() - t0
 
-            for _ in range(warmup):
-                agent_once()
-            led = bus.ledger
-            req_size = round(led.sent["bytes"] / led.sent["messages"])
-            rep_size = round(led.received["bytes"] / led.received["messages"])
-            list(raw.get(RAW_CONFIG, payload=str(rep_size).encode(), timeout=5))
-            request = b"\x01" * req_size
+            request, rep_size = warm_up(bus, raw, body, warmup)
 
             def raw_once() -> float:
                 t0 = time.perf_counter()
-                got = first_reply(raw.get(RAW_KEY, payload=request, encoding=ENCODING,
-                                          timeout=5, congestion_control=BLOCK,
-                                          consolidation=NO_CONSOLIDATION))
+                got = first_reply(raw_get(raw, RAW_KEY, request))
                 dt = time.perf_counter() - t0
                 if len(got) != 1 or len(got[0]) != rep_size:
                     raise RuntimeError("raw query got no reply of the expected size")
@@ -248,7 +239,8 @@ def _client(hub: str, floats: int, n: int, block: int, warmup: int,
             raw_t, agent_t = interleave(raw_once, agent_once, n, block, trips)
         finally:
             bus.close()
-    return {"raw": raw_t, "agent": agent_t, "request_bytes": req_size, "reply_bytes": rep_size,
+    return {"raw": raw_t, "agent": agent_t, "request_bytes": len(request),
+            "reply_bytes": rep_size,
             "trips": trips, "client_writes": client_spans}
 
 

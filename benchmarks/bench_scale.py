@@ -1,6 +1,6 @@
 """Scale on one box: a living fleet of 8, 16, 32, 64 robots (scenarios/fleet<N>.toml).
 
-    python benchmarks/bench_scale.py [--sizes 8 16 32 64] [--duration S] [--baseline N]
+    python -m benchmarks.bench_scale [--sizes 8 16 32 64] [--duration S] [--baseline N]
                                      [--out DIR] [--json FILE]
 
 Runs each scenario with `fleet up` (one at a time; it refuses to start when the machine has
@@ -26,10 +26,7 @@ import threading
 import time
 from pathlib import Path
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.common import REPO, load  # noqa: E402
+from benchmarks.common import REPO, load
 
 _PSS = re.compile(rb"^Pss:\s+(\d+) kB", re.M)
 NEED_MB_PER_ROBOT = 120  # refuse to start a size unless this much is free per robot
@@ -79,7 +76,7 @@ def run_size(scenario: Path, out: Path, duration: float | None, zygote: bool) ->
     sc_path = out / "scenario.in.toml"
     sc_path.write_text(text)
     run_dir = out / "run"
-    cmd = [sys.executable, "-m", "fleet.cli", "up", str(sc_path), "--out", str(run_dir),
+    cmd = [sys.executable, "-m", "fleet.cli.main", "up", str(sc_path), "--out", str(run_dir),
            "--quiet"]
     peak = {"total_kb": 0, "processes": 0}
     loads: list[float] = []
@@ -110,7 +107,7 @@ def run_size(scenario: Path, out: Path, duration: float | None, zygote: bool) ->
     time.sleep(1.0)
     left = [p for p in pids if Path(f"/proc/{p}").exists()
             and Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
-    f = res["fleet"]
+    f = res["living"]
     mem = f["memory"]
     robots = len(pids)
     return {

@@ -1,6 +1,6 @@
 """Eight students query one teacher at once: pseudo-samples served per second vs raw zenoh.
 
-    python benchmarks/bench_throughput.py [--students 8] [--seconds 5] [--rounds 2]
+    python -m benchmarks.bench_throughput [--students 8] [--seconds 5] [--rounds 2]
         [--n 10] [--strategy rr] [--hidden 512]
 
 Processes: the hub (this process, router mode); one teacher process holding two real
@@ -27,25 +27,30 @@ import sys
 import tempfile
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import zenoh
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.bench_roundtrip import first_reply  # noqa: E402
-from benchmarks.common import Row, load, median, p90, python  # noqa: E402
-from bus_sim.zenoh_bus import ZenohBus  # noqa: E402
-from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config  # noqa: E402
-from protocol import keys  # noqa: E402
-from protocol.ccl import ProgramQuery, PseudoReply  # noqa: E402
-from recordings.ledger import Ledger  # noqa: E402
+from benchmarks.common import (
+    RawServer,
+    Row,
+    configure_raw,
+    first_reply,
+    load,
+    mean_sizes,
+    median,
+    p90,
+    python,
+    raw_get,
+)
+from bus_sim.zenoh_bus import ZenohBus
+from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config
+from protocol import keys
+from protocol.ccl import ProgramQuery, PseudoReply
+from recordings.ledger import Ledger
 
 RUN = "tput"
-RAW_KEY, RAW_CONFIG = "bench/raw/program", "bench/raw/config"
-ENCODING = zenoh.Encoding("application/msgpack")
+RAW_KEY = "bench/raw/program"
 TEACHERS = {"mcap_on": "teacher1", "mcap_off": "teacher2"}
 
 
@@ -56,6 +61,7 @@ def teacher_main(hub: str, hidden: int, out_dir: str) -> None:
 
     from agents.config import LearningConfig, RobotConfig
     from agents.teacher import TeacherRobot as Teacher
+    from agents.teacher_endpoints import TeacherEndpoints
     from recordings.mcap_io import McapLog
 
     torch.set_num_threads(1)
@@ -70,18 +76,18 @@ def teacher_main(hub: str, hidden: int, out_dir: str) -> None:
 
     McapLog.write = timed_write  # type: ignore[method-assign]
     handler = {"teacher1": [0.0, 0], "teacher2": [0.0, 0]}
-    program = Teacher.program
+    program = TeacherEndpoints.program
 
-    def timed_program(self: Teacher, env: Any, body: Any) -> Any:
+    def timed_program(self: TeacherEndpoints, env: Any, body: Any) -> Any:
         t0 = time.perf_counter()
         try:
             return program(self, env, body)
         finally:
-            h = handler[self.cfg.robot]
+            h = handler[env.dst]  # the teacher the query is for
             h[0] += time.perf_counter() - t0
             h[1] += 1
 
-    Teacher.program = timed_program  # type: ignore[method-assign]
+    TeacherEndpoints.program = timed_program  # type: ignore[method-assign]
 
     robots = []
     for robot, log in (("teacher1", out_dir), ("teacher2", None)):
@@ -89,21 +95,8 @@ def teacher_main(hub: str, hidden: int, out_dir: str) -> None:
                           out_dir=out_dir, seed=0, session="2012-02-12",
                           learning=LearningConfig(hidden=hidden))
         robots.append(Teacher(cfg, ZenohBus(RUN, robot, Ledger(robot, RUN, log), hub=hub)))
-    raw_reply = [b""]
-
-    def on_raw(q: zenoh.Query) -> None:
-        q.payload.to_bytes()
-        q.reply(RAW_KEY, raw_reply[0], encoding=ENCODING)
-        q.drop()
-
-    def on_config(q: zenoh.Query) -> None:
-        raw_reply[0] = b"\x01" * int(q.payload.to_bytes())
-        q.reply(RAW_CONFIG, b"ok")
-        q.drop()
-
     with zenoh.open(robot_config(hub)) as raw:
-        ents = [raw.declare_queryable(RAW_KEY, on_raw),
-                raw.declare_queryable(RAW_CONFIG, on_config)]
+        ents = RawServer().declare(raw, RAW_KEY)
         threads = [threading.Thread(target=t.run, daemon=True) for t in robots]
         for th in threads:
             th.start()
@@ -141,10 +134,8 @@ def student_main(hub: str, index: int, n: int, strategy: str) -> None:
         for line in sys.stdin:
             cmd = json.loads(line)
             if cmd["phase"] == "sizes":
-                led = bus.ledger
-                print(json.dumps({"request": led.sent["bytes"] / led.sent["messages"],
-                                  "reply": led.received["bytes"] / led.received["messages"]}),
-                      flush=True)
+                req, rep = mean_sizes(bus.ledger)
+                print(json.dumps({"request": req, "reply": rep}), flush=True)
                 continue
             request = b"\x01" * int(cmd.get("request_bytes", 0))
             lat: list[float] = []
@@ -157,10 +148,7 @@ def student_main(hub: str, index: int, n: int, strategy: str) -> None:
                 if t0 >= end:
                     break
                 if cmd["phase"] == "raw":
-                    got = first_reply(raw.get(
-                        RAW_KEY, payload=request, encoding=ENCODING, timeout=30,
-                        congestion_control=zenoh.CongestionControl.BLOCK,
-                        consolidation=zenoh.ConsolidationMode.NONE))
+                    got = first_reply(raw_get(raw, RAW_KEY, request, timeout=30))
                     ok = len(got) == 1 and len(got[0]) == cmd["reply_bytes"]
                     got_samples = cmd["samples_per_reply"] if ok else 0
                 else:
@@ -192,10 +180,10 @@ class Fleet:
 
     def __init__(self, hub: str, students: int, n: int, strategy: str, hidden: int,
                  out_dir: str) -> None:
-        me = str(Path(__file__).resolve())
-        self.teacher = python([me, "--role", "teacher", "--hub", hub, "--hidden", str(hidden),
+        me = ["-m", "benchmarks.bench_throughput"]
+        self.teacher = python([*me, "--role", "teacher", "--hub", hub, "--hidden", str(hidden),
                                "--out", out_dir], stdin=-1, stdout=-1)
-        self.students = [python([me, "--role", "student", "--hub", hub, "--index", str(i),
+        self.students = [python([*me, "--role", "student", "--hub", hub, "--index", str(i),
                                  "--n", str(n), "--strategy", strategy], stdin=-1, stdout=-1)
                          for i in range(students)]
         for p in [self.teacher, *self.students]:
@@ -252,7 +240,7 @@ def measure(students: int = 8, seconds: float = 5.0, rounds: int = 2, n: int = 1
             req = round(median([s["request"] for s in sizes]))
             rep = round(median([s["reply"] for s in sizes]))
             with zenoh.open(robot_config(hub)) as raw:
-                list(raw.get(RAW_CONFIG, payload=str(rep).encode(), timeout=5))
+                configure_raw(raw, rep)
             per_reply = n * 10  # K = 10 teacher classes x N per class
             phases: dict[str, list[dict[str, Any]]] = {"raw": [], "mcap_on": [], "mcap_off": []}
             for _ in range(rounds):

@@ -1,6 +1,6 @@
 """Benchmark the world: full 27-session build, one session / one features() in a fresh process.
 
-Run:  python benchmarks/bench_world.py [--seed 0] [--quality]
+Run:  python -m benchmarks.bench_world [--seed 0] [--quality]
 Baseline (same run): parsing + building the real campus from the bundled GPS log.
 --quality also reports what the default world gives (embedding top-1 per session, a K=10 MLP
 probe across sessions, 4,096-d descriptor retrieval Recall@1) -- measured, not tuned.
@@ -13,18 +13,16 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from benchmarks.common import REPO
 
 
 def fresh(code: str) -> float:
     """Wall time of `python -c code` in a fresh interpreter (imports included)."""
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
     return time.perf_counter() - t0
 
 

@@ -1,6 +1,6 @@
 """Run a command and sample, every second, the cores its process tree keeps busy.
 
-    python benchmarks/cpu_timeline.py [--every 1] [--out timeline.csv] -- fleet up ...
+    python -m benchmarks.cpu_timeline [--every 1] [--out timeline.csv] -- fleet up ...
 
 Prints the command's wall time, the CPU time of its whole process tree (user + system, read
 from /proc for every descendant, including those that exited: their parents' cutime), the
@@ -17,14 +17,10 @@ import csv
 import os
 import resource
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.common import load  # noqa: E402
+from benchmarks.common import load
 
 TICK = os.sysconf("SC_CLK_TCK")
 

@@ -1,6 +1,6 @@
 """Where a CCL condition's time goes: process start, world build, training, programs, distillation.
 
-    python benchmarks/profile_ccl_condition.py [--strategies us rr ...] [--n 10] [--scenario 0]
+    python -m benchmarks.profile_ccl_condition [--strategies us rr ...] [--n 10] [--scenario 0]
 
 Runs what one scenario fleet of the sweep runs, in-process and in the order the fleet runs it:
 a fresh interpreter's start (timed as a child process that imports what a robot imports),
@@ -14,17 +14,12 @@ from __future__ import annotations
 
 import argparse
 import resource
-import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.common import load, python  # noqa: E402
+from benchmarks.common import load, python
 
 STEPS: dict[str, list[float]] = defaultdict(lambda: [0, 0.0, 0.0])  # calls, wall, cpu
 _depth = [0]

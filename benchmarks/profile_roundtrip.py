@@ -1,6 +1,6 @@
 """Where the agent stack's query round trip goes, step by step, against raw zenoh's.
 
-    python benchmarks/profile_roundtrip.py [--n 1000] [--bytes 1024] [--no-mcap]
+    python -m benchmarks.profile_roundtrip [--n 1000] [--bytes 1024] [--no-mcap]
 
 The topology of bench_roundtrip.py (hub here, server robot in its own process, raw and agent
 queries interleaved in blocks), with timestamps (CLOCK_MONOTONIC, shared by both processes)
@@ -16,30 +16,27 @@ import argparse
 import json
 import queue
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
-import numpy as np
 import zenoh
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import bus_sim.bus as bus_mod  # noqa: E402
-import bus_sim.zenoh_bus as zbus_mod  # noqa: E402
-from benchmarks import bench_roundtrip as br  # noqa: E402
-from benchmarks.common import load, python  # noqa: E402
-from bus_sim.bus import Bus  # noqa: E402
-from bus_sim.zenoh_bus import ZenohBus  # noqa: E402
-from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config  # noqa: E402
-from protocol import ccl, keys, pseudo  # noqa: E402
-from protocol.envelope import decode, encode_with_kind  # noqa: E402
-from recordings.ledger import Ledger  # noqa: E402
+import bus_sim.bus as bus_mod
+import bus_sim.zenoh_bus as zbus_mod
+from benchmarks import bench_roundtrip as br
+from benchmarks.common import ENCODING, RawServer, first_reply, load, python, raw_get
+from bus_sim.bus import IncomingQuery
+from bus_sim.inbox_bus import InboxBus
+from bus_sim.zenoh_bus import ZenohBus
+from bus_sim.zenoh_config import endpoint, free_port, hub_config, robot_config
+from protocol import ccl, keys
+from protocol.envelope import decode, encode_with_kind
+from recordings.ledger import Ledger
 
 EVENTS: list[tuple[str, int]] = []
 now = time.perf_counter_ns
@@ -63,6 +60,18 @@ def around(owner: Any, attr: str, before: str, after: str) -> None:
     setattr(owner, attr, wrapped)
 
 
+class MarkedRawServer(RawServer):
+    """The raw server with a mark before, between and after its callback's zenoh calls."""
+
+    def answer(self, q: zenoh.Query, key: str) -> None:
+        mark("rcb0")
+        q.payload.to_bytes()
+        q.reply(key, self.reply, encoding=ENCODING)
+        mark("rreplied")
+        q.drop()
+        mark("rcb1")
+
+
 class MarkingInbox(queue.SimpleQueue):  # type: ignore[type-arg]
     def put(self, item: Any, block: bool = True, timeout: float | None = None) -> None:
         mark("put")
@@ -73,7 +82,7 @@ def instrument(server: bool) -> None:
     around(bus_mod.Ledger, "on_send", "rec0", "rec1")
     if server:
         around(bus_mod.Bus, "_handle", "h0", "h1")
-        around(bus_mod, "decode", "dec0", "dec1")
+        around(bus_mod, "decode_as", "dec0", "dec1")  # as Bus._handle decodes
         def respond(query: zenoh.Query, key: str, data: bytes) -> None:
             mark("resp0")  # the same calls as bus_sim.zenoh_bus._respond, marked in between
             try:
@@ -111,22 +120,9 @@ def instrument(server: bool) -> None:
 
 
 def serve(hub: str, floats: int, mcap: bool) -> None:
+    """Server of the profile: bench_roundtrip's, marked, until stdin closes."""
     instrument(server=True)
-    reply = [b""]
-
-    def on_raw(q: zenoh.Query) -> None:
-        mark("rcb0")
-        q.payload.to_bytes()
-        q.reply(br.RAW_KEY, reply[0], encoding=br.ENCODING)
-        mark("rreplied")
-        q.drop()
-        mark("rcb1")
-
-    def on_config(q: zenoh.Query) -> None:
-        reply[0] = b"\x01" * int(q.payload.to_bytes())
-        q.reply(br.RAW_CONFIG, b"ok")
-        q.drop()
-
+    srv = MarkedRawServer()
     fixed = br.cpm_reply(floats)
 
     def answer(env: object, body: object) -> ccl.CpmReply:
@@ -136,8 +132,7 @@ def serve(hub: str, floats: int, mcap: bool) -> None:
     stop = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
     with tempfile.TemporaryDirectory() as tmp, zenoh.open(robot_config(hub)) as raw:
-        ents = [raw.declare_queryable(br.RAW_KEY, on_raw),
-                raw.declare_queryable(br.RAW_CONFIG, on_config)]
+        ents = srv.declare(raw, br.RAW_KEY)
         bus = ZenohBus(br.RUN, br.TEACHER, Ledger(br.TEACHER, br.RUN, tmp if mcap else None),
                        hub=hub)
         bus._inbox = MarkingInbox()
@@ -152,27 +147,20 @@ def serve(hub: str, floats: int, mcap: bool) -> None:
 
 
 def client(hub: str, floats: int, n: int, block: int, warmup: int, mcap: bool) -> None:
+    """Raw and agent queries in blocks, every step marked."""
     instrument(server=False)
-    q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
-                              x_enc="f32")
-    body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
+    body = br.cpm_query(floats)
     with tempfile.TemporaryDirectory() as tmp, zenoh.open(robot_config(hub)) as raw:
         bus = ZenohBus(br.RUN, br.STUDENT, Ledger(br.STUDENT, br.RUN, tmp if mcap else None),
                        hub=hub)
         time.sleep(0.3)
-        for _ in range(warmup):
-            bus.request(br.TEACHER, keys.CPM, body, timeout=5)
-        led = bus.ledger
-        rep = round(led.received["bytes"] / led.received["messages"])
-        request = b"\x01" * round(led.sent["bytes"] / led.sent["messages"])
-        list(raw.get(br.RAW_CONFIG, payload=str(rep).encode(), timeout=5))
+        request, _ = br.warm_up(bus, raw, body, warmup)
 
         def raw_once() -> None:
             mark("r0")
-            replies = raw.get(br.RAW_KEY, payload=request, encoding=br.ENCODING, timeout=5,
-                              congestion_control=br.BLOCK, consolidation=br.NO_CONSOLIDATION)
+            replies = raw_get(raw, br.RAW_KEY, request)
             mark("r_sent")
-            br.first_reply(replies)
+            first_reply(replies)
             mark("r1")
 
         for _ in range(warmup):
@@ -198,6 +186,47 @@ def per_query(events: list[tuple[str, int]], first: str) -> list[dict[str, int]]
     return out
 
 
+# (label, intervals (end mark, start mark) summed, on the round trip's path); "c." and "s."
+# name the client's and the server's mark of the same query.
+Step = tuple[str, list[tuple[str, str]], bool]
+AGENT_STEPS: list[Step] = [
+    ("client: envelope encode", [("c.get0", "c.a0")], True),
+    ("client: zenoh get() call (query leaves)", [("c.get1", "c.get0")], True),
+    ("client: ledger + MCAP write of the request (in flight)", [("c.rec1", "c.rec0")], False),
+    ("request leg: get() returned -> server callback", [("s.cb", "c.get1")], True),
+    ("server: zenoh callback (payload copy, enqueue)", [("s.put", "s.cb")], True),
+    ("server: hand-off inbox -> robot thread", [("s.h0", "s.put")], True),
+    ("server: envelope + body decode, validation", [("s.dec1", "s.dec0")], True),
+    ("server: ledger count, dispatch", [("s.hd0", "s.dec1"), ("s.dec0", "s.h0")], True),
+    ("server: reply envelope encode", [("s.resp0", "s.hd0")], True),
+    ("server: zenoh reply()", [("s.replied", "s.resp0")], True),
+    ("server: zenoh drop() (final)", [("s.resp1", "s.replied")], True),
+    ("server: ledger + MCAP write of the reply (after it left)", [("s.rec1", "s.rec0")], False),
+    ("reply leg: reply() returned -> client has the bytes", [("c.got", "s.resp1")], True),
+    ("client: reply decode, validation, ledger count", [("c.a1", "c.got")], True),
+    ("total (client's request() call)", [("c.a1", "c.a0")], True),
+]
+RAW_STEPS: list[Step] = [
+    ("client: zenoh get() call (query leaves)", [("c.r_sent", "c.r0")], True),
+    ("request leg: get() returned -> server callback", [("s.rcb0", "c.r_sent")], True),
+    ("server: callback: payload copy + zenoh reply()", [("s.rreplied", "s.rcb0")], True),
+    ("server: callback: zenoh drop() (final)", [("s.rcb1", "s.rreplied")], True),
+    ("reply leg: callback returned -> client has the bytes", [("c.r1", "s.rcb1")], True),
+    ("total (client's get + read)", [("c.r1", "c.r0")], True),
+]
+
+
+def medians(table: list[Step], cs: list[dict[str, int]], ss: list[dict[str, int]]
+            ) -> list[tuple[str, float, bool]]:
+    """(label, median us, on the path) of every step, query i being cs[i] and ss[i]."""
+    def at(mark: str, c: dict[str, int], s: dict[str, int]) -> int:
+        return (c if mark.startswith("c.") else s)[mark[2:]]
+
+    return [(label, statistics.median(sum(at(e, c, s) - at(b, c, s) for e, b in spans)
+                                      for c, s in zip(cs, ss, strict=True)) / 1e3, path)
+            for label, spans, path in table]
+
+
 def steps(client_ev: list[tuple[str, int]], server_ev: list[tuple[str, int]],
           warmup: int) -> tuple[list[tuple[str, float, bool]], list[tuple[str, float, bool]]]:
     """(label, median us, on the critical path) for the agent and the raw round trip."""
@@ -216,52 +245,7 @@ def steps(client_ev: list[tuple[str, int]], server_ev: list[tuple[str, int]],
     mr = min(len(cr), len(sr))
     cr, sr = cr[:mr], sr[:mr]
 
-    def med(f: Callable[[dict[str, int], dict[str, int]], int], cs: list[dict[str, int]],
-            ss: list[dict[str, int]]) -> float:
-        return statistics.median(f(c, s) for c, s in zip(cs, ss, strict=True)) / 1e3
-
-    agent = [
-        ("client: envelope encode", med(lambda c, s: c["get0"] - c["a0"], ca, sa), True),
-        ("client: zenoh get() call (query leaves)", med(lambda c, s: c["get1"] - c["get0"], ca,
-                                                        sa), True),
-        ("client: ledger + MCAP write of the request (in flight)",
-         med(lambda c, s: c["rec1"] - c["rec0"], ca, sa), False),
-        ("request leg: get() returned -> server callback", med(lambda c, s: s["cb"] - c["get1"],
-                                                               ca, sa), True),
-        ("server: zenoh callback (payload copy, enqueue)", med(lambda c, s: s["put"] - s["cb"],
-                                                               ca, sa), True),
-        ("server: hand-off inbox -> robot thread", med(lambda c, s: s["h0"] - s["put"], ca, sa),
-         True),
-        ("server: envelope + body decode, validation", med(lambda c, s: s["dec1"] - s["dec0"],
-                                                           ca, sa), True),
-        ("server: ledger count, dispatch", med(lambda c, s: s["hd0"] - s["dec1"] + s["dec0"]
-                                               - s["h0"], ca, sa), True),
-        ("server: reply envelope encode", med(lambda c, s: s["resp0"] - s["hd0"], ca, sa), True),
-        ("server: zenoh reply()", med(lambda c, s: s["replied"] - s["resp0"], ca, sa), True),
-        ("server: zenoh drop() (final)", med(lambda c, s: s["resp1"] - s["replied"], ca, sa),
-         True),
-        ("server: ledger + MCAP write of the reply (after it left)",
-         med(lambda c, s: s["rec1"] - s["rec0"], ca, sa), False),
-        ("reply leg: reply() returned -> client has the bytes",
-         med(lambda c, s: c["got"] - s["resp1"], ca, sa), True),
-        ("client: reply decode, validation, ledger count", med(lambda c, s: c["a1"] - c["got"],
-                                                               ca, sa), True),
-        ("total (client's request() call)", med(lambda c, s: c["a1"] - c["a0"], ca, sa), True),
-    ]
-    raw = [
-        ("client: zenoh get() call (query leaves)", med(lambda c, s: c["r_sent"] - c["r0"], cr,
-                                                        sr), True),
-        ("request leg: get() returned -> server callback",
-         med(lambda c, s: s["rcb0"] - c["r_sent"], cr, sr), True),
-        ("server: callback: payload copy + zenoh reply()",
-         med(lambda c, s: s["rreplied"] - s["rcb0"], cr, sr), True),
-        ("server: callback: zenoh drop() (final)", med(lambda c, s: s["rcb1"] - s["rreplied"],
-                                                       cr, sr), True),
-        ("reply leg: callback returned -> client has the bytes",
-         med(lambda c, s: c["r1"] - s["rcb1"], cr, sr), True),
-        ("total (client's get + read)", med(lambda c, s: c["r1"] - c["r0"], cr, sr), True),
-    ]
-    return agent, raw
+    return medians(AGENT_STEPS, ca, sa), medians(RAW_STEPS, cr, sr)
 
 
 # ------------------------------------------------------------------------------ ablations
@@ -278,44 +262,30 @@ THREAD_KEY = "bench/raw/thread"
 
 def serve_ablations(hub: str, floats: int) -> None:
     """Server of --ablations: one queryable or bus per variant, until stdin closes."""
-    from functools import partial
-
     from protocol.envelope import encode
 
     fixed = br.cpm_reply(floats)
-    reply = [b""]
+    srv = RawServer()
     box: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()
-
-    def on_raw(q: zenoh.Query, key: str) -> None:
-        q.payload.to_bytes()
-        q.reply(key, reply[0], encoding=br.ENCODING)
-        q.drop()
 
     def worker() -> None:
         while True:
-            on_raw(box.get(), THREAD_KEY)
-
-    def on_config(q: zenoh.Query) -> None:
-        reply[0] = b"\x01" * int(q.payload.to_bytes())
-        q.reply(br.RAW_CONFIG, b"ok")
-        q.drop()
+            srv.answer(box.get(), THREAD_KEY)
 
     prepared_key = keys.key(br.RUN, "teacher3", keys.CPM)
     prepared = encode(fixed, run=br.RUN, src="teacher3", dst=br.STUDENT, seq=0, stage=0, t=0)
 
     def on_prepared(q: zenoh.Query) -> None:
         q.payload.to_bytes()
-        q.reply(prepared_key, prepared, encoding=br.ENCODING)
+        q.reply(prepared_key, prepared, encoding=ENCODING)
         q.drop()
 
     threading.Thread(target=worker, daemon=True).start()
     stop = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
     with tempfile.TemporaryDirectory() as tmp, zenoh.open(robot_config(hub)) as raw:
-        ents = [raw.declare_queryable(br.RAW_KEY, partial(on_raw, key=br.RAW_KEY)),
-                raw.declare_queryable(THREAD_KEY, box.put),
-                raw.declare_queryable(br.RAW_CONFIG, on_config),
-                raw.declare_queryable(prepared_key, on_prepared)]
+        ents = srv.declare(raw, br.RAW_KEY) + [raw.declare_queryable(THREAD_KEY, box.put),
+                                               raw.declare_queryable(prepared_key, on_prepared)]
         bus = ZenohBus(br.RUN, br.TEACHER, Ledger(br.TEACHER, br.RUN, tmp), hub=hub)
         bus.serve(keys.CPM, lambda env, body: fixed, {ccl.CPM_QUERY}, inline=True)
         handoff = ZenohBus(br.RUN, "teacher2", Ledger("teacher2", br.RUN, tmp), hub=hub)
@@ -332,35 +302,25 @@ def serve_ablations(hub: str, floats: int) -> None:
 
 
 def ablations(hub: str, floats: int, n: int, block: int, warmup: int) -> dict[str, list[float]]:
-    q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
-                              x_enc="f32")
-    body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
+    """Seconds per round trip of every variant of ABLATIONS, interleaved in blocks."""
+    body = br.cpm_query(floats)
     out: dict[str, list[float]] = {k: [] for k in ABLATIONS}
     prepared_key = keys.key(br.RUN, "teacher3", keys.CPM)
     with tempfile.TemporaryDirectory() as tmp, zenoh.open(robot_config(hub)) as raw:
         bus = ZenohBus(br.RUN, br.STUDENT, Ledger(br.STUDENT, br.RUN, tmp), hub=hub)
         time.sleep(0.3)
-        for _ in range(warmup):
-            bus.request(br.TEACHER, keys.CPM, body, timeout=5)
-        led = bus.ledger
-        rep = round(led.received["bytes"] / led.received["messages"])
-        request = b"\x01" * round(led.sent["bytes"] / led.sent["messages"])
-        list(raw.get(br.RAW_CONFIG, payload=str(rep).encode(), timeout=5))
+        request, _ = br.warm_up(bus, raw, body, warmup)
 
         def once(side: str) -> None:
             if side in ("raw", "raw+handoff"):
-                got = br.first_reply(raw.get(
-                    br.RAW_KEY if side == "raw" else THREAD_KEY, payload=request,
-                    encoding=br.ENCODING, timeout=5, congestion_control=br.BLOCK,
-                    consolidation=br.NO_CONSOLIDATION))
+                got = first_reply(raw_get(raw, br.RAW_KEY if side == "raw" else THREAD_KEY,
+                                          request))
                 if len(got) != 1:
                     raise RuntimeError(f"{side}: no reply")
             elif side == "raw + codec":
                 payload, _ = encode_with_kind(body, br.RUN, br.STUDENT, "teacher3", 0, 0,
                                               time.time_ns())
-                got = br.first_reply(raw.get(
-                    prepared_key, payload=payload, encoding=br.ENCODING, timeout=5,
-                    congestion_control=br.BLOCK, consolidation=br.NO_CONSOLIDATION))
+                got = first_reply(raw_get(raw, prepared_key, payload))
                 decode(got[0], run=br.RUN, dst=br.STUDENT)
             else:
                 robot = {"agent": br.TEACHER, "agent, hand-off": "teacher2",
@@ -381,29 +341,16 @@ def ablations(hub: str, floats: int, n: int, block: int, warmup: int) -> dict[st
     return out
 
 
-class _Wired(Bus):
-    """A Bus whose queries go straight to a peer's `_handle` on the caller's thread."""
+class _Wired(InboxBus):
+    """A bus whose queries the peer handles on the caller's thread (no inbox, no hand-off)."""
 
-    peer: Bus
+    peer: InboxBus
 
     def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
         out: list[bytes] = []
-        endpoint = key.rsplit("/", 1)[-1]
-        self.peer._handle(bus_mod.IncomingQuery(key, endpoint, payload, out.append,
-                                                lambda: None))
+        self.peer._handle(IncomingQuery(key, key.rsplit("/", 1)[-1], payload, out.append,
+                                        lambda: None))
         return out
-
-    def _declare_queryable(self, key: str, endpoint: str) -> None:
-        pass
-
-    def declare_alive(self) -> None:
-        pass
-
-    def watch_alive(self, on_change: Callable[[str, bool], None]) -> None:
-        pass
-
-    def close(self) -> None:
-        self.ledger.close()
 
 
 def stack_cpu(floats: int, n: int = 5000, repeats: int = 5) -> dict[str, float]:
@@ -411,16 +358,14 @@ def stack_cpu(floats: int, n: int = 5000, repeats: int = 5) -> dict[str, float]:
     best of `repeats` runs of n (thread CPU time, so that other processes on the machine
     count less), with and without the MCAP log, and the old benchmark's
     per-call reply building (pseudo.encode_cpms + the CpmReply body) alone."""
-    q = pseudo.encode_queries(np.zeros((1, floats), np.float32), num_classes=floats,
-                              x_enc="f32")
-    body = ccl.CpmQuery(queries=q, p_enc="f32", p_k=10)
+    body = br.cpm_query(floats)
     fixed = br.cpm_reply(floats)
     out: dict[str, float] = {}
     for label, mcap in (("stack, MCAP log on", True), ("stack, MCAP log off", False)):
         with tempfile.TemporaryDirectory() as tmp:
             d = tmp if mcap else None
             a = _Wired(br.RUN, br.STUDENT, Ledger(br.STUDENT, br.RUN, d))
-            b = _Wired(br.RUN, br.TEACHER, Ledger(br.TEACHER, br.RUN, d))
+            b = InboxBus(br.RUN, br.TEACHER, Ledger(br.TEACHER, br.RUN, d))
             a.peer = b
             b.serve(keys.CPM, lambda env, body: fixed, {ccl.CPM_QUERY})
             best = float("inf")
@@ -440,6 +385,16 @@ def stack_cpu(floats: int, n: int = 5000, repeats: int = 5) -> dict[str, float]:
         best = min(best, (time.thread_time() - t0) / (n // 5))
     out["building the CPM reply per call (old benchmark's handler)"] = best * 1e6
     return out
+
+
+def server(hub: str, role: str, floats: int, extra: list[str] | None = None
+           ) -> subprocess.Popen[str]:
+    """This benchmark's server process (`role`: --serve or --serve-ablations), once ready."""
+    proc = python(["-m", "benchmarks.profile_roundtrip", role, hub, "--floats", str(floats),
+                   *(extra or [])], stdin=-1, stdout=-1)
+    if proc.stdout.readline().strip() != "ready":  # type: ignore[union-attr]
+        raise RuntimeError("server did not start")
+    return proc
 
 
 def main() -> None:
@@ -467,10 +422,7 @@ def main() -> None:
         port = free_port()
         hub = endpoint(port)
         with zenoh.open(hub_config(port)):
-            proc = python([str(Path(__file__).resolve()), "--serve-ablations", hub, "--floats",
-                           str(floats)], stdin=-1, stdout=-1)
-            if proc.stdout.readline().strip() != "ready":  # type: ignore[union-attr]
-                raise RuntimeError("server did not start")
+            proc = server(hub, "--serve-ablations", floats)
             try:
                 res = ablations(hub, floats, args.n, args.block, args.warmup)
             finally:
@@ -488,10 +440,7 @@ def main() -> None:
     port = free_port()
     hub = endpoint(port)
     with zenoh.open(hub_config(port)):
-        proc = python([str(Path(__file__).resolve()), "--serve", hub, "--floats", str(floats)]
-                      + (["--no-mcap"] if args.no_mcap else []), stdin=-1, stdout=-1)
-        if proc.stdout.readline().strip() != "ready":  # type: ignore[union-attr]
-            raise RuntimeError("server did not start")
+        proc = server(hub, "--serve", floats, ["--no-mcap"] if args.no_mcap else [])
         client(hub, floats, args.n, args.block, args.warmup, not args.no_mcap)
         out, _ = proc.communicate("", timeout=60)
     server_ev = json.loads(out.strip().splitlines()[-1])

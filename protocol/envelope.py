@@ -79,7 +79,7 @@ def encode_with_kind(body: Body, run: str, src: str, dst: str, seq: int, stage: 
 
     One msgpack pass over `[v, kind, run, src, dst, seq, stage, t, body]`: the same bytes as
     the Envelope struct with the body encoded separately and embedded
-    (tests/test_bus_hotpath.py and the golden recordings pin them).
+    (tests/unit/bus_sim/test_bus_hotpath.py and the golden recordings pin them).
     """
     kind = KIND_OF.get(type(body))
     if kind is None:

@@ -45,7 +45,7 @@ class StagePlan(msgspec.Struct, forbid_unknown_fields=True):
 
 
 class Plan(msgspec.Struct, forbid_unknown_fields=True):
-    mode: str  # "ccl" or "dsi"
+    mode: str  # "ccl", "dsi" or "living"
     robots: list[RobotPlan]
     stages: list[StagePlan]
     inferred: bool = False  # True: rebuilt from the messages of an older recording
@@ -87,6 +87,8 @@ class Outcome(msgspec.Struct, forbid_unknown_fields=True):
     detail: str = ""  # the first failure, one line
 
 
+LEGACY_LIVING = "fleet"  # the living fleet's plan mode in recordings made before 2026-12-22
+
 def to_records(plan: Plan, campus: Campus | None = None,
                outcome: Outcome | None = None) -> dict[str, dict[str, str]]:
     """The metadata records of a plan, a campus and an outcome (str -> str maps)."""
@@ -116,6 +118,8 @@ def from_records(meta: dict[str, dict[str, str]]
                  ) -> tuple[Plan | None, Campus | None, Outcome | None]:
     """Read the records back; a record that is absent gives None, a broken one ValueError."""
     plan = _decode(meta, PLAN, Plan)
+    if plan is not None and plan.mode == LEGACY_LIVING:
+        plan.mode = "living"  # recorded before the living fleet's mode had its own name
     campus = _decode(meta, CAMPUS, Campus)
     outcome = None
     if OUTCOME in meta:

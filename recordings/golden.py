@@ -23,7 +23,7 @@ def scenarios() -> list[Path]:
 def record(toml: Path) -> Path:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "fleet.cli", "up", str(toml), "--out", str(out),
+        cmd = [sys.executable, "-m", "fleet.cli.main", "up", str(toml), "--out", str(out),
                "--run-id", f"golden-{toml.stem.replace('_', '-')}", "--quiet"]
         subprocess.run(cmd, check=True)
         dest = toml.with_suffix(".mcap")

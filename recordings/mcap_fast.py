@@ -35,9 +35,9 @@ def fast_add_messages(writer: Writer) -> AddMessages | None:
     the same bookkeeping on the same Writer state (statistics, the chunk's message index,
     the chunk's records, finishing a chunk once it holds more than chunk_size bytes) with one
     struct pack per message and one buffer write per chunk, so the file is byte for byte what
-    add_message writes (tests/test_mcap_fast.py checks it). It relies on the Writer's private
-    attributes of mcap 1.x: where they are missing it returns None and the caller uses the
-    public add_message.
+    add_message writes (tests/unit/recordings/test_mcap_fast.py checks it). It relies on the
+    Writer's private attributes of mcap 1.x: where they are missing it returns None and the
+    caller uses the public add_message.
     """
     try:
         stats = writer._Writer__statistics  # type: ignore[attr-defined]

@@ -111,8 +111,9 @@ class McapLog:
     open chunk, and then the whole batch goes through the writer at once, which finishes the
     chunk and hands it to the OS. So the messages held in memory (the batch plus the open
     chunk) never exceed one chunk, the same bound as writing each message at once, and the
-    file is byte for byte the same (tests/test_mcap_fast.py); the per-message Python cost
-    leaves the robots' round trips, except the one in a chunk's worth that writes the batch.
+    file is byte for byte the same (tests/unit/recordings/test_mcap_fast.py); the per-message
+    Python cost leaves the robots' round trips, except the one in a chunk's worth that writes
+    the batch.
     """
 
     def __init__(self, path: str | Path, *, chunk_size: int = ROBOT_CHUNK_BYTES) -> None:

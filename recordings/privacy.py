@@ -10,7 +10,7 @@ Checks every message of a fleet.mcap:
   strategy is the declared oracle Prior.
 It keeps the dense rows of non-oracle answers (`Audit.dense_by_teacher`): the check that
 none equals a robot's private data must rebuild the world, so it lives above the rooms it
-needs (fleet.privacy_audit).
+needs (fleet.replay.privacy).
 
 DSI (Appendix A: "no raw data is ever shared"): every statistics message, chunked ones
 reassembled, is read. With the recorded scenario's `allow_raw = false` no raw statistics

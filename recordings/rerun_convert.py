@@ -82,7 +82,7 @@ def add_traffic(view: FleetView, envs: list[tuple[int, Envelope]], sizes: list[i
 
 
 def _living(plan: fleet_meta.Plan | None) -> bool:
-    return plan is not None and plan.mode == "fleet"
+    return plan is not None and plan.mode == "living"
 
 
 def totals_markdown(rep: dict) -> str:

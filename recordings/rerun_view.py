@@ -73,7 +73,7 @@ class FleetView:
     """One Rerun recording of a fleet, written to a file (`save`) or an open gRPC sink.
 
     `soft=True` (the live view): an error disables the view and `warn` gets one line instead
-    of the run failing. `fleet.rerun_live.open_view` makes a live one.
+    of the run failing. `fleet.view.live.open_view` makes a live one.
     """
 
     def __init__(self, run_id: str, *, save: str | Path | None = None, url: str | None = None,
@@ -278,7 +278,7 @@ class FleetView:
     def log_pose(self, robot: str, t_s: float, x: float, y: float,
                  heading: float | None = None) -> None:
         """A robot's position (NCLT local frame, x north, y east, m) at virtual time t_s."""
-        colour = (self.moving_colour(robot) if self.plan is not None and self.plan.mode == "fleet"
+        colour = (self.moving_colour(robot) if self.plan is not None and self.plan.mode == "living"
                   else L.robot_colour(self.plan, robot))
         log_pose(self.rec, robot, t_s, x, y, heading, colour)
 

@@ -4,7 +4,7 @@ A training step allocates and frees tensors of 50 KB-2 MB (activations, gradient
 malloc serves blocks above its mmap threshold with fresh mmap()s and trims the heap's top when
 it frees, so each step page-faults its buffers in again: 243,552 minor page faults in a
 process of three distillations against 29,910 with the settings below, and 12-24 % of a
-distillation's CPU at the same peak RSS (`python benchmarks/bench_heap.py`, two runs,
+distillation's CPU at the same peak RSS (`python -m benchmarks.bench_heap`, two runs,
 docs/benchmarks.md). Raising both thresholds keeps the pages. Where the memory sits never
 changes a computed value (torch aligns every buffer to 64 bytes either way; the benchmark
 compares the models' digests); the cost is that a process keeps its peak heap after training.

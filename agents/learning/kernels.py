@@ -3,7 +3,7 @@
 Every option here computes the same function and the same update rule as the plain dense,
 per-operation code; they differ from it only in the order in which floats are summed and
 rounded (docs/ccl.md, "Speed"), which is why each is measured against that code on the
-sweep's cells (benchmarks/ccl_agreement.py) and can be turned off (`Kernels.earlier()`).
+sweep's cells (studies/ccl/agreement.py) and can be turned off (`Kernels.earlier()`).
 """
 
 from __future__ import annotations

@@ -17,13 +17,20 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.linalg as sla
 
-from .learner import check_classes, check_task, heads_argmax, heads_one_hot, squeeze_heads
+from .learner import (
+    StatisticsLearner,
+    check_classes,
+    check_task,
+    heads_argmax,
+    heads_one_hot,
+    squeeze_heads,
+)
 from .statistics import Statistics
 
 DEFAULT_GAMMA = 1.0  # fixed a priori (not tuned): a unit ridge on L2-normalised descriptors
 
 
-class ACIL:
+class ACIL(StatisticsLearner):
     """Analytic class-incremental learner with a fixed regulariser gamma."""
 
     name = "ACIL"
@@ -55,12 +62,11 @@ class ACIL:
             self._W = np.zeros((self.dim, total))
 
     def fit_task(self, X: np.ndarray, labels: np.ndarray) -> None:
+        if self.form == "closed":
+            super().fit_task(X, labels)
+            return
         X, y = check_task(X, labels, self.dim, self.classes)
         Y = heads_one_hot(y, self.classes)
-        if self.form == "closed":
-            self.stats.update(X, Y)
-            self._W = None
-            return
         X = X.astype(np.float64)
         PX = self.Phi @ X.T  # Phi_{k-1} X^T  [D, n]
         K = np.eye(X.shape[0]) + X @ PX  # I + X Phi X^T  (symmetric PD)
@@ -68,12 +74,8 @@ class ACIL:
         self.Phi = (self.Phi + self.Phi.T) / 2  # keep it symmetric against rounding drift
         self._W += self.Phi @ (X.T @ (Y - X @ self._W))  # ACIL eq. (9)
 
-    @property
-    def W(self) -> np.ndarray:
-        """Weights [dim, sum(classes)]."""
-        if self._W is None:
-            self._W = self.stats.solve(self.gamma)
-        return self._W
+    def solve(self) -> np.ndarray:
+        return self.stats.solve(self.gamma)  # closed form only: the recursion keeps W itself
 
     def scores(self, X: np.ndarray) -> np.ndarray:
         return np.asarray(X, dtype=np.float64) @ self.W

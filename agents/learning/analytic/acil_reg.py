@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .learner import check_classes, check_task, heads_argmax, heads_one_hot, squeeze_heads
+from .learner import StatisticsLearner, check_classes, heads_argmax, squeeze_heads
 from .statistics import Statistics
 
 DEFAULT_REL_GRID = np.logspace(-6, 1, 29)  # lambda / (trace(R) / E)
@@ -64,7 +64,7 @@ def gcv_solve(
     return W, chosen, table
 
 
-class ACILReg:
+class ACILReg(StatisticsLearner):
     """ACIL with a fixed random buffer layer and per-head GCV-chosen regularisation."""
 
     name = "ACIL-REG"
@@ -85,16 +85,12 @@ class ACILReg:
         self._W: np.ndarray | None = None
         self.lambdas: np.ndarray | None = None
 
-    def fit_task(self, X: np.ndarray, labels: np.ndarray) -> None:
-        X, y = check_task(X, labels, self.dim, self.classes)
-        self.stats.update(self.buffer(X), heads_one_hot(y, self.classes))
-        self._W = None
+    def features(self, X: np.ndarray) -> np.ndarray:
+        return self.buffer(X)
 
-    @property
-    def W(self) -> np.ndarray:
-        if self._W is None:
-            self._W, self.lambdas, _ = gcv_solve(self.stats, self.classes, self.rel_grid)
-        return self._W
+    def solve(self) -> np.ndarray:
+        W, self.lambdas, _ = gcv_solve(self.stats, self.classes, self.rel_grid)
+        return W
 
     @property
     def expansion(self) -> int:

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .learner import check_classes, check_task, heads_one_hot
+from .learner import StatisticsLearner, check_classes
 from .statistics import Statistics
 
 
@@ -22,7 +22,7 @@ def codebook_from_labels(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return codebook.astype(np.int64), inverse.reshape(-1).astype(np.int64)
 
 
-class CPlanetHeads:
+class CPlanetHeads(StatisticsLearner):
     """Analytic multi-head classifier over M partitions; lam added once at solve time."""
 
     name = "ACIL-cplanet"
@@ -33,16 +33,8 @@ class CPlanetHeads:
         self.offsets = np.concatenate([[0], np.cumsum(self.classes)[:-1]]).astype(np.int64)
         self._W: np.ndarray | None = None
 
-    def fit_task(self, X: np.ndarray, labels: np.ndarray) -> None:
-        X, y = check_task(X, labels, self.dim, self.classes)
-        self.stats.update(X, heads_one_hot(y, self.classes))
-        self._W = None
-
-    @property
-    def W(self) -> np.ndarray:
-        if self._W is None:
-            self._W = self.stats.solve(self.lam)
-        return self._W
+    def solve(self) -> np.ndarray:
+        return self.stats.solve(self.lam)
 
     def head_scores(self, X: np.ndarray) -> np.ndarray:
         return np.asarray(X, dtype=np.float64) @ self.W

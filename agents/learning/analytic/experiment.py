@@ -150,49 +150,50 @@ def world_tasks(
     test_frac: float = 0.25,
     block: int = 30,
     seed: int = 0,
+    districts: int | None = None,
+    district_pattern: int = 1,
 ) -> tuple[list[Task], tuple[int, ...]]:
     """Tasks from a ``bus_sim.world.World``: its training sessions in date order, descriptors of
-    ``backbone``, labels of the S2 Patterns as heads; frames subsampled per session."""
+    ``backbone``, labels of the S2 Patterns as heads; frames subsampled per session.
+
+    With ``districts`` the tasks are class-incremental: the campus is cut into ``districts``
+    districts (groups of Pattern ``district_pattern``'s classes along the campus's long axis,
+    `splits.group_classes_along_axis`); the training sessions in date order are dealt to the
+    districts in consecutive runs (25 sessions, 5 districts: sessions 1-5 -> district 0, 6-10
+    -> district 1, ...), and a session keeps only its frames inside its district, cut as
+    without districts. Each district's first session brings classes no earlier task had (up
+    to classes that straddle a border at finer Patterns); the later sessions of a district
+    re-teach its classes under new conditions. Test sets follow the same rule, so "earlier
+    sessions" are earlier districts' places."""
     dates = list(world.training_dates)[: sessions or None]
+    if districts is not None and not 1 <= districts <= len(dates):
+        raise ValueError(f"districts must be in 1..{len(dates)} (the sessions), got {districts}")
     classes = tuple(int(world.s2_num_classes(p)) for p in patterns)
+    region = (None if districts is None
+              else _district_frames(world, dates, districts, district_pattern))
+    cut: dict[str, Any] = dict(seed=seed, train_per_session=train_per_session,
+                               test_per_session=test_per_session, test_frac=test_frac,
+                               block=block)
     tasks = []
     for i, date in enumerate(dates):
         X = world.descriptors(date, backbone)
         y = np.stack([world.s2_labels(date, p) for p in patterns], axis=1).astype(np.int64)
-        tr, te = cut_session(X.shape[0], i, seed=seed, train_per_session=train_per_session,
-                             test_per_session=test_per_session, test_frac=test_frac,
-                             block=block)
-        tasks.append(Task(date, X[tr].copy(), y[tr], X[te].copy(), y[te]))
+        if region is None:
+            district = None
+            tr, te = cut_session(X.shape[0], i, **cut)
+        else:
+            district, keep = region[i]
+            tr, te = cut_region_session(X.shape[0], i, keep, **cut)
+            if tr.size == 0 or te.size == 0:
+                raise ValueError(f"session {date} has no train or test frames in district "
+                                 f"{district}")
+        tasks.append(Task(date, X[tr].copy(), y[tr], X[te].copy(), y[te], task_id=district))
     return tasks, classes
 
 
-def class_incremental_tasks(
-    world: Any,
-    backbone: str,
-    *,
-    patterns: Sequence[int] = (1, 2, 3, 4, 5),
-    districts: int = 5,
-    district_pattern: int = 1,
-    sessions: int | None = None,
-    train_per_session: int = 200,
-    test_per_session: int = 80,
-    test_frac: float = 0.25,
-    block: int = 30,
-    seed: int = 0,
-) -> tuple[list[Task], tuple[int, ...]]:
-    """Class-incremental tasks from a ``bus_sim.world.World``: the campus is cut into
-    ``districts`` districts (groups of Pattern ``district_pattern``'s classes along the
-    campus's long axis, `splits.group_classes_along_axis`); the training sessions in date
-    order are dealt to the districts in consecutive runs (25 sessions, 5 districts: sessions
-    1-5 -> district 0, 6-10 -> district 1, ...), and a session keeps only its frames inside its
-    district, cut as `world_tasks` cuts it. Each district's first session brings classes no
-    earlier task had (up to classes that straddle a border at finer Patterns); the later
-    sessions of a district re-teach its classes under new conditions. Test sets follow the
-    same rule, so "earlier sessions" are earlier districts' places."""
-    dates = list(world.training_dates)[: sessions or None]
-    if not 1 <= districts <= len(dates):
-        raise ValueError(f"districts must be in 1..{len(dates)} (the sessions), got {districts}")
-    classes = tuple(int(world.s2_num_classes(p)) for p in patterns)
+def _district_frames(world: Any, dates: list[str], districts: int,
+                     district_pattern: int) -> list[tuple[int, np.ndarray]]:
+    """Per session: its district and the mask of its frames inside that district."""
     coarse = [world.s2_labels(d, district_pattern) for d in dates]
     xy = np.concatenate([np.c_[world.session(d).x, world.session(d).y] for d in dates])
     group = group_classes_along_axis(xy, np.concatenate(coarse),
@@ -200,19 +201,17 @@ def class_incremental_tasks(
     if np.unique(group).size != districts:
         raise ValueError(f"Pattern {district_pattern} cannot be cut into {districts} districts "
                          "of frames (one class holds too many); use fewer districts")
-    tasks = []
-    for i, date in enumerate(dates):
+    out = []
+    for i in range(len(dates)):
         district = i * districts // len(dates)
-        X = world.descriptors(date, backbone)
-        y = np.stack([world.s2_labels(date, p) for p in patterns], axis=1).astype(np.int64)
-        tr, te = cut_region_session(X.shape[0], i, group[coarse[i]] == district, seed=seed,
-                                    train_per_session=train_per_session,
-                                    test_per_session=test_per_session, test_frac=test_frac,
-                                    block=block)
-        if tr.size == 0 or te.size == 0:
-            raise ValueError(f"session {date} has no train or test frames in district {district}")
-        tasks.append(Task(date, X[tr].copy(), y[tr], X[te].copy(), y[te], task_id=district))
-    return tasks, classes
+        out.append((district, group[coarse[i]] == district))
+    return out
+
+
+def class_incremental_tasks(world: Any, backbone: str, *, districts: int = 5,
+                            **kw: Any) -> tuple[list[Task], tuple[int, ...]]:
+    """`world_tasks` cut into ``districts`` districts: the class-incremental protocol."""
+    return world_tasks(world, backbone, districts=districts, **kw)
 
 
 def new_class_fraction(tasks: Sequence[Task]) -> np.ndarray:

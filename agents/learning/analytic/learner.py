@@ -7,10 +7,13 @@ share one R across heads (only Q differs); SGD learners keep one network per hea
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+
+from .statistics import Statistics
 
 
 @runtime_checkable
@@ -81,3 +84,34 @@ def heads_argmax(scores: np.ndarray, classes: tuple[int, ...]) -> np.ndarray:
 
 def squeeze_heads(pred: np.ndarray, classes: tuple[int, ...]) -> np.ndarray:
     return pred[:, 0] if len(classes) == 1 else pred
+
+
+class StatisticsLearner(ABC):
+    """An analytic learner whose state is one additive Statistics over all its heads: a task
+    adds to it, and the weights are solved when first needed after that (ACIL's closed form,
+    cplanet's heads, ACIL-REG). A subclass sets `dim`, `classes`, `stats` and `_W`."""
+
+    dim: int
+    classes: tuple[int, ...]
+    stats: Statistics
+    _W: np.ndarray | None
+
+    def features(self, X: np.ndarray) -> np.ndarray:
+        """What the statistics sum over: the descriptors themselves, by default."""
+        return X
+
+    @abstractmethod
+    def solve(self) -> np.ndarray:
+        """Weights [features, sum(classes)] from the statistics."""
+
+    def fit_task(self, X: np.ndarray, labels: np.ndarray) -> None:
+        X, y = check_task(X, labels, self.dim, self.classes)
+        self.stats.update(self.features(X), heads_one_hot(y, self.classes))
+        self._W = None
+
+    @property
+    def W(self) -> np.ndarray:
+        """Weights [features, sum(classes)], solved once per change of the statistics."""
+        if self._W is None:
+            self._W = self.solve()
+        return self._W

@@ -18,8 +18,8 @@ from protocol.ccl import ProgramRequest
 
 from .features import khot_to_dense
 
-__all__ = ["ProgramRequest", "PseudoSet", "Strategy", "TeacherState", "finish",
-           "generate_until", "restricted_argmax", "select_per_class"]
+__all__ = ["GeneratedStrategy", "ProgramRequest", "PseudoSet", "Strategy", "TeacherState",
+           "finish", "generate_until", "restricted_argmax", "select_per_class"]
 
 @dataclass
 class TeacherState:
@@ -230,3 +230,37 @@ def finish(
         kh, de = np.zeros((0, 10), np.int64), x[chosen].astype(np.float32)
     return PseudoSet(C, kh, de, P[chosen].astype(np.float32), labels, short, queries)
 
+
+
+class GeneratedStrategy(Strategy):
+    """A black-box program (US, RR, Entropy): rounds of generated candidates until every
+    teacher class has enough argmax winners (`generate_until`), then n kept per class.
+
+    A strategy says what it generates (`candidates`: k-hot rank rows if `khot`, else dense
+    rows), how many candidates per kept sample (`oversample`) and what it keeps by (`score`,
+    lowest first; None: generation order).
+    """
+
+    khot: ClassVar[bool]
+
+    @abstractmethod
+    def candidates(self, rng: np.random.Generator, m: int, num_classes: int,
+                   req: ProgramRequest) -> np.ndarray:
+        """m candidate queries."""
+
+    def oversample(self, req: ProgramRequest) -> int:
+        return 1
+
+    def score(self, P: np.ndarray) -> np.ndarray | None:
+        return None
+
+    def run(self, req: ProgramRequest, teacher: TeacherState) -> PseudoSet:
+        rng = np.random.default_rng(req.seed)
+        C, K = teacher.num_classes, teacher.classes.size
+        over = self.oversample(req)
+        q0 = teacher.queries
+        x, P = generate_until(lambda r, m: self.candidates(r, m, C, req),
+                              teacher.query_khot if self.khot else teacher.query, rng,
+                              teacher.classes, req.n * over, req.n * K * over, req.max_rounds)
+        chosen, labels = select_per_class(P, teacher.classes, req.n, score=self.score(P))
+        return finish(teacher, x, P, chosen, labels, req.n, self.khot, teacher.queries - q0)

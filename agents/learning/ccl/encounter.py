@@ -2,7 +2,7 @@
 
 M_s = L-bar( I(M_{s-1}) U I*(T_s) ). The student side runs against a `TeacherPort`: the
 in-process engine (`LocalTeacher`, a TeacherState behind the port) and the student robot (a
-teacher robot over the bus, agents.student.BusTeacher) implement it, so the engine and the
+teacher robot over the bus, agents.bus_teacher.BusTeacher) implement it, so the engine and the
 fleet run the same code and give the same numbers. Every random choice is seeded by
 (seed, scenario, stage, role) only (`derive_seed`).
 """

@@ -1,0 +1,116 @@
+"""The teacher's query endpoints, both sides: the bodies a student sends, the teacher's handlers."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import TypeVar
+
+from agents.learning.ccl.base import TeacherState
+from agents.learning.ccl.encounter import LocalTeacher
+from agents.learning.ccl.registry import get_strategy
+from agents.learning.ccl.wire import WireEncoding
+from bus_sim.bus import Bus
+from protocol import keys
+from protocol import messages as m
+from protocol.ccl import (
+    CPM_QUERY,
+    CPM_REPLY,
+    PROGRAM_QUERY,
+    PSEUDO_REPLY,
+    CpmQuery,
+    CpmReply,
+    ProgramQuery,
+    ProgramRequest,
+    PseudoReply,
+)
+from protocol.envelope import Envelope, ProtocolError
+from protocol.pseudo import QueryBlock
+
+B = TypeVar("B", bound=m.Body)
+
+
+def program_query(request: ProgramRequest, enc: WireEncoding) -> ProgramQuery:
+    """The body of a program query: the declarative request and the answer's wire encoding."""
+    return ProgramQuery(request=request, x_dense=enc.x_dense, p_enc=enc.p, p_k=enc.p_k)
+
+
+def cpm_query(queries: QueryBlock, enc: WireEncoding) -> CpmQuery:
+    """The body of an explicit (Prior) query: the student's rows and the CPMs' encoding."""
+    return CpmQuery(queries=queries, p_enc=enc.p, p_k=enc.p_k)
+
+
+class WirePort(ABC):
+    """The encounter's TeacherPort (agents.learning.ccl.encounter) as requests on a teacher's
+    endpoints: program and cpm build their bodies here and hand them to `_send`, which a
+    transport implements (over the bus, or a living-fleet peer's two passes)."""
+
+    @abstractmethod
+    def classes(self) -> m.ClassesReply: ...
+
+    @abstractmethod
+    def _send(self, endpoint: str, body: m.Body, kind: str, cls: type[B]) -> B:
+        """The teacher's answer of kind `kind` (a `cls`) to `body` on its `endpoint`."""
+
+    def program(self, request: ProgramRequest, enc: WireEncoding) -> PseudoReply:
+        return self._send(keys.PROGRAM, program_query(request, enc), PSEUDO_REPLY, PseudoReply)
+
+    def cpm(self, queries: QueryBlock, enc: WireEncoding) -> CpmReply:
+        return self._send(keys.CPM, cpm_query(queries, enc), CPM_REPLY, CpmReply)
+
+
+def answer_program(teacher: TeacherState, body: ProgramQuery) -> PseudoReply:
+    """Teacher side of a program query (TypeError / ValueError: refused): the declared program
+    run on the black box; a student-side strategy (Prior) has no program to run."""
+    enc = WireEncoding(x_dense=body.x_dense, p=body.p_enc, p_k=body.p_k)
+    strategy = get_strategy(body.request.strategy)
+    if strategy.student_side:
+        raise ValueError(f"{strategy.name!r} is student-side: send cpm queries")
+    return LocalTeacher(teacher).program(body.request, enc)
+
+
+def answer_cpm(teacher: TeacherState, body: CpmQuery) -> CpmReply:
+    """Teacher side of an explicit query (ValueError: the queries are unusable)."""
+    return LocalTeacher(teacher).cpm(body.queries, WireEncoding(p=body.p_enc, p_k=body.p_k))
+
+
+class TeacherEndpoints:
+    """The classes, cpm and program endpoints of a robot that teaches, answered from the black
+    box `state()` returns at each query (the teacher robot's fixed one, a peer's current one).
+
+    `before_program` runs on each program query before it is answered (the teacher's injected
+    faults).
+    """
+
+    def __init__(self, state: Callable[[], TeacherState], *,
+                 before_program: Callable[[Envelope], None] | None = None) -> None:
+        self.state = state
+        self.before_program = before_program
+
+    def serve(self, bus: Bus, *, inline: bool) -> None:
+        """Register the three endpoints; `inline` (Bus.serve) only if the robot's own code
+        never waits on them: their handlers never query anyone themselves."""
+        bus.serve(keys.CLASSES, self.classes, {m.CLASSES_QUERY}, inline=inline)
+        bus.serve(keys.CPM, self.cpm, {CPM_QUERY}, inline=inline)
+        bus.serve(keys.PROGRAM, self.program, {PROGRAM_QUERY}, inline=inline)
+
+    def classes(self, env: Envelope, body: m.Body) -> m.Body:
+        return LocalTeacher(self.state()).classes()
+
+    def cpm(self, env: Envelope, body: m.Body) -> m.Body:
+        if not isinstance(body, CpmQuery):  # the bus accepts only cpm.query here
+            raise ProtocolError("unexpected_kind", f"cpm endpoint got {type(body).__name__}")
+        try:
+            return answer_cpm(self.state(), body)
+        except ValueError as e:
+            raise ProtocolError("invalid_body", f"queries: {e}") from None
+
+    def program(self, env: Envelope, body: m.Body) -> m.Body:
+        if not isinstance(body, ProgramQuery):  # the bus accepts only program.query here
+            raise ProtocolError("unexpected_kind", f"program endpoint got {type(body).__name__}")
+        if self.before_program is not None:
+            self.before_program(env)
+        try:
+            return answer_program(self.state(), body)
+        except (TypeError, ValueError) as e:
+            raise ProtocolError("rejected", f"program request: {e}") from None

@@ -1,0 +1,1 @@
+"""The `fleet` command line: one dispatch table, one module per command."""

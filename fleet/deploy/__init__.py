@@ -1,0 +1,1 @@
+"""How robots and hubs start: the hub, its clients, certificates, robot processes, zygote."""

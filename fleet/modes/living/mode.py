@@ -1,0 +1,118 @@
+"""The living-fleet mode of a fleet run (`mode = "living"`): one group of peer robots driven
+by the world clock; results.json's `fleet` section (timeline, encounters, exchanges, memory)."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from bus_sim.zenoh_bus import ZenohBus
+from fleet.deploy import zygote
+from fleet.modes.living.clock import Clock
+from fleet.modes.living.drive import drive
+from fleet.modes.living.memory import PssSampler
+from fleet.modes.living.plan import LivingPlan, plan_group
+from fleet.run.context import Group, PlanContext, RunContext
+from protocol import messages as m
+
+
+@dataclass
+class LivingMode:
+    plan: LivingPlan | None = None
+    clock: Clock | None = None
+    sampler: PssSampler | None = None
+    started: float = field(default_factory=time.monotonic)
+    ready_s: float = 0.0
+    memory: dict[str, Any] = field(default_factory=dict)
+
+    def groups(self, plan: PlanContext) -> list[Group]:
+        self.started = time.monotonic()
+        group = plan_group(plan)
+        self.plan = group.plan
+        return [group]
+
+    def prepare(self, run: RunContext) -> None:
+        sc = run.sc
+        if sc.living.zygote:
+            assert self.plan is not None
+            dates = sorted({c.session for c in self.plan.configs.values()})
+            zygote.serve(run.run_id, sc.world.model_dump(mode="json"), sc.seed, dates,
+                         run.robots_dir / "zygote.log", strategy=sc.living.strategy)
+        self.sampler = PssSampler(lambda: self._pids(run)).start()
+
+    def _pids(self, run: RunContext) -> dict[str, int]:
+        pids = {"supervisor": os.getpid()}
+        z = zygote.pid_of(run.run_id)
+        if z is not None:
+            pids["zygote"] = z
+        for p in list(run.state.robots):
+            if p.exit_code() is None:
+                pids[p.id] = p.pid
+        return pids
+
+    def wave(self, run: RunContext) -> int:
+        return 1
+
+    def total_stages(self, groups: list[Group]) -> int:
+        return groups[0].plan.ticks  # the bar counts clock ticks
+
+    def drive(self, run: RunContext, bus: ZenohBus, group: Group) -> None:
+        drive(run, bus, group, self)
+
+    def record(self, run: RunContext, robot: str, reply: m.Body) -> None:
+        pass  # robots report by publication (status), which the clock files
+
+    def check(self, run: RunContext) -> None:
+        pass
+
+    def outputs(self, run: RunContext) -> None:
+        from fleet.modes.living.plots import run_plots
+
+        run_plots(run.out_dir / "results.json", run.out_dir)
+
+    def table_rows(self, run: RunContext, results: dict[str, Any]) -> list[dict[str, Any]]:
+        """One row per robot: its accuracy when it started and at the end."""
+        robots = results.get("living", {}).get("robots", [])
+        return [{"stage": r["last_t"], "teacher": r["id"], "accuracy": r["top1_end"],
+                 "macro_accuracy": r["macro_end"], "pseudo_samples": r["classes_end"],
+                 "bytes": r["kt_bytes"], "message_bytes": r["kt_bytes"]} for r in robots]
+
+    def sections(self, run: RunContext) -> dict[str, Any]:
+        if self.sampler is not None and not self.memory:
+            self.memory = self.sampler.stop()
+        f = run.sc.living
+        out: dict[str, Any] = {
+            "policy": f.policy, "strategy": f.strategy, "n": f.n, "robots_planned": f.robots,
+            "range_m": f.range_m, "tick_s": f.tick_s, "duration_s": f.duration_s,
+            "ticks": f.ticks, "hidden": run.sc.learning.hidden, "zygote": f.zygote,
+            "memory": self.memory}
+        c = self.clock
+        if c is not None:
+            out.update(c.book.section())
+            out["wall"] = {"startup_s": round(self.ready_s, 2),
+                           "simulation_s": round(c.wall_s, 2),
+                           "per_virtual_hour_s": round(c.wall_s * 3600 / f.duration_s, 1)
+                           if c.wall_s else None,
+                           "load_average": list(os.getloadavg())}
+        return {"living": out}
+
+    def report(self, run: RunContext) -> None:
+        c, con = self.clock, run.progress.console
+        mem = self.memory
+        if mem:
+            con.print(f"memory: peak total PSS {mem['peak_total_pss_mb']:.0f} MB over "
+                      f"{mem['peak_processes']} processes (robots median "
+                      f"{mem['robot_pss_mb_at_peak']['median']:.0f} MB)")
+        if c is None or not c.book.timeline:
+            return
+        first, last = c.book.timeline[0], c.book.timeline[-1]
+        n = c.book.section()["counts"]
+        con.print(f"living fleet ({run.sc.living.policy}, {run.sc.living.strategy}): "
+                  f"{n['encounters']} encounters, {n['exchanges']} exchanges "
+                  f"{n['exchange_outcomes']}; fleet top-1 {first['top1_mean']:.3f} -> "
+                  f"{last['top1_mean']:.3f} ± {last['top1_sd']:.3f}, "
+                  f"{last['kt_bytes']:,} KT bytes; simulated {run.sc.living.duration_s:g} s "
+                  f"in {c.wall_s:.1f} s")
+

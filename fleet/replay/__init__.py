@@ -1,0 +1,1 @@
+"""Replaying a recording: the robots a replay rebuilds, and the privacy audit of a recording."""

@@ -1,0 +1,1 @@
+"""What a run shows a person: the terminal table and progress, the live Rerun view, records."""

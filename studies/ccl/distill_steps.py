@@ -1,0 +1,110 @@
+"""What fewer distillation steps would cost in accuracy: the same conditions at several budgets.
+
+    python -m studies.ccl.distill_steps [--steps 200 100 50] [--strategies rr ...]
+        [--n 5 20 100] [--scenarios 0 2 4]
+
+A study for a change of the method (issue 16: distillation is most of the sweep's CPU, and
+almost every distillation ran the 200-step floor; the method now uses 100). Each budget runs
+every condition in-process in a spawned process of its own (two at a time, one per core), on
+the science run's world (scenarios/paper_ccl.toml: 10 x 10 grid, |C| = 100, f16 P); only the
+student's distillation gets the budget (`ExperimentConfig.distill_steps`; the stage-0 and
+teacher models keep train.steps, so every budget meets the same teachers). Prints, per budget:
+distillation CPU against
+the first budget's (the baseline, measured in the same run), top-1 and retention after the
+third teacher (mean +- sd over conditions, per strategy), and the differences to the baseline
+condition by condition. `pipeline.distill` is wrapped at run time only to time it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import statistics
+import time
+from typing import Any
+
+from fleet.modes.ccl.claims import sd
+from studies import load_average
+
+
+def run_budget(steps: int, strategies: list[str], ns: list[int], scenarios: list[int],
+               seed: int) -> dict[str, Any]:
+    """Every condition with the student's distillations at `steps` optimiser steps."""
+    from agents.experience import LazySessions
+    from agents.learning.ccl import experiment, pipeline
+    from agents.learning.ccl.config import ExperimentConfig
+    from agents.learning.ccl.wire import WireEncoding
+    from bus_sim.world import World, WorldConfig
+
+    real = pipeline.distill
+    cpu = [0.0]
+
+    def distill(*a: Any, **k: Any) -> Any:
+        c0 = time.thread_time()
+        try:
+            return real(*a, **k)
+        finally:
+            cpu[0] += time.thread_time() - c0
+
+    pipeline.distill = distill  # type: ignore[assignment]
+    world = World(WorldConfig(grid_size=10, grid_classes="all"), seed=seed)
+    sessions, test = LazySessions(world), world.features(world.test_date)
+    cfg, cache = ExperimentConfig(distill_steps=steps), {}
+    rows = {}
+    for sc in scenarios:
+        for s in strategies:
+            for n in ns:
+                last = experiment.run_condition(sessions, test, world.num_classes, s, n, sc,
+                                                seed=seed, encoding=WireEncoding(p="f16"),
+                                                config=cfg, cache=cache)[-1]
+                rows[f"{s}/{n}/{sc}"] = (last["accuracy"], last["retention"])
+    return {"steps": steps, "rows": rows, "distill_cpu": cpu[0]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--steps", type=int, nargs="+", default=[200, 100, 50],
+                    help="budgets; the first is the baseline (200: the method's default)")
+    ap.add_argument("--strategies", nargs="+", default=["us", "rr", "entropy", "replay",
+                                                        "boundary"])
+    ap.add_argument("--n", type=int, nargs="+", default=[5, 20, 100])
+    ap.add_argument("--scenarios", type=int, nargs="+", default=[0, 2, 4])
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    print(f"load average before: {load_average()}", flush=True)
+    t0 = time.perf_counter()
+    # One fresh process per budget: run_budget wraps pipeline.distill (its timer) where it runs.
+    with mp.get_context("spawn").Pool(2, maxtasksperchild=1) as pool:
+        jobs = [pool.apply_async(run_budget, (st, args.strategies, args.n, args.scenarios,
+                                              args.seed)) for st in args.steps]
+        out = [j.get() for j in jobs]
+    print(f"load average after: {load_average()}; {time.perf_counter() - t0:.0f} s")
+    base = out[0]
+    print(f"{len(base['rows'])} conditions (strategies {' '.join(args.strategies)}; N {args.n};"
+          f" scenarios {args.scenarios}; seed {args.seed}), top-1 / retention after teacher 3")
+    print(f"{'steps':>5} {'distill CPU s':>13} {'ratio':>6} {'top-1 mean+-sd':>15} "
+          f"{'retention':>14} {'d top-1 mean':>12} {'|d| max':>8}")
+    for o in out:
+        acc = [v[0] for v in o["rows"].values()]
+        ret = [v[1] for v in o["rows"].values()]
+        d = [o["rows"][k][0] - base["rows"][k][0] for k in base["rows"]]
+        print(f"{o['steps']:5d} {o['distill_cpu']:13.1f} "
+              f"{o['distill_cpu'] / base['distill_cpu']:6.3f} "
+              f"{statistics.mean(acc):7.4f}+-{sd(acc):.4f} "
+              f"{statistics.mean(ret):7.4f}+-{sd(ret):.3f} {statistics.mean(d):+12.4f} "
+              f"{max(abs(x) for x in d):8.4f}")
+    print("\nper strategy, top-1 after teacher 3 (mean over N and scenarios):")
+    print(f"{'strategy':10s} " + " ".join(f"{o['steps']:>8d}" for o in out))
+    for s in args.strategies:
+        vals = [statistics.mean(v[0] for k, v in o["rows"].items() if k.split("/")[0] == s)
+                for o in out]
+        print(f"{s:10s} " + " ".join(f"{v:8.4f}" for v in vals))
+    print("\nper N, top-1 after teacher 3 (mean over strategies and scenarios):")
+    for n in args.n:
+        vals = [statistics.mean(v[0] for k, v in o["rows"].items() if k.split("/")[1] == str(n))
+                for o in out]
+        print(f"N={n:<8d} " + " ".join(f"{v:8.4f}" for v in vals))
+
+
+if __name__ == "__main__":
+    main()

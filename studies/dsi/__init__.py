@@ -1,0 +1,1 @@
+"""The DSI table from fleet runs."""

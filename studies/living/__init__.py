@@ -1,0 +1,1 @@
+"""The living fleet study: policies x strategies x seeds, and its report."""

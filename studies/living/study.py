@@ -1,0 +1,124 @@
+"""The living-fleet study: every encounter policy x strategy x seed as its own `fleet up` run,
+then one comparison (docs/fleet.md, results in docs/results/fleet/).
+
+    python -m studies.living.study scenarios/fleet_study.toml --out docs/results/fleet
+        [--policies traveller gossip novelty] [--strategies rr boundary] [--seeds 0 1 2]
+        [--runs runs/fleet_study] [--report-only]
+
+The base scenario must be a living fleet (mode "living") with top-level `name` and `seed` and
+[living] `policy` and `strategy` lines; each run replaces those four. Runs go one at a time
+(each a fresh `fleet up` process) into `--runs`; a run folder that already holds an `ok`
+results.json of the same scenario text is reused (so an interrupted study goes on where it
+stopped). `--out` receives the plots, results.csv, summary.md and study.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from fleet import scenario as scenario_mod
+from studies.living.report import write_report
+
+DEFAULTS = {"policies": ["traveller", "gossip", "novelty"], "strategies": ["rr", "boundary"],
+            "seeds": [0, 1, 2]}
+
+
+def variant(text: str, *, name: str, seed: int, policy: str, strategy: str) -> str:
+    """The base scenario's text with these four values (ValueError if a line is missing)."""
+    out = text
+    for key, value, table in (("name", f'"{name}"', None), ("seed", str(seed), None),
+                              ("policy", f'"{policy}"', "living"),
+                              ("strategy", f'"{strategy}"', "living")):
+        pattern = re.compile(rf"(?m)^{key}\s*=.*$")
+        if not pattern.search(out):
+            raise ValueError(f"the base scenario has no `{key} = ...` line "
+                             f"({'in [' + table + ']' if table else 'at the top'})")
+        out = pattern.sub(f"{key} = {value}", out, count=1)
+    return out
+
+
+def run_one(text: str, run_dir: Path) -> dict:
+    """`fleet up` of one variant (reused when its folder already holds this run, ok)."""
+    done = run_dir / "results.json"
+    if done.exists() and (run_dir / "scenario.toml").exists() \
+            and (run_dir / "scenario.toml").read_text() == text:
+        res = json.loads(done.read_text())
+        if res.get("status") == "ok":
+            return res
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    if run_dir.exists():
+        import shutil
+
+        shutil.rmtree(run_dir)
+    path = run_dir.parent / f"{run_dir.name}.toml"
+    path.write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "fleet.cli.main", "up", str(path), "--out",
+                           str(run_dir), "--quiet"], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{run_dir.name}: fleet up exited {proc.returncode}: "
+                           f"{proc.stderr[-1500:]}")
+    return json.loads(done.read_text())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m studies.living.study",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("scenario")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--runs", default="runs/fleet_study")
+    ap.add_argument("--policies", nargs="+", default=DEFAULTS["policies"])
+    ap.add_argument("--strategies", nargs="+", default=DEFAULTS["strategies"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=DEFAULTS["seeds"])
+    ap.add_argument("--report-only", action="store_true", help="only aggregate finished runs")
+    args = ap.parse_args(argv)
+    try:
+        sc, text = scenario_mod.load(args.scenario)
+        if sc.mode != "living":
+            raise scenario_mod.ScenarioError(f"{args.scenario}: not a living fleet "
+                                             "(mode = 'living')")
+        variants = []
+        for policy in args.policies:
+            for strategy in args.strategies:
+                for seed in args.seeds:
+                    name = f"{sc.name}-{policy}-{strategy}-s{seed}"
+                    t = variant(text, name=name, seed=seed, policy=policy, strategy=strategy)
+                    scenario_mod.parse(t, name)  # every variant valid before anything runs
+                    variants.append((name, t))
+    except (scenario_mod.ScenarioError, ValueError) as e:
+        print(f"fleet study: {e}", file=sys.stderr)
+        return 2
+    runs = Path(args.runs)
+    results = []
+    for i, (name, t) in enumerate(variants, 1):
+        run_dir = runs / name
+        if args.report_only:
+            if not (run_dir / "results.json").exists():
+                continue
+            results.append(json.loads((run_dir / "results.json").read_text()))
+            continue
+        print(f"[{i}/{len(variants)}] {name} ...", file=sys.stderr, flush=True)
+        try:
+            res = run_one(t, run_dir)
+        except RuntimeError as e:
+            print(f"fleet study: {e}", file=sys.stderr)
+            return 1
+        f = res["living"]
+        print(f"  top-1 {f['timeline'][0]['top1_mean']:.3f} -> "
+              f"{f['timeline'][-1]['top1_mean']:.3f}, {f['timeline'][-1]['kt_bytes']:,} B, "
+              f"{res['wall_seconds']:.0f} s", file=sys.stderr, flush=True)
+        results.append(res)
+    command = "python -m studies.living.study " + " ".join(argv if argv is not None
+                                                        else sys.argv[1:])
+    written = write_report(results, Path(args.out), command=command)
+    print(f"fleet study: {len(results)} runs; wrote {', '.join(p.name for p in written)} in "
+          f"{args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
