@@ -140,6 +140,8 @@ class AggregatorRobot(Robot):
     def stats(self, env: Envelope, body: Body) -> Body:
         if not isinstance(body, dsi.StatsDense | dsi.StatsRaw):  # the bus accepts only these
             raise ProtocolError("unexpected_kind", f"stats endpoint got {type(body).__name__}")
+        if env.src not in self.peers:  # statistics count only from the run's own nodes
+            raise ProtocolError("rejected", f"{env.src!r} is not a DSI node of this run")
         key = (env.src, body.seq)
         digest = message_digest(body)
         if key in self.seen:  # duplicate or re-send: nothing changes

@@ -6,6 +6,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+MAX_NODES = 64  # DSI node processes of one run
+
 
 class DsiConfig(BaseModel):
     """DSI nodes accumulate sufficient statistics; an aggregator (or every peer) sums, solves W.
@@ -18,7 +20,7 @@ class DsiConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    nodes: int = Field(3, ge=1, le=64, description="DSI node processes sharing the sessions")
+    nodes: int = Field(3, ge=1, le=MAX_NODES, description="DSI node processes sharing the sessions")
     shards: int = Field(1, ge=1, le=64, description="parts each session's frames are cut into")
     late_join_after: int = Field(
         0, ge=0, le=24, description="the last node joins after this many sessions (0: never)")

@@ -40,6 +40,7 @@ from protocol import chunks, dsi, keys
 from protocol import messages as m
 from protocol import stats as wire
 from protocol.envelope import Envelope, ProtocolError
+from protocol.status import StatusReply, session_dates
 
 SEND_ATTEMPTS = 3  # an unacknowledged statistics message is re-published with the same seq
 JOURNAL_VERSION = 1
@@ -144,6 +145,14 @@ class DsiNodeRobot(Robot):
         for body in self._rebuilt:  # a restarted node: what its peers may still lack
             self._publish(body)
         self._rebuilt = []
+
+    def status(self, env: Envelope, body: m.Body) -> StatusReply:
+        """Who this node is: role `dsi`, `session` = the dates of its units of work, each once
+        (a session cut into shards is several units of one date), comma-joined in the order
+        it works on them (docs/protocol.md, `status.reply`)."""
+        reply = super().status(env, body)
+        dates = dict.fromkeys(session_dates(self.cfg.session))
+        return msgspec.structs.replace(reply, session=",".join(dates))
 
     def control(self, env: Envelope, body: m.Body) -> m.Body:
         self.bus.stage = env.stage  # our own publications belong to the supervisor's stage

@@ -62,12 +62,15 @@ class Robot:
                            pid=os.getpid(), log_dir=str(Path(c.out_dir).resolve()),
                            endpoints=self.bus.served_endpoints())
 
-    def check_id_free(self) -> None:
-        """IdInUse if a robot with our id already serves the run (its token is up)."""
-        if self.bus.peer_alive(self.cfg.robot):
-            raise IdInUse(f"{self.cfg.robot} already serves run {self.cfg.run} (its liveliness "
-                          f"token {keys.key(self.cfg.run, self.cfg.robot, keys.ALIVE)} is up); "
-                          "this one does not start, the first keeps serving")
+    def check_id_free(self, *, starting_too: bool = False) -> None:
+        """IdInUse if a robot with our id already serves the run (its token is up) or, with
+        `starting_too`, is still preparing to (its `starting` token is up)."""
+        for endpoint in (keys.ALIVE, keys.STARTING) if starting_too else (keys.ALIVE,):
+            if self.bus.peer_alive(self.cfg.robot, endpoint):
+                what = "serves" if endpoint == keys.ALIVE else "is preparing to serve"
+                raise IdInUse(f"{self.cfg.robot} already {what} run {self.cfg.run} (its "
+                              f"liveliness token {keys.key(self.cfg.run, self.cfg.robot, endpoint)}"
+                              " is up); this one does not start, the first keeps on")
 
     def register(self) -> None:
         """Serve the control endpoint and the role's endpoints on the bus."""
@@ -78,7 +81,8 @@ class Robot:
 
     def run(self) -> None:
         t0 = time.perf_counter()
-        self.check_id_free()  # before the training, so a duplicate fails fast
+        self.check_id_free(starting_too=True)  # before the training: a duplicate fails fast
+        self.bus.declare_starting()  # visible while it trains (fleet status, fleet up --connect)
         self.setup()
         self.log(f"ready after {time.perf_counter() - t0:.1f} s")
         # Again just before serving: no second queryable may ever answer on a live id's keys

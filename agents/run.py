@@ -16,8 +16,8 @@ import recordings.ledger
 import recordings.mcap_io
 from agents.config import RobotConfig
 from agents.robot import IdInUse
+from bus_sim.identity import own_credentials
 from bus_sim.zenoh_bus import ZenohBus
-from bus_sim.zenoh_config import Credentials
 from bus_sim.zenoh_mesh import client_config
 from recordings.ledger import Ledger
 
@@ -119,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         Role = role_class(cfg.role)  # imports torch: seconds, in which a Ctrl-C may come
         bus = ZenohBus(cfg.run, cfg.robot, ledger,
-                       config=client_config(cfg.hub, Credentials.from_env(), tls_ca=cfg.tls_ca))
+                       config=client_config(cfg.hub, own_credentials(cfg.robot),
+                                            tls_ca=cfg.tls_ca))
         Role(cfg, bus).run()
         return 0
     except IdInUse as e:

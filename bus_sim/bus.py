@@ -189,8 +189,9 @@ class Bus(ABC):
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         """Start delivering queries on `key` to `self._inbox`."""
 
-    def peer_alive(self, robot: str) -> bool:
-        """Whether a robot of this run with id `robot` has its liveliness token up now."""
+    def peer_alive(self, robot: str, endpoint: str = keys.ALIVE) -> bool:
+        """Whether a robot of this run with id `robot` has its liveliness token up now (or,
+        with `endpoint` = STARTING, its token of a robot still preparing)."""
         return False
 
     def _put(self, key: str, payload: bytes) -> None:
@@ -218,6 +219,10 @@ class Bus(ABC):
     @abstractmethod
     def declare_alive(self) -> None:
         """Announce presence (liveliness token on `fleet/<run>/<robot>/alive`)."""
+
+    def declare_starting(self) -> None:  # noqa: B027 - optional: an in-process bus needs none
+        """Announce a robot that prepares (trains) before it serves: a liveliness token on
+        `fleet/<run>/<robot>/starting`, withdrawn when it declares itself alive."""
 
     @abstractmethod
     def watch_alive(self, on_change: Callable[[str, bool], None]) -> None:
@@ -450,6 +455,9 @@ class Bus(ABC):
                 self.ledger.on_exchange(origin, envelope_origin(raw))
             self.ledger.on_receive(raw, stage=None)
             raise
+        if env.src != robot:  # a reply speaks for the robot asked (its key is that robot's)
+            self.ledger.on_rejected(raw, "reply from another robot than asked")
+            raise ProtocolError("rejected", f"a reply from {env.src!r} to a request to {robot!r}")
         if origin is not None:
             self.ledger.on_exchange(origin, (env.src, env.seq))
         self.ledger.on_receive(raw, stage=env.stage)
@@ -602,9 +610,14 @@ class Bus(ABC):
         if env.dst not in (keys.EVERYONE, self.robot):
             self.ledger.on_receive(s.payload, stage=None)
             return
+        # A publication speaks for the robot of its key (the hub lets only that identity put
+        # there), so a sender claiming another id forged it; and only the run's members
+        # publish to it. Either is refused before any handler sees it.
+        if env.src != s.key.split("/", 3)[2]:
+            self.ledger.on_rejected(s.payload, "sender is not the key's robot")
+            return
         if self.members is not None and env.src not in self.members:
-            self.ledger.on_outside(s.payload, None)  # an outsider's: apart from the books
-            sub.handler(env, body)
+            self.ledger.on_rejected(s.payload, "sender is not a member of the run")
             return
         self.ledger.on_receive(s.payload, stage=env.stage)
         self.ledger.on_input(env.src, env.seq)
@@ -627,6 +640,10 @@ class Bus(ABC):
             reply: Body = Error(code=e.code, detail=e.detail[:2000])
         else:
             src, stage = env.src, env.stage
+            if q.endpoint == keys.CONTROL and not keys.is_supervisor(src):
+                return self._refuse(q, src, stage, "control from a non-supervisor", Error(
+                    code="forbidden", detail=f"{src!r} may not use control: it is the "
+                    "supervisors'"))
             if self._apart(q.endpoint, src):
                 return self._answer_apart(q, _answer(service, env, body), src, stage)
             self.ledger.on_receive(q.payload, stage=env.stage)
@@ -641,6 +658,16 @@ class Bus(ABC):
     def _apart(self, endpoint: str, src: str) -> bool:
         """Status queries, and requests from outside the run's members, are kept apart."""
         return endpoint == keys.STATUS or (self.members is not None and src not in self.members)
+
+    def _refuse(self, q: IncomingQuery, src: str, stage: int, why: str, reply: Error) -> None:
+        """Answer a refused request with its typed error; no handler runs, nothing is logged,
+        the request is counted as rejected (with `why`)."""
+        payload = encode(reply, run=self.run, src=self.robot, dst=src,
+                         seq=next(self._outside_seq), stage=stage, t=time.time_ns())
+        try:
+            q.respond(payload)
+        finally:
+            self.ledger.on_rejected(q.payload, why)
 
     def _answer_apart(self, q: IncomingQuery, reply: Body, src: str, stage: int) -> None:
         """Reply outside the books: own sequence numbers, counted in `outside`, never logged."""

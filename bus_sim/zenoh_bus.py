@@ -10,7 +10,8 @@ import zenoh
 import zenoh.ext as zext
 
 from bus_sim.bus import Bus, IncomingQuery, IncomingReply, IncomingSample
-from bus_sim.zenoh_config import Credentials, robot_config
+from bus_sim.identity import Credentials
+from bus_sim.zenoh_config import robot_config
 from protocol import keys
 from recordings.ledger import Ledger
 
@@ -36,6 +37,7 @@ class ZenohBus(Bus):
             config = robot_config(hub, credentials)
         self.session = zenoh.open(config)
         self._entities: list[object] = []
+        self._starting: zenoh.LivelinessToken | None = None
         self._publishers: dict[str, zext.AdvancedPublisher] = {}
         self._closed = False
 
@@ -106,9 +108,9 @@ class ZenohBus(Bus):
 
         self._entities.append(self.session.declare_queryable(key, on_query))
 
-    def peer_alive(self, robot: str) -> bool:
+    def peer_alive(self, robot: str, endpoint: str = keys.ALIVE) -> bool:
         # The tokens the routers know of now (a mesh's too); one reply per live token.
-        replies = self.session.liveliness().get(keys.key(self.run, robot, keys.ALIVE),
+        replies = self.session.liveliness().get(keys.key(self.run, robot, endpoint),
                                                 timeout=PEER_ALIVE_TIMEOUT_S)
         return any(r.ok is not None for r in replies)
 
@@ -160,6 +162,15 @@ class ZenohBus(Bus):
         token = self.session.liveliness().declare_token(
             keys.key(self.run, self.robot, keys.ALIVE))
         self._entities.append(token)
+        if self._starting is not None:  # serving now: no longer preparing
+            self._entities.remove(self._starting)
+            self._starting.undeclare()
+            self._starting = None
+
+    def declare_starting(self) -> None:
+        self._starting = self.session.liveliness().declare_token(
+            keys.key(self.run, self.robot, keys.STARTING))
+        self._entities.append(self._starting)
 
     def watch_alive(self, on_change: Callable[[str, bool], None]) -> None:
         def on_sample(sample: zenoh.Sample) -> None:

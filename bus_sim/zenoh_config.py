@@ -1,20 +1,18 @@
 """Explicit loopback-only Zenoh configurations: no multicast scouting, tcp/127.0.0.1 only.
 
-Access control is Zenoh's own user/password authentication: the hub accepts only sessions
-that prove they hold the fleet's credential (a challenge-response; the password itself
-never crosses the link), so an outsider cannot connect at all — it can neither query a
-teacher, nor publish statistics, nor see an answer.
+Who may connect and what each identity may do is bus_sim.identity's: Zenoh's user/password
+authentication (a challenge-response; no password crosses a link) with one credential per
+identity, and the hub's access control.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import secrets
 import socket
-from dataclasses import dataclass, field
 
 import zenoh
+
+from bus_sim.identity import Credentials
 
 LOOPBACK = "127.0.0.1"
 # Zenoh declares a peer dead when it hears nothing from it for a lease (default 10 s), and
@@ -30,30 +28,6 @@ LOOPBACK = "127.0.0.1"
 LEASE_MS = 600_000
 KEEP_ALIVE = 4  # keep-alive messages per lease
 WAIT_BEFORE_CLOSE_US = LEASE_MS * 1000
-SECRET_ENV = "FLEET_SECRET"  # the fleet credential, handed to robots through the environment
-FLEET_USER = "fleet"
-
-
-@dataclass(frozen=True)
-class Credentials:
-    """The fleet's shared credential; its repr never shows the password."""
-
-    user: str
-    password: str = field(repr=False)
-
-    @classmethod
-    def from_env(cls, env: dict[str, str] | None = None) -> Credentials | None:
-        secret = (os.environ if env is None else env).get(SECRET_ENV)
-        return cls(FLEET_USER, secret) if secret else None
-
-    @classmethod
-    def random(cls) -> Credentials:
-        return cls(FLEET_USER, secrets.token_urlsafe(24))
-
-    def check(self) -> Credentials:
-        if ":" in self.user or "\n" in self.password or not self.password:
-            raise ValueError("fleet credential must be non-empty, one line, user without ':'")
-        return self
 
 
 def free_port() -> int:
@@ -96,17 +70,18 @@ def _auth(cfg: zenoh.Config, creds: Credentials) -> None:
     cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(creds.password))
 
 
-def hub_config(port: int, credentials: Credentials | None = None,
-               dictionary_file: str | None = None) -> zenoh.Config:
+def hub_config(port: int, dictionary_file: str | None = None,
+               acl: dict | None = None) -> zenoh.Config:
     """The supervisor's router: listens on one loopback port and connects nowhere.
 
-    With `dictionary_file` (lines `user:password`) it admits only sessions that hold one.
+    With `dictionary_file` (lines `user:password`) it admits only sessions that hold one; with
+    `acl` (bus_sim.identity.access_control) each identity does only what it may.
     """
     cfg = _base("router", [endpoint(port)], [])
-    if credentials is not None:
-        _auth(cfg, credentials)
     if dictionary_file is not None:
         cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(dictionary_file))
+    if acl is not None:
+        cfg.insert_json5("access_control", json.dumps(acl))
     return cfg
 
 

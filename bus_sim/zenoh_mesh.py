@@ -9,21 +9,19 @@ Multicast scouting stays off; robots and tools are clients of one hub; hubs are 
 
 from __future__ import annotations
 
-import contextlib
 import ipaddress
 import json
-import os
 import re
-import shutil
 import socket
-import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
+from cryptography import x509
+from cryptography.hazmat.primitives import serialization
 
-from bus_sim.zenoh_config import Credentials, _auth, _base, free_port
+from bus_sim.identity import Credentials
+from bus_sim.zenoh_config import _auth, _base, free_port
 
 DEFAULT_PORT = 7447  # zenoh's own default
 _ENDPOINT = re.compile(r"^(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
@@ -76,6 +74,8 @@ def free_port_on(host: str) -> int:
         return int(s.getsockname()[1])
 
 
+MAX_PEM_BYTES = 1 << 20  # a TLS file of ours is a few KB
+
 @dataclass(frozen=True)
 class Tls:
     """TLS files: `ca` verifies the hubs we connect to; a listening hub also has its
@@ -94,7 +94,29 @@ class Tls:
                 raise EndpointError(f"tls: the {what} file is not given")
             if not Path(path).is_file():
                 raise EndpointError(f"tls: {what} file {path} does not exist")
+            _check_pem(what, Path(path))
         return self
+
+
+def _check_pem(what: str, path: Path) -> None:
+    """A TLS file must be what it is given as (PEM certificates, or a PEM private key),
+    checked here: zenoh would only fail to open, with the same words as for a wrong hub."""
+    try:
+        with path.open("rb") as fh:
+            data = fh.read(MAX_PEM_BYTES + 1)
+    except OSError as e:
+        raise EndpointError(f"tls: {what} file {path}: {e.strerror}") from None
+    if len(data) > MAX_PEM_BYTES:
+        raise EndpointError(f"tls: {what} file {path} is over {MAX_PEM_BYTES} bytes: not PEM")
+    try:
+        if what == "private key":
+            serialization.load_pem_private_key(data, password=None)
+        else:
+            x509.load_pem_x509_certificates(data)
+    except (ValueError, TypeError):
+        kind = "an unencrypted PEM private key" if what == "private key" else \
+            "PEM certificates"
+        raise EndpointError(f"tls: {what} file {path} is not {kind}") from None
 
 
 def _tls(cfg: zenoh.Config, tls: Tls | None, *, listening: bool) -> None:
@@ -122,9 +144,11 @@ def _endpoints(cfg: zenoh.Config, listen: list[str], connect: list[str]) -> None
 
 
 def router_config(listen: list[str], connect: list[str], credentials: Credentials,
-                  dictionary_file: str, tls: Tls | None = None) -> zenoh.Config:
+                  dictionary_file: str, tls: Tls | None = None,
+                  acl: dict | None = None) -> zenoh.Config:
     """A hub: a router listening on `listen`, meshed with the hubs at `connect`; it admits
-    the users of `dictionary_file` and proves `credentials` to the hubs it connects to."""
+    the users of `dictionary_file`, lets each do what `acl` allows (bus_sim.identity) and
+    proves `credentials` (the hub identity's) to the hubs it connects to."""
     listen = [check_listen(e) for e in listen]
     connect = [check_connect(e) for e in connect]
     if not listen:
@@ -134,6 +158,8 @@ def router_config(listen: list[str], connect: list[str], credentials: Credential
     _endpoints(cfg, listen, connect)
     _auth(cfg, credentials)
     cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(dictionary_file))
+    if acl is not None:
+        cfg.insert_json5("access_control", json.dumps(acl))
     _tls(cfg, tls, listening=any(e.startswith("tls/") for e in listen))
     return cfg
 
@@ -154,29 +180,20 @@ def client_config(hub: str, credentials: Credentials | None, *, tls_ca: str = ""
     return cfg
 
 
-@contextlib.contextmanager
-def user_dictionary(credentials: Credentials) -> Iterator[str]:
-    """Zenoh reads its user dictionary from a file: a private one (0600, in a private folder)
-    that lives only while the router starts; the credential is never left on disk."""
-    private = tempfile.mkdtemp(prefix="fleet-auth-")
-    try:
-        users = Path(private) / "users.txt"
-        fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "w") as fh:
-            fh.write(f"{credentials.user}:{credentials.password}\n")
-        yield str(users)
-    finally:
-        shutil.rmtree(private, ignore_errors=True)
-
-
-def open_session(config: zenoh.Config, what: str) -> zenoh.Session:
-    """zenoh.open, with zenoh's one message for every refusal turned into ours."""
+def open_session(config: zenoh.Config, what: str, *, listening: bool = False) -> zenoh.Session:
+    """zenoh.open, with zenoh's one message for every refusal turned into ours: a client
+    cannot tell a missing hub from a refused credential; a hub that cannot open failed to
+    listen (its TLS files were checked before)."""
     try:
         return zenoh.open(config)
     except zenoh.ZError as e:
-        raise ConnectionError(f"{what}: {str(e).split(' at ')[0]} (no hub there, a wrong "
-                              "credential, or a TLS certificate it does not accept: zenoh "
-                              "does not say which)") from None
+        said = str(e).split(" at ")[0]
+        if listening:
+            raise ConnectionError(f"{what}: could not listen: {said} (the address is taken, "
+                                  "or not one of this machine's)") from None
+        raise ConnectionError(f"{what}: {said} (no hub there, a wrong credential, or a TLS "
+                              "certificate it does not accept: zenoh does not say which)") \
+            from None
 
 
 DEFAULT_LISTEN = f"tcp/127.0.0.1:{DEFAULT_PORT}"

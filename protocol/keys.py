@@ -8,6 +8,7 @@ ROOT = "fleet"
 
 # Endpoints a robot serves (queryables) or declares (liveliness).
 ALIVE = "alive"  # liveliness token, declared once the robot is ready
+STARTING = "starting"  # liveliness token while it prepares (trains): seen, not serving yet
 CONTROL = "control"  # supervisor -> robot: evaluate, encounter, shutdown
 CLASSES = "classes"  # student -> teacher: which classes do you know
 CPM = "cpm"  # student -> teacher: explicit queries answered with class probability maps
@@ -20,12 +21,26 @@ CLOCK = "clock"
 POSE = "pose"
 REPORT = "report"
 
-ENDPOINTS = (ALIVE, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL, STATUS, CLOCK, POSE, REPORT)
+ENDPOINTS = (ALIVE, STARTING, CONTROL, CLASSES, CPM, PROGRAM, STATS, MODEL, STATUS, CLOCK, POSE,
+             REPORT)
 
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 
 # The receiver of a publication: every subscriber (not a robot id any robot may take).
 EVERYONE = "everyone"
+# The supervisor identities: the supervisor, a sweep's driver of each scenario j, the living
+# fleet's world clock, and the operator (`fleet down`: a supervisor's rights, no run's member,
+# so what it asks stays out of every run's books). Only they may query a robot's control
+# endpoint (the hubs' access control enforces it, bus_sim.identity; robots check it again).
+SUPERVISOR = "supervisor"
+CLOCK_ROBOT = "clock"  # the world clock's identity (it publishes on its CLOCK endpoint)
+OPERATOR = "operator"
+_SUPERVISOR_RE = re.compile(r"^supervisor(-j\d{1,2})?$")
+
+
+def is_supervisor(identity: str) -> bool:
+    """Whether `identity` is one of the supervisor identities."""
+    return identity in (CLOCK_ROBOT, OPERATOR) or bool(_SUPERVISOR_RE.match(identity))
 
 
 def check_id(value: str, what: str = "id") -> str:

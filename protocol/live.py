@@ -14,10 +14,9 @@ import math
 
 import msgspec
 
-from protocol.keys import check_id
+# CLOCK_ROBOT: the sender id of the world clock's ticks (a supervisor identity, protocol.keys)
+from protocol.keys import CLOCK_ROBOT, check_id  # noqa: F401 - CLOCK_ROBOT is read from here
 from protocol.messages import MAX_CLASSES, Body, Count, register
-
-CLOCK_ROBOT = "clock"  # the sender id of the world clock's ticks
 
 TICK = "clock.tick"
 POSE = "pose.report"

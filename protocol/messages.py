@@ -31,6 +31,7 @@ ERROR_CODES = (
     "unexpected_kind",  # known kind, but not accepted on this endpoint
     "invalid_body",  # body does not match the kind's schema
     "rejected",  # well-formed request the robot refuses (e.g. unknown teacher)
+    "forbidden",  # the sender may not use this endpoint (control is the supervisors')
     "internal",  # the handler failed; the robot's state is unchanged
     "unavailable",  # no reply (peer gone) or timeout, raised locally by the caller
 )

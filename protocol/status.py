@@ -21,6 +21,16 @@ STATUS_REPLY = "status.reply"
 ROLES = ("student", "teacher", "dsi", "aggregator", "peer")  # peer: a living-fleet robot
 
 ShortText = Annotated[str, Meta(max_length=64)]
+MAX_SESSIONS = 64  # dates one status reply may name (a DSI node works on at most 25)
+# `session`: one NCLT date, or a DSI node's dates comma-joined ("" for an aggregator); each
+# date 1..64 characters without a comma. Checked on decode (a receiver's check).
+Sessions = Annotated[str, Meta(max_length=MAX_SESSIONS * 65 - 1,
+                               pattern=f"^([^,]{{1,64}}(,[^,]{{1,64}}){{0,{MAX_SESSIONS - 1}}})?$")]
+
+
+def session_dates(session: str) -> list[str]:
+    """The dates a status reply's `session` names, in order ([] for "")."""
+    return session.split(",") if session else []
 
 
 class StatusQuery(Body):
@@ -34,7 +44,7 @@ class StatusReply(Body):
     run: ShortText
     role: ShortText  # student, teacher, dsi, aggregator, peer
     index: Annotated[int, Meta(ge=0, le=100_000)]  # model id i of the paper (0 = student)
-    session: ShortText  # the NCLT date this robot experienced ("" for an aggregator)
+    session: Sessions  # its NCLT date; a DSI node's dates comma-joined; "" for an aggregator
     scenario: Annotated[int, Meta(ge=0, le=100_000)]  # j of the paper's protocol
     seed: Annotated[int, Meta(ge=0, le=2**63 - 1)]
     plan: Annotated[str, Meta(pattern="^[0-9a-f]{32}$")]  # blake2b-128 of its plan

@@ -37,6 +37,10 @@ class Ledger:
         self.sent = _zero()
         self.received = _zero()
         self.rejected = _zero()  # received payloads refused before or during decoding
+        # ... and why: "undecodable", or a sender that is not who it claims or may not
+        # (bus_sim.bus: a publication's sender is its key's robot and a member of the run,
+        # control is the supervisors'). Counted from transport threads too, hence the lock.
+        self.rejected_why: dict[str, dict[str, int]] = defaultdict(_zero)
         self.lost = _zero()  # messages the simulated link lost (sent, never received)
         # Traffic with clients outside the run (status queries, a plain client, `fleet down`):
         # counted here only, never in sent/received and never logged, so that the run's books
@@ -86,14 +90,20 @@ class Ledger:
         """Count a received payload; stage None means it could not be decoded."""
         n = len(payload)
         if stage is None:
-            self.rejected["messages"] += 1
-            self.rejected["bytes"] += n
+            self.on_rejected(payload, "undecodable")
             return
         self.received["messages"] += 1
         self.received["bytes"] += n
         st = self.by_stage[stage]
         st["received_messages"] += 1
         st["received_bytes"] += n
+
+    def on_rejected(self, payload: bytes, why: str) -> None:
+        """A received message refused before any handler saw it (it changes no state)."""
+        with self._outside_lock:
+            for book in (self.rejected, self.rejected_why[why]):
+                book["messages"] += 1
+                book["bytes"] += len(payload)
 
     def on_lost(self, payload: bytes) -> None:
         """A message the link model lost in transit (counted once, by whoever learns it)."""
@@ -126,6 +136,7 @@ class Ledger:
             "sent": dict(self.sent),
             "received": dict(self.received),
             "rejected": dict(self.rejected),
+            "rejected_why": {k: dict(v) for k, v in sorted(self.rejected_why.items())},
             "lost": dict(self.lost),
             "outside": {k: dict(v) for k, v in self.outside.items()},
             "by_stage": {str(k): dict(v) for k, v in sorted(self.by_stage.items())},

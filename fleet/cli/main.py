@@ -54,6 +54,9 @@ def _service_parsers(sub: argparse._SubParsersAction) -> None:
     dn.add_argument("--timeout", type=float, default=60.0,
                     help="seconds each robot has to answer and leave (default 60)")
     _tls_ca(dn)
+    cr = sub.add_parser("credential", help="print an identity's credential (identity:password) "
+                        "derived from $FLEET_SECRET, e.g. for an outsider's client")
+    cr.add_argument("identity", help="outsider, a robot id, supervisor, clock, hub ...")
 
 
 def _up_connect_options(up: argparse.ArgumentParser) -> None:
@@ -200,6 +203,12 @@ def _load(path: str | None) -> tuple[scenario_mod.Scenario, str] | None:
         return None
 
 
+def _credential(args: argparse.Namespace) -> int:
+    from fleet.cli.hub import credential_command
+
+    return credential_command(args.identity)
+
+
 def _check(args: argparse.Namespace) -> int:
     from fleet.cli.up import invalid
 
@@ -249,7 +258,7 @@ def _up(args: argparse.Namespace) -> int:
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "up": _up, "check": _check, "view": _view, "export": _export, "world": _world,
     "report": _report, "replay": _replay, "merge": _merge, "hub": _hub, "robot": _robot,
-    "status": _status, "down": _down,
+    "status": _status, "down": _down, "credential": _credential,
 }
 
 

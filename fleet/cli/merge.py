@@ -24,6 +24,8 @@ from fleet.run import folder as run_folder
 from fleet.run.context import EXIT_FAILED, EXIT_INVALID, EXIT_OK, SUPERVISOR
 from fleet.run.results import ResultsNotWritten, write_results
 from fleet.view.terminal import Progress
+from protocol import keys
+from protocol import live as lv
 from protocol.envelope import ProtocolError, decode
 from recordings.files import InputFileError, MiB, read_capped, short
 from recordings.mcap_io import Recorded, iter_fleet, read_messages
@@ -211,7 +213,9 @@ def _read_back(fleet_run, robots: list[RecordedRobot]) -> list[str]:
             env, body = decode(rec.data, max_bytes=max(len(rec.data), 1))
         except ProtocolError:
             continue
-        if env.dst.startswith(SUPERVISOR) and not env.src.startswith(SUPERVISOR):
+        living_report = env.dst == keys.EVERYONE and env.kind == lv.STATUS  # the clock's book
+        if living_report or (env.dst.startswith(SUPERVISOR)
+                             and not env.src.startswith(SUPERVISOR)):
             try:
                 fleet_run.mode.record(fleet_run, env.src, body)
             except Exception as e:  # noqa: BLE001 - one unreadable report is one gap

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from fleet import scenario as scenario_mod
-from fleet.cli.hub import fleet_credentials
+from fleet.cli.hub import identity_credentials
 from fleet.cli.up import invalid
 from fleet.deploy.client import HubClient
 from fleet.deploy.launcher import robot_env, write_config
@@ -51,7 +51,7 @@ def robot_command(scenario: str | None, robot: str, run: str, connect: str,
         print(f"fleet robot: {robots_dir / (robot + '.mcap')} exists: a robot's folder holds "
               "one run of it; choose another --out", file=sys.stderr)
         return EXIT_INVALID
-    creds = fleet_credentials("fleet robot")
+    creds = identity_credentials("fleet robot", robot)
     if creds is None:
         return EXIT_INVALID
     try:
@@ -74,5 +74,5 @@ def robot_command(scenario: str | None, robot: str, run: str, connect: str,
           f"{connect} --run {run}` or Ctrl-C stops it", file=sys.stderr, flush=True)
     # On a host of its own: the operator's thread settings stand (robot_env).
     os.execve(sys.executable, [sys.executable, "-m", "agents.run", str(cfg_path)],
-              robot_env(keep_threads=True))
+              robot_env(creds.env(), keep_threads=True))  # its own credential, no secret
     return EXIT_FAILED  # not reached

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 from typing import Literal
 
-from bus_sim.zenoh_config import SECRET_ENV, Credentials
+from bus_sim.identity import SECRET_ENV, FleetSecret
 from fleet.modes.select import make_mode
 from fleet.run.context import EXIT_INVALID, Driver
 from fleet.run.lifecycle import FleetRun
@@ -23,9 +23,7 @@ def invalid(sc: Scenario, run_id: str | None) -> list[str]:
     if problems:
         return problems  # the size check below would build the world from them
     try:
-        creds = Credentials.from_env()
-        if creds is not None:
-            creds.check()
+        FleetSecret.from_env()
     except ValueError as e:
         problems.append(f"${SECRET_ENV}: {e}")
     if run_id is not None:

@@ -6,11 +6,17 @@ import json
 import sys
 import tomllib
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import TypeAdapter, ValidationError
 
 from bus_sim.world import World, WorldConfig
+from fleet.scenario.schema import Scenario
+
+# The scenario's own `seed` (type and bounds): `fleet world` refuses what `fleet check` refuses
+# (a seed above the schema's bound used to build a world that no run can have).
+_SEED = TypeAdapter(Annotated[int, Scenario.model_fields["seed"]])
 
 
 def load_world_scenario(path: str | None) -> tuple[WorldConfig, int]:
@@ -25,8 +31,10 @@ def load_world_scenario(path: str | None) -> tuple[WorldConfig, int]:
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"scenario {p} is not valid TOML: {e}") from e
     seed = doc.get("seed", 0)
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise ValueError(f"scenario {p}: seed must be a non-negative integer, got {seed!r}")
+    try:
+        seed = _SEED.validate_python(seed, strict=True)
+    except ValidationError as e:
+        raise ValueError(f"scenario {p}: seed: {e.errors()[0]['msg']}, got {seed!r}") from None
     table = doc.get("world", {})
     if not isinstance(table, dict):
         raise ValueError(f"scenario {p}: [world] must be a table")

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.config import RobotConfig
+from bus_sim.identity import CREDENTIAL_ENV, SECRET_ENV
 from fleet.deploy import zygote
 from fleet.deploy.pids import CONFIG_SUFFIX
 from fleet.scenario import Scenario
@@ -73,8 +74,8 @@ def exit_text(code: int | None) -> str:
 def robot_env(extra_env: dict[str, str] | None = None, *,
               keep_threads: bool = False) -> dict[str, str]:
     """The environment a robot (or a zygote, whose forks inherit it) starts in: this process's
-    own, unbuffered output, one thread of compute, then `extra_env` (what must not be written
-    to disk, such as the fleet credential).
+    own less the fleet secret and any credential (a robot holds only its own, given in
+    `extra_env`: what must not be written to disk), unbuffered output, one thread of compute.
 
     One thread: a fleet's robots share the machine's cores, so a supervisor forces it whatever
     its own environment says. `keep_threads`: a `fleet robot` service serves on a host of its
@@ -82,7 +83,7 @@ def robot_env(extra_env: dict[str, str] | None = None, *,
     forked from a zygote gets no thread settings of its own: its libraries started in the
     zygote, which got them here.)
     """
-    env = dict(os.environ)
+    env = {k: v for k, v in os.environ.items() if k not in (SECRET_ENV, CREDENTIAL_ENV)}
     env["PYTHONUNBUFFERED"] = "1"
     for var in THREAD_VARS:
         if keep_threads:
@@ -107,7 +108,7 @@ def spawn(cfg: RobotConfig, robots_dir: Path,
     """Start `python -m agents.run CONFIG` with its output in robots/<id>.log: forked from the
     run's zygote if one serves the robot (fleet.deploy.zygote.serving), else a fresh interpreter.
 
-    `extra_env` carries what must not be written to disk, such as the fleet credential.
+    `extra_env` carries what must not be written to disk: the robot's own credential.
     """
     robots_dir.mkdir(parents=True, exist_ok=True)
     log_path = robots_dir / f"{cfg.robot}.log"

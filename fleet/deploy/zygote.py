@@ -193,10 +193,14 @@ def shutdown_all() -> None:
 
 
 def _alive(pid: int) -> bool:
+    """Whether `pid` runs: a zombie (a robot whose zygote died before reaping it) does not."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False

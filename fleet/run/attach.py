@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from agents.config import RobotConfig
+from bus_sim.identity import SECRET_ENV, FleetSecret
 from bus_sim.zenoh_bus import ZenohBus
-from bus_sim.zenoh_config import SECRET_ENV, Credentials
 from bus_sim.zenoh_mesh import EndpointError, Tls, check_connect, client_config, open_session
 from fleet.deploy.hub import SUPERVISOR_CHUNK_BYTES, Hub
 from fleet.deploy.launcher import RobotProcess
@@ -46,7 +46,8 @@ class AttachedHub(Hub):
 
     def client(self, run: str, robot: str, ledger_dir: Path) -> ZenohBus:
         ledger = Ledger(robot, run, ledger_dir, chunk_size=SUPERVISOR_CHUNK_BYTES)
-        return ZenohBus(run, robot, ledger, config=client_config(self.endpoint, self.credentials,
+        creds = self.secret.credentials(robot)
+        return ZenohBus(run, robot, ledger, config=client_config(self.endpoint, creds,
                                                                  tls_ca=self.tls_ca))
 
 
@@ -59,9 +60,12 @@ def connect_problems(endpoint: str, tls_ca: str) -> list[str]:
             Tls(tls_ca).check(listening=False)
     except EndpointError as e:
         problems.append(f"--connect {endpoint}: {e}")
-    if Credentials.from_env() is None:
-        problems.append(f"--connect: set {SECRET_ENV} to the fleet's credential (the hub "
-                        "admits no other)")
+    try:
+        if FleetSecret.from_env() is None:
+            problems.append(f"--connect: set {SECRET_ENV} to the fleet secret (the supervisor "
+                            "derives its own and its robots' credentials from it)")
+    except ValueError as e:
+        problems.append(f"${SECRET_ENV}: {e}")
     return problems
 
 
@@ -141,10 +145,10 @@ class Attach:
         self.tls_ca = str(Path(tls_ca).resolve()) if tls_ca else ""
 
     def hub(self, run: RunContext) -> Hub:
-        creds = Credentials.from_env()
-        if creds is None:
-            raise RunFailed(f"--connect: set {SECRET_ENV} to the fleet's credential")
-        cfg = client_config(self.endpoint, creds, tls_ca=self.tls_ca)
+        secret = FleetSecret.from_env()
+        if secret is None:
+            raise RunFailed(f"--connect: set {SECRET_ENV} to the fleet secret")
+        cfg = client_config(self.endpoint, secret.credentials(SUPERVISOR), tls_ca=self.tls_ca)
         try:
             session = open_session(cfg, f"cannot join the hub at {self.endpoint}")
         except ConnectionError as e:
@@ -153,13 +157,21 @@ class Attach:
         ledger = Ledger(SUPERVISOR, run.run_id, run.robots_dir,
                         chunk_size=SUPERVISOR_CHUNK_BYTES)
         bus = ZenohBus(run.run_id, SUPERVISOR, ledger, config=cfg)
-        return AttachedHub(bus, self.endpoint, creds, tls_ca=self.tls_ca)
+        return AttachedHub(bus, self.endpoint, secret, tls_ca=self.tls_ca)
 
     def start(self, run: RunContext, cfg: RobotConfig) -> RobotProcess:
         """Adopt the robot if it is alive on the hub, else spawn it (joining that hub)."""
         assert run.hub is not None
         cfg.tls_ca = self.tls_ca
-        if not self._alive(run, cfg.robot):
+        if self._preparing(run, cfg.robot):  # started elsewhere, still training: wait for it
+            run.progress.console.log(f"{cfg.robot} is preparing on the hub: waiting for it")
+            deadline = time.monotonic() + run.sc.timeouts.ready_s
+            while not run.hub.bus.peer_alive(cfg.robot):
+                if time.monotonic() > deadline:
+                    raise RunFailed(f"{cfg.robot} was preparing on the hub but did not serve "
+                                    f"within {run.sc.timeouts.ready_s:g} s")
+                time.sleep(0.2)
+        elif not self._alive(run, cfg.robot):
             run.progress.console.log(f"{cfg.robot} is not serving on the hub: spawned here")
             return run.spawn(cfg)
         status = self._status(run, cfg.robot)
@@ -188,6 +200,12 @@ class Attach:
             if attempt + 1 < ALIVE_ASKS:
                 time.sleep(ALIVE_RETRY_S)
         return status_reply(run, robot, tries=1) is not None
+
+    def _preparing(self, run: RunContext, robot: str) -> bool:
+        """Whether `robot` is up on the hub but still preparing (its `starting` token, which
+        it withdraws once it serves)."""
+        assert run.hub is not None
+        return run.hub.bus.peer_alive(robot, keys.STARTING)
 
     def _status(self, run: RunContext, robot: str) -> StatusReply:
         return status_of(run, robot)

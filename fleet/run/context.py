@@ -20,9 +20,10 @@ from fleet.deploy.launcher import RobotProcess, robot_config
 from fleet.run.presence import Ready
 from fleet.scenario import Scenario
 from fleet.view.terminal import Progress
+from protocol import keys
 from protocol import messages as m
 
-SUPERVISOR = "supervisor"
+SUPERVISOR = keys.SUPERVISOR
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 

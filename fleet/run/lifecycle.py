@@ -40,7 +40,7 @@ from fleet.run.context import (
     RunFailed,
     RunState,
 )
-from fleet.run.members import assign_members
+from fleet.run.members import assign_members, members
 from fleet.run.presence import Ready, why_silent
 from fleet.run.results import ResultsNotWritten, write_results
 from fleet.run.watchdog import Watchdog
@@ -67,6 +67,7 @@ class FleetRun:
         self.ready = Ready()
         self.groups: list[Group] = []
         self._buses: list[ZenohBus] = []
+        self._members: frozenset[str] = frozenset()
         self.watchdog: Watchdog | None = None
         self.on_start: Callable[[], None] | None = None  # once the folder is claimed
 
@@ -124,6 +125,9 @@ class FleetRun:
                         if self.attach is None else self.attach.hub(self))
             self.groups = self.mode.groups(self)
             assign_members(self.groups)
+            # The supervisor's own identities hear only the run's members too (bus_sim.bus).
+            self._members = frozenset(members(self.groups))
+            self.hub.bus.members = self._members
             self.mode.prepare(self)
             self.progress.plan(self.sc, [r for g in self.groups for r in g.robots])
             self.progress.start(self.run_id, [r.robot for g in self.groups for r in g.robots],
@@ -206,6 +210,7 @@ class FleetRun:
                     bus = self.hub.bus
                     if g.driver_id != SUPERVISOR:
                         bus = self.hub.client(self.run_id, g.driver_id, self.robots_dir)
+                        bus.members = self._members
                         self._buses.append(bus)
                     drive(self, bus, g)
                 except BaseException as e:  # noqa: BLE001 - handed to the main thread
@@ -285,7 +290,7 @@ class FleetRun:
     def spawn(self, cfg: RobotConfig) -> launcher.RobotProcess:
         """Start one robot process of this run (it joins the hub with the run's credential)."""
         assert self.hub is not None
-        proc = launcher.spawn(cfg, self.robots_dir, self.hub.robot_env())
+        proc = launcher.spawn(cfg, self.robots_dir, self.hub.robot_env(cfg.robot))
         self.state.robots.append(proc)
         if self.watchdog is not None:
             self.watchdog.watch(proc.pid)

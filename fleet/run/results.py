@@ -148,6 +148,7 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
     links: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
     sent_b = sent_m = recv_b = recv_m = lost_b = lost_m = 0
     outside: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
+    rejected: dict[str, dict[str, int]] = defaultdict(lambda: {"bytes": 0, "messages": 0})
     for robot, d in sorted(ledgers.items()):
         per_robot[robot] = {"sent_bytes": d["sent"]["bytes"],
                             "sent_messages": d["sent"]["messages"],
@@ -160,6 +161,9 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
         recv_m += d["received"]["messages"]
         lost_b += d.get("lost", {}).get("bytes", 0)
         lost_m += d.get("lost", {}).get("messages", 0)
+        for why, s in d.get("rejected_why", {}).items():  # refused before any handler
+            rejected[why]["bytes"] += s["bytes"]
+            rejected[why]["messages"] += s["messages"]
         for side, s in d.get("outside", {}).items():  # kept apart from the books above
             outside[side]["bytes"] += s["bytes"]
             outside[side]["messages"] += s["messages"]
@@ -180,6 +184,7 @@ def _ledger_totals(ledgers: dict[str, dict]) -> dict[str, object]:
         "lost_bytes": lost_b,
         "lost_messages": lost_m,
         "outside": dict(sorted(outside.items())),
+        "rejected": dict(sorted(rejected.items())),
         "by_robot": per_robot,
         "by_stage": dict(sorted(per_stage.items(), key=lambda kv: int(kv[0]))),
         "by_kind": dict(sorted(per_kind.items())),

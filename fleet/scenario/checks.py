@@ -1,8 +1,9 @@
 """Scenario settings that are valid alone but would do nothing in this scenario: refused.
 
 A fault or an encounter for a stage the run never reaches, a fault naming a robot the run does
-not have, a field of a fault kind that does not read it, a table of the other mode: each would
-be silently ignored (or fail only after training), so `fleet check` refuses it with its key.
+not have, a field of a fault kind that does not read it, a table of the other mode, an S2
+pattern the world does not define: each would be silently ignored (or fail only after training,
+or as a traceback of `fleet check`), so `fleet check` refuses it with its key.
 """
 
 from __future__ import annotations
@@ -36,6 +37,10 @@ def does_nothing(sc: Scenario) -> list[Problem]:
                      for t in CCL_ONLY if t in given and getattr(sc, t)]
     elif "dsi" in given:
         problems.append((("dsi",), "[dsi] does nothing in a CCL run (set mode = 'dsi')"))
+    patterns = len(sc.world.s2_patterns)
+    if sc.mode == "dsi" and sc.dsi.pattern > patterns:  # else the world fails on it (size_check)
+        problems.append((("dsi", "pattern"), f"S2 pattern {sc.dsi.pattern} does not exist: the "
+                         f"world has {patterns} ([world] s2_patterns)"))
     last = sc.dsi.units if sc.mode == "dsi" else sc.ccl.teachers
     what = ("teachers (stage s meets teacher s)" if sc.mode != "dsi" else
             "sessions" if sc.dsi.shards == 1 else "units of work (sessions x shards)")

@@ -1,4 +1,4 @@
-"""Names a scenario gives: a CCL run's robot ids (`student0`, `teacher1` …), its strategies."""
+"""Names a scenario gives: robot ids (`student0`, `teacher1` …, `dsi0` …), its strategies."""
 
 from __future__ import annotations
 
@@ -6,6 +6,14 @@ from __future__ import annotations
 def robot_ids(teachers: int, prefix: str = "") -> list[str]:
     """The student and its teachers, in the order they are planned (model ids 0, 1, …)."""
     return [f"{prefix}student0"] + [f"{prefix}teacher{i}" for i in range(1, teachers + 1)]
+
+
+def node_ids(k: int) -> list[str]:
+    """A DSI run's nodes: dsi0, dsi1, ..."""
+    return [f"dsi{i}" for i in range(k)]
+
+
+AGGREGATOR = "aggregator"  # a star DSI run's aggregator
 
 
 def sweep_prefix(sweep: bool, j: int) -> str:

@@ -12,6 +12,7 @@ from fleet.scenario.ids import known_strategy
 # A run's length in ticks is bounded (a week of virtual time at 1 s ticks): `tick_s = 1e-9`
 # would plan 4 x 10^11 ticks, each a message to every robot.
 MAX_TICKS = 1_000_000
+MAX_ROBOTS = 256  # robots of one living fleet
 
 
 class LivingEvent(BaseModel):
@@ -40,7 +41,7 @@ class LivingConfig(EncounterParams):
     of virtual time and meet whoever comes within `range_m` (the encounter parameters are
     agents.peer_config.EncounterParams, told to every robot alike)."""
 
-    robots: int = Field(8, ge=2, le=256)
+    robots: int = Field(8, ge=2, le=MAX_ROBOTS)
     duration_s: float = Field(1800.0, gt=0, le=1e7, description="virtual time simulated")
     real_time_factor: float = Field(0.0, ge=0, le=1e6, description="virtual seconds per wall "
                                     "second at most; 0 = as fast as the robots compute")

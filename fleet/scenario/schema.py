@@ -17,7 +17,7 @@ from pydantic import (
 )
 
 from agents.config import LearningConfig, Timeouts
-from agents.dsi_config import DsiConfig
+from agents.dsi_config import MAX_NODES, DsiConfig
 from bus_sim.world import WorldConfig
 from fleet.scenario.ids import known_strategy
 from fleet.scenario.living import LivingConfig
@@ -33,6 +33,9 @@ STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 # A sweep's conditions (strategies x N x scenarios x budgets x encodings) are bounded: each is
 # a fleet of robot processes (the paper's sweep is 462 a seed).
 MAX_CONDITIONS = 20_000
+MAX_TEACHERS = 3  # teachers a CCL student meets (the paper's sequence)
+MAX_SCENARIO_J = 24  # scenario j: model i learns session (6i+j) mod 25
+MAX_DSI_NODES = MAX_NODES
 
 
 class ScenarioError(ValueError):
@@ -44,8 +47,10 @@ class CclConfig(BaseModel):
 
     model_config = STRICT
 
-    scenario: int = Field(0, ge=0, le=24, description="j: model i learns session (6i+j) mod 25")
-    teachers: int = Field(3, ge=1, le=3, description="teachers met in sequence (paper: 3)")
+    scenario: int = Field(0, ge=0, le=MAX_SCENARIO_J,
+                          description="j: model i learns session (6i+j) mod 25")
+    teachers: int = Field(3, ge=1, le=MAX_TEACHERS,
+                          description="teachers met in sequence (paper: 3)")
     strategy: str = Field("rr", description="membership-inference query strategy")
     n: int = Field(10, ge=1, le=10_000, description="pseudo-samples per place class")
     p_enc: Literal["f32", "f16", "topk"] = Field("f16", description="wire encoding of P(y|x)")
@@ -104,7 +109,7 @@ class SweepConfig(BaseModel):
 
 # The sweep's lists of numbers: each value distinct and in bounds (name, low, high, as said).
 _SWEEP_LISTS = {"n": ("n values", 1, 10_000, "1..10000"),
-                "scenarios": ("scenarios", 0, 24, "0..24"),
+                "scenarios": ("scenarios", 0, MAX_SCENARIO_J, f"0..{MAX_SCENARIO_J}"),
                 "budgets_bytes": ("budgets_bytes", 1, 10**12, "1..10^12")}
 
 

@@ -17,7 +17,7 @@ from agents.robot import Robot
 from agents.run import role_class
 from bus_sim.inbox_bus import InboxBus, InboxNetwork
 from bus_sim.world import World, WorldConfig
-from fleet.modes.dsi.plan import AGGREGATOR, node_ids
+from fleet.scenario.ids import AGGREGATOR, node_ids
 from protocol import dsi, keys
 from protocol import messages as m
 from recordings.ledger import Ledger

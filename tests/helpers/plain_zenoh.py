@@ -19,15 +19,24 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def client(hub: str, secret: str) -> zenoh.Session:
-    """Connect as docs/protocol.md, "Transport", says."""
+def client(hub: str, credential: str) -> zenoh.Session:
+    """Connect as docs/protocol.md, "Transport", says, with a credential `identity:password`
+    (what `fleet credential outsider` prints)."""
+    user, _, password = credential.partition(":")
     cfg = zenoh.Config()
     cfg.insert_json5("mode", '"client"')
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("connect/endpoints", json.dumps([hub]))
-    cfg.insert_json5("transport/auth/usrpwd/user", '"fleet"')
-    cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(secret))
+    cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+    cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     return zenoh.open(cfg)
+
+
+def credential(identity: str, env: dict[str, str]) -> str:
+    """`fleet credential IDENTITY`'s line, as a user who holds $FLEET_SECRET gets it."""
+    out = subprocess.run(["fleet", "credential", identity], env=env, capture_output=True,
+                         text=True, timeout=60, check=True)
+    return out.stdout.strip()
 
 
 def wait_until_served(session: zenoh.Session, key: str, timeout: float = 10.0) -> None:

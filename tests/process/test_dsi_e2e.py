@@ -166,12 +166,14 @@ def test_a_plain_zenoh_subscriber_sees_every_statistics_publication(hub, tmp_pat
                 date = World(WorldConfig(descriptor_dim=16), seed=0).training_dates[i]
                 body = {"session": i, "date": date, "shard": 0}
                 replies = list(session.get(f"fleet/{run}/{rid}/control", timeout=60, payload=(
-                    _envelope("control.dsi_session", run, i, body, dst=rid))))
+                    _envelope("control.dsi_session", run, i, body, src="supervisor",
+                              dst=rid))))  # this client plays the supervisor
                 env = msgpack.unpackb(replies[0].ok.payload.to_bytes(), strict_map_key=False)
                 assert env[1] == "control.dsi_session_report" and env[8]["accepted"]
             for rid in ("aggregator", "dsi0", "dsi1"):
                 list(session.get(f"fleet/{run}/{rid}/control", timeout=30, payload=_envelope(
-                    "control.shutdown", run, 9, {"reason": "done"}, dst=rid)))
+                    "control.shutdown", run, 9, {"reason": "done"}, src="supervisor",
+                    dst=rid)))
             assert launcher.wait_all(procs, 30)
         finally:
             launcher.stop_all(procs, 5)
@@ -203,7 +205,8 @@ def test_plain_zenoh_bad_statistics_get_typed_errors_and_change_nothing(hub, tmp
     cfg = RobotConfig(run=run, robot="aggregator", role="aggregator", index=0, hub=hub,
                       out_dir=str(tmp_path), seed=0, session="", parent_pid=os.getpid(),
                       world={"descriptor_dim": 16},
-                      params={"dsi": DsiConfig().model_dump(mode="json")})
+                      params={"dsi": DsiConfig().model_dump(mode="json"),
+                              "peers": ["plain-client"]})  # a node of this run
     proc = launcher.spawn(cfg, tmp_path)
     try:
         with zenoh.open(robot_config(hub)) as session:
@@ -246,7 +249,15 @@ def test_plain_zenoh_bad_statistics_get_typed_errors_and_change_nothing(hub, tmp
             assert kind == "stats.ack" and not dup["accepted"] and dup["count"] == 50
             _, after = _ask(session, run, "model", "model.query", 12, {})
             assert after == ref and state_file.read_bytes() == before  # nothing changed
-            kind, _ = _ask(session, run, "control", "control.shutdown", 13, {"reason": "done"})
+            kind, err = _ask(session, run, "stats", "stats.dense", 13, {**good, "seq": 9},
+                             src="stranger")  # statistics count only from the run's nodes
+            assert kind == "error" and err["code"] == "rejected", err
+            kind, err = _ask(session, run, "control", "control.shutdown", 14, {"reason": "x"})
+            assert kind == "error" and err["code"] == "forbidden", err  # not a supervisor
+            _, after = _ask(session, run, "model", "model.query", 15, {})
+            assert after == ref and state_file.read_bytes() == before  # nothing changed
+            kind, _ = _ask(session, run, "control", "control.shutdown", 16, {"reason": "done"},
+                           src="supervisor")
             assert kind == "ack"
         assert launcher.wait_all([proc], 30)
         assert proc.exit_code() == 0

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from tests.helpers.plain_zenoh import client, free_port, kill_leftovers
+from tests.helpers.plain_zenoh import client, credential, free_port, kill_leftovers
 
 pytestmark = [pytest.mark.process, pytest.mark.timeout(300)]
 
@@ -145,7 +145,7 @@ def test_a_plain_subscriber_on_fleet_hub_sees_the_statistics_of_fleet_up_connect
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(hub_proc)
         assert hub in hub_proc.stdout.readline()
-        with client(hub, secret) as s:
+        with client(hub, credential("outsider", env)) as s:
             s.declare_subscriber(f"fleet/{run}/*/stats", w.on_sample)
             up = subprocess.Popen(
                 fleet("up", str(tmp_path / "hub-sub.toml"), "--connect", hub, "--run-id", run,

@@ -46,6 +46,17 @@ def test_fresh_interpreters_meet_as_the_trajectories_say_and_replay_identically(
     assert rep.returncode == 0 and "IDENTICAL" in rep.stderr, rep.stderr[-3000:]
     view = run_fleet("view", str(out / "fleet.mcap"), "-o", str(tmp_path / "run.rrd"))
     assert view.returncode == 0, view.stderr[-2000:]
+    # fleet.mcap truncated (moved aside, a full disk): `fleet merge` keeps the complete
+    # results.json and rebuilds the living section from the robots' own logs beside it.
+    before = (out / "results.json").read_bytes()
+    mcap = out / "fleet.mcap"
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    merged = run_fleet("merge", str(out))
+    assert merged.returncode == 0, merged.stderr[-2000:]
+    assert (out / "results.json").read_bytes() == before
+    again = json.loads((out / "results.merged.json").read_text())["living"]
+    assert again["rebuilt_from_logs"] and again["timeline"] == res["living"]["timeline"]
+    assert again["encounters"] == res["living"]["encounters"]
 
 
 def _kill_time(f: scenario.Scenario, victim: str) -> float:

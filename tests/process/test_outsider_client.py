@@ -25,7 +25,7 @@ import pytest
 import zenoh
 
 from tests.helpers.paths import ROOT
-from tests.helpers.plain_zenoh import client, free_port, kill_leftovers
+from tests.helpers.plain_zenoh import client, credential, free_port, kill_leftovers
 
 pytestmark = [pytest.mark.process, pytest.mark.timeout(300)]
 
@@ -93,7 +93,7 @@ def test_an_outsider_client_from_the_docs_alone(tmp_path):
         procs.append(hub_proc)
         line = hub_proc.stdout.readline()
         # One line: the endpoint, the user, where the credential comes from; never the secret.
-        assert hub in line and "'fleet'" in line and "$FLEET_SECRET" in line, line
+        assert hub in line and "identities" in line and "$FLEET_SECRET" in line, line
         assert secret not in line
         sc = scenario(tmp_path)
         teacher = subprocess.Popen(
@@ -101,7 +101,8 @@ def test_an_outsider_client_from_the_docs_alone(tmp_path):
                   "--out", str(tmp_path / "t1")),
             env=env, stdout=subprocess.DEVNULL, stderr=open(tmp_path / "t1.err", "w"))
         procs.append(teacher)
-        s = client(hub, secret)
+        outsider = credential("outsider", env)  # all a third party is given
+        s = client(hub, outsider)
         try:
             deadline = time.monotonic() + 180
             while not [r for r in s.liveliness().get(f"fleet/{run}/teacher1/alive", timeout=2)
@@ -111,7 +112,7 @@ def test_an_outsider_client_from_the_docs_alone(tmp_path):
                 time.sleep(0.3)
             a = Asker(s, run)
             _talk_to_the_teacher(a, run)
-            _run_the_docs_example(hub, run, env)
+            _run_the_docs_example(hub, run, {**os.environ, "FLEET_CREDENTIAL": outsider})
             a.sent += 1  # the example's request
             # fleet status lists it, with role and run.
             st = subprocess.run(fleet("status", "--connect", hub, "--json"), env=env,
@@ -137,7 +138,7 @@ def test_an_outsider_client_from_the_docs_alone(tmp_path):
         # Everything above came from outside the run: kept apart from its books.
         ledger = json.loads((tmp_path / "t1" / "robots" / "teacher1.ledger.json").read_text())
         assert ledger["sent"]["messages"] == ledger["received"]["messages"] == 0
-        assert a.sent == 15
+        assert a.sent == 14
         assert ledger["outside"]["received"]["messages"] == a.sent
         assert ledger["outside"]["sent"]["messages"] == a.sent
         hub_proc.send_signal(signal.SIGINT)
@@ -174,7 +175,8 @@ def _talk_to_the_teacher(a: Asker, run: str) -> None:
         assert reply[1] == "error" and reply[8]["code"] == code, reply
         assert all(w in reply[8]["detail"] for w in words), reply[8]["detail"]
 
-    error(a.ask("teacher1", "control", "control.shutdown", {}), "invalid_body", "reason")
+    # Control is the supervisors': the hub drops an outsider's query, which meets nobody.
+    assert not [r for r in a.s.get(f"fleet/{run}/teacher1/control", timeout=3)]
     no_enc = a.ask("teacher1", "program", "program.query",
                    {"request": {"strategy": "rr", "n": 3}})
     error(no_enc, "invalid_body", "x_dense")

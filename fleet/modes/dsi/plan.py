@@ -11,17 +11,13 @@ from agents.learning.analytic.teachers import num_classes
 from bus_sim.world import World
 from fleet.run.context import SUPERVISOR, Group
 from fleet.scenario import Scenario
+from fleet.scenario.ids import AGGREGATOR, node_ids
 from protocol.envelope import DEFAULT_MAX_BYTES
 
 if TYPE_CHECKING:
     from fleet.run.context import PlanContext
 
-AGGREGATOR = "aggregator"
 ENVELOPE_MARGIN = 4096  # envelope + msgpack framing around the array bytes (measured < 300 B)
-
-
-def node_ids(k: int) -> list[str]:
-    return [f"dsi{i}" for i in range(k)]
 
 
 @dataclass

@@ -31,8 +31,10 @@ class Clock:
 
     def __init__(self, bus: Bus, f: LivingConfig, robots: list[str], *, timeout_s: float,
                  admissible: set[str] | None = None, before: Hook | None = None,
-                 after: Hook | None = None, on_tick: Callable[[], None] | None = None) -> None:
+                 after: Hook | None = None, on_tick: Callable[[], None] | None = None,
+                 why: Callable[[str], str] | None = None) -> None:
         self.bus, self.f, self.timeout_s = bus, f, timeout_s
+        self.why = why or (lambda robot: "")  # what became of a silent robot, for the error
         self.roster = sorted(robots)
         self.admissible = set(admissible) if admissible is not None else set(robots)
         self.before, self.after, self.on_tick = before, after, on_tick
@@ -81,6 +83,9 @@ class Clock:
             joiners = {r for r in alive - gone if r in self.admissible}
             self.roster = sorted((set(self.roster) | joiners) - gone)
             roster = list(self.roster)
+            if not roster:  # nobody left to simulate: say why instead of ticking on
+                lost = ", ".join(f"{r} ({self.why(r)})" for r in sorted(gone)[:5])
+                raise RunFailed(f"tick {t}: every robot of the fleet is gone: {lost}")
             self.bus.publish(keys.CLOCK, lv.Tick(t=t, t_s=t_s, roster=roster, last=last))
             if self.after is not None:
                 self.after(t, t_s)
@@ -106,6 +111,6 @@ class Clock:
             if not missing:
                 return dict(have)
             if time.monotonic() > deadline:
-                raise RunFailed(f"tick {t}: no status from {', '.join(missing[:5])} within "
-                                f"{self.timeout_s:g} s")
+                said = ", ".join(f"{r} ({self.why(r)})" for r in missing[:5])
+                raise RunFailed(f"tick {t}: no status within {self.timeout_s:g} s from {said}")
             self.bus.spin_once(timeout=0.05)

@@ -13,6 +13,7 @@ from fleet.modes.living.clock import Clock
 from fleet.modes.living.plan import LivingPlan
 from fleet.run.attach import adopt, check_plan, status_of
 from fleet.run.context import Group, RunFailed
+from fleet.run.presence import process_state
 
 if TYPE_CHECKING:
     from bus_sim.zenoh_bus import ZenohBus
@@ -99,10 +100,13 @@ def drive(run: RunContext, bus: ZenohBus, group: Group, mode: ClockHolder) -> No
     f = run.sc.living
     mode.ready_s = time.monotonic() - mode.started
     events = Events(run, group, mode)
+    def why(robot: str) -> str:
+        return process_state(next((p for p in reversed(group.procs) if p.id == robot), None))
+
     mode.clock = Clock(bus, f, [c.robot for c in group.robots],
                        timeout_s=run.sc.timeouts.stage_s,
                        admissible=set(group.plan.configs), before=events.before,
-                       after=events.after, on_tick=run.progress.advance)
+                       after=events.after, on_tick=run.progress.advance, why=why)
     mode.clock.run()
     bus.stage = f.ticks
     run.shutdown(bus, group)

@@ -14,7 +14,9 @@ from fleet.modes.living.clock import Clock
 from fleet.modes.living.drive import drive
 from fleet.modes.living.memory import PssSampler
 from fleet.modes.living.plan import LivingPlan, plan_group
+from fleet.modes.living.report import Book
 from fleet.run.context import Group, PlanContext, RunContext
+from protocol import live as lv
 from protocol import messages as m
 
 
@@ -26,6 +28,7 @@ class LivingMode:
     started: float = field(default_factory=time.monotonic)
     ready_s: float = 0.0
     memory: dict[str, Any] = field(default_factory=dict)
+    read_back: dict[int, dict[str, lv.StatusReport]] = field(default_factory=dict)
 
     def groups(self, plan: PlanContext) -> list[Group]:
         self.started = time.monotonic()
@@ -62,7 +65,10 @@ class LivingMode:
         drive(run, bus, group, self)
 
     def record(self, run: RunContext, robot: str, reply: m.Body) -> None:
-        pass  # robots report by publication (status), which the clock files
+        """A live run's clock files the robots' status publications itself; `fleet merge` of
+        a run whose supervisor died hands them here, read back from the robots' logs."""
+        if isinstance(reply, lv.StatusReport):
+            self.read_back.setdefault(reply.t, {})[robot] = reply
 
     def check(self, run: RunContext) -> None:
         pass
@@ -89,6 +95,13 @@ class LivingMode:
             "ticks": f.ticks, "hidden": run.sc.learning.hidden, "zygote": f.zygote,
             "memory": self.memory}
         c = self.clock
+        if c is None and self.read_back:  # `fleet merge`: the book again, from the logs
+            book = Book(f.tick_s)
+            for t in sorted(self.read_back):
+                statuses = self.read_back[t]
+                book.tick(t, t * f.tick_s, statuses, sorted(statuses))
+            out.update(book.section())
+            out["rebuilt_from_logs"] = True  # the roster per tick: the robots that reported
         if c is not None:
             out.update(c.book.section())
             out["wall"] = {"startup_s": round(self.ready_s, 2),

@@ -79,7 +79,8 @@ def _robot(tmp_path, world_cfg=WORLD) -> AggregatorRobot:
     cfg = RobotConfig(run=RUN, robot="aggregator", role="aggregator", index=0,
                       hub="tcp/127.0.0.1:1", out_dir=str(tmp_path), seed=0, session="",
                       world=world_cfg.model_dump(mode="json"),
-                      params={"dsi": DsiConfig().model_dump(mode="json")})
+                      params={"dsi": DsiConfig().model_dump(mode="json"),
+                              "peers": ["dsi0", "dsi1", "dsi2"]})
     r = AggregatorRobot(cfg, bus=None)  # handlers are called directly: no bus needed
     r.setup()
     return r
@@ -111,6 +112,11 @@ def test_aggregator_dedups_refuses_and_persists_before_ack(tmp_path):
     with pytest.raises(ProtocolError) as e:  # same (robot, seq), other content
         _send(robot, "dsi1", a.to_message())
     assert e.value.code == "rejected"
+    with pytest.raises(ProtocolError) as e:  # a robot that is no node of this run
+        _send(robot, "dsi9", _stats(7, 3).to_message())
+    assert e.value.code == "rejected" and "not a DSI node" in e.value.detail
+    after = _snapshot(robot)  # refused before any state changed
+    assert after[0] == before[0] and np.array_equal(after[1], before[1]) and after[2:] == before[2:]
     good = b.to_message()
     tri = np.frombuffer(good.R, "<f8").copy()
     bad_bodies = {
@@ -224,7 +230,7 @@ def test_fuzzed_aggregator_answers_typed_errors_and_changes_nothing_when_refusin
     bases = []
     for n, kind in ((5, dsi.STATS_RAW), (300, dsi.STATS_DENSE)):
         body = msgspec.to_builtins(_stats(n, n).to_message(seq=n), builtin_types=(bytes,))
-        bases.append([1, kind, RUN, "fuzzer", "aggregator", 0, 1, time.time_ns(), body])
+        bases.append([1, kind, RUN, "dsi0", "aggregator", 0, 1, time.time_ns(), body])
     rng = random.Random(0)
     replies: dict[str, int] = {}
     before = state()

@@ -46,11 +46,18 @@ def test_plain_msgpack_client_gets_pseudo_samples(hub, tmp_path):
             x, P = pseudo.decode_pseudo(pseudo.PseudoBlock(**body["pseudo"]["khot"]))
             assert x.shape == (30, 10) and P.shape == (30, body["pseudo"]["C"])
             assert body["pseudo"]["khot_counts"] == [3] * 10
-            bye = [1, "control.shutdown", "doc", "my-student", "teacher1", 1, 1, 0,
-                   {"reason": "done"}]
-            ack = list(s.get(keys.key("doc", "teacher1", keys.CONTROL),
-                             payload=msgpack.packb(bye), timeout=10))
-            assert msgpack.unpackb(ack[0].ok.payload.to_bytes())[1] == "ack"
+            def control(src: str) -> list:
+                bye = [1, "control.shutdown", "doc", src, "teacher1", 1, 1, 0,
+                       {"reason": "done"}]
+                got = list(s.get(keys.key("doc", "teacher1", keys.CONTROL),
+                                 payload=msgpack.packb(bye), timeout=10))
+                return msgpack.unpackb(got[0].ok.payload.to_bytes())
+
+            # Control is the supervisors' (on this bare hub only the teacher can say so).
+            refused = control("my-student")
+            assert refused[1] == "error" and refused[8]["code"] == "forbidden"
+            assert thread.is_alive()
+            assert control("supervisor")[1] == "ack"
         thread.join(10)
         assert not thread.is_alive()
     finally:

@@ -15,9 +15,10 @@ from mcap.reader import make_reader
 from agents.config import LearningConfig, RobotConfig
 from agents.robot import IdInUse, Robot
 from agents.teacher import TeacherRobot
+from bus_sim.identity import HUB, OUTSIDER, Credentials, FleetSecret, Role, user_dictionary
 from bus_sim.inbox_bus import InboxBus, InboxNetwork
 from bus_sim.zenoh_bus import ZenohBus
-from bus_sim.zenoh_config import Credentials, free_port
+from bus_sim.zenoh_config import free_port
 from bus_sim.zenoh_mesh import (
     EndpointError,
     check_connect,
@@ -25,7 +26,6 @@ from bus_sim.zenoh_mesh import (
     client_config,
     open_session,
     router_config,
-    user_dictionary,
 )
 from fleet.deploy.certs import hub_certificate
 from protocol import keys
@@ -33,7 +33,10 @@ from protocol import messages as m
 from protocol.status import StatusQuery, StatusReply
 from recordings.ledger import Ledger
 
-CREDS = Credentials("fleet", "mesh-test-secret")
+SECRET = FleetSecret("mesh-test-secret")
+IDS = {HUB: Role.HUB, "teacher1": Role.ROBOT, OUTSIDER: Role.OUTSIDER}
+CREDS = SECRET.credentials("teacher1")  # a client's
+HUB_CREDS = SECRET.credentials(HUB)  # what a hub proves to the hubs it meshes with
 
 
 def test_endpoints_are_explicit_and_never_wildcards():
@@ -58,13 +61,14 @@ def _json(cfg: zenoh.Config, key: str) -> object:
 
 def test_router_config_meshes_authenticates_and_scouts_nothing(tmp_path):
     tls = hub_certificate(tmp_path, ["127.0.0.1"])
-    with user_dictionary(CREDS) as users:
-        cfg = router_config(["tls/127.0.0.1:17447"], ["tls/127.0.0.1:17448"], CREDS, users, tls)
+    with user_dictionary(SECRET, IDS) as users:
+        cfg = router_config(["tls/127.0.0.1:17447"], ["tls/127.0.0.1:17448"], HUB_CREDS, users,
+                            tls)
     assert _json(cfg, "mode") == "router"
     assert _json(cfg, "scouting/multicast/enabled") is False
     assert _json(cfg, "listen/endpoints") == ["tls/127.0.0.1:17447"]
     assert _json(cfg, "connect/endpoints") == ["tls/127.0.0.1:17448"]
-    assert _json(cfg, "transport/auth/usrpwd/user") == "fleet"
+    assert _json(cfg, "transport/auth/usrpwd/user") == HUB
     assert _json(cfg, "transport/link/tls/listen_certificate") == tls.cert
     assert not list(tmp_path.glob("fleet-auth-*"))  # the dictionary is gone after start-up
 
@@ -87,12 +91,12 @@ def test_tls_hub_admits_only_clients_that_trust_it_and_hold_the_credential(tmp_p
     tls = hub_certificate(tmp_path / "certs", ["127.0.0.1"])
     other = hub_certificate(tmp_path / "other", ["127.0.0.1"])  # another fleet's CA
     ep = f"tls/127.0.0.1:{free_port()}"
-    with user_dictionary(CREDS) as users:
-        hub = zenoh.open(router_config([ep], [], CREDS, users, tls))
+    with user_dictionary(SECRET, IDS) as users:
+        hub = zenoh.open(router_config([ep], [], HUB_CREDS, users, tls))
     try:
         ok = open_session(client_config(ep, CREDS, tls_ca=tls.ca, timeout_ms=3000), "ok")
         ok.close()
-        for creds, ca in [(CREDS, other.ca), (Credentials("fleet", "wrong"), tls.ca)]:
+        for creds, ca in [(CREDS, other.ca), (Credentials("teacher1", "wrong"), tls.ca)]:
             with pytest.raises(ConnectionError, match="Unable to connect"):
                 open_session(client_config(ep, creds, tls_ca=ca, timeout_ms=1500), "refused")
     finally:
@@ -162,20 +166,19 @@ def test_a_second_robot_on_a_live_id_is_refused_and_the_first_keeps_serving(hub,
             b.close()
 
 
-def _router(listen: str, connect: list[str], creds: Credentials,
-            dictionary: Credentials = CREDS) -> zenoh.Session:
-    with user_dictionary(dictionary) as users:
+def _router(listen: str, connect: list[str], creds: Credentials) -> zenoh.Session:
+    with user_dictionary(SECRET, IDS) as users:
         return zenoh.open(router_config([listen], connect, creds, users))
 
 
 def test_hubs_mesh_only_with_the_fleet_credential(tmp_path):
     a_ep = f"tcp/127.0.0.1:{free_port()}"
-    a = _router(a_ep, [], CREDS)
+    a = _router(a_ep, [], HUB_CREDS)
     q = a.declare_queryable("fleet/m/t/classes", lambda q: q.reply("fleet/m/t/classes", b"A"))
     hubs = [a]
     try:
         answers = {}
-        for name, creds in (("member", CREDS), ("intruder", Credentials("fleet", "wrong"))):
+        for name, creds in (("member", HUB_CREDS), ("intruder", Credentials(HUB, "wrong"))):
             ep = f"tcp/127.0.0.1:{free_port()}"
             # The hub admits its own clients (same dictionary), but proves `creds` to hub A.
             hubs.append(_router(ep, [a_ep], creds))
@@ -197,14 +200,14 @@ def test_status_is_answered_while_the_robot_is_busy(tmp_path):
     from fleet.deploy.client import HubClient
 
     hub = f"tcp/127.0.0.1:{free_port()}"
-    router = _router(hub, [], CREDS)
+    router = _router(hub, [], HUB_CREDS)
     bus = ZenohBus("mesh", "teacher1", Ledger("teacher1", "mesh", None),
                    config=client_config(hub, CREDS))
     robot = Robot(_teacher_cfg(tmp_path, hub), bus)
     robot.register()
     bus.declare_alive()  # and nobody spins its inbox: the robot is "busy"
     try:
-        with HubClient(hub, CREDS, ident="fleet-status") as c:
+        with HubClient(hub, SECRET.credentials(OUTSIDER), ident="fleet-status") as c:
             deadline = time.monotonic() + 10
             while not c.alive("mesh") and time.monotonic() < deadline:
                 time.sleep(0.05)

@@ -26,7 +26,9 @@ class FakeBus:
         self.answers, self.asked = list(answers), 0
         self.session = FakeSession()
 
-    def peer_alive(self, robot: str) -> bool:
+    def peer_alive(self, robot: str, endpoint: str = "alive") -> bool:
+        if endpoint != "alive":
+            return False  # nobody is preparing
         self.asked += 1
         return self.answers.pop(0) if self.answers else False
 
