@@ -641,9 +641,9 @@ class Bus(ABC):
         else:
             src, stage = env.src, env.stage
             if q.endpoint == keys.CONTROL and not keys.is_supervisor(src):
-                return self._refuse(q, src, stage, "control from a non-supervisor", Error(
-                    code="forbidden", detail=f"{src!r} may not use control: it is the "
-                    "supervisors'"))
+                return self._answer_apart(q, Error(code="forbidden", detail=(
+                    f"{src!r} may not use control: it is the supervisors'")), src, stage,
+                    rejected="control from a non-supervisor")
             if self._apart(q.endpoint, src):
                 return self._answer_apart(q, _answer(service, env, body), src, stage)
             self.ledger.on_receive(q.payload, stage=env.stage)
@@ -659,24 +659,19 @@ class Bus(ABC):
         """Status queries, and requests from outside the run's members, are kept apart."""
         return endpoint == keys.STATUS or (self.members is not None and src not in self.members)
 
-    def _refuse(self, q: IncomingQuery, src: str, stage: int, why: str, reply: Error) -> None:
-        """Answer a refused request with its typed error; no handler runs, nothing is logged,
-        the request is counted as rejected (with `why`)."""
+    def _answer_apart(self, q: IncomingQuery, reply: Body, src: str, stage: int,
+                      rejected: str = "") -> None:
+        """Reply outside the books: own sequence numbers, never logged; counted in `outside`,
+        or (a refused request, whose handler never ran) as `rejected` for that reason."""
         payload = encode(reply, run=self.run, src=self.robot, dst=src,
                          seq=next(self._outside_seq), stage=stage, t=time.time_ns())
         try:
             q.respond(payload)
         finally:
-            self.ledger.on_rejected(q.payload, why)
-
-    def _answer_apart(self, q: IncomingQuery, reply: Body, src: str, stage: int) -> None:
-        """Reply outside the books: own sequence numbers, counted in `outside`, never logged."""
-        payload = encode(reply, run=self.run, src=self.robot, dst=src,
-                         seq=next(self._outside_seq), stage=stage, t=time.time_ns())
-        try:
-            q.respond(payload)
-        finally:
-            self.ledger.on_outside(q.payload, payload)
+            if rejected:
+                self.ledger.on_rejected(q.payload, rejected)
+            else:
+                self.ledger.on_outside(q.payload, payload)
 
 
 def _answer(service: _Service, env: Envelope, body: Body) -> Body:

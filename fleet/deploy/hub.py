@@ -39,6 +39,11 @@ class Hub:
         fleet secret never reaches a robot, and no credential goes to disk)."""
         return self.secret.credentials(robot).env()
 
+    def alive(self) -> bool:
+        """Whether this hub serves: ours always does while the run lives (it is this process);
+        an external hub's client session (fleet.run.attach) asks its routers."""
+        return True
+
     def client(self, run: str, robot: str, ledger_dir: Path) -> ZenohBus:
         """Another bus identity of the supervisor, as a client of this hub."""
         ledger = Ledger(robot, run, ledger_dir, chunk_size=SUPERVISOR_CHUNK_BYTES)

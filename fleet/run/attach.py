@@ -44,6 +44,9 @@ class AttachedHub(Hub):
 
     tls_ca: str = ""
 
+    def alive(self) -> bool:
+        return bool(list(self.bus.session.info.routers_zid()))  # no router: the hub is gone
+
     def client(self, run: str, robot: str, ledger_dir: Path) -> ZenohBus:
         ledger = Ledger(robot, run, ledger_dir, chunk_size=SUPERVISOR_CHUNK_BYTES)
         creds = self.secret.credentials(robot)
@@ -78,6 +81,7 @@ class RemoteHandle:
         self.pid = status.pid  # on its own host
         self.returncode: int | None = None
         self._seen = False
+        self.hub_lost = False
         self.logs = "not collected (the robot did not leave during the run)"
 
     def poll(self) -> int | None:
@@ -85,7 +89,10 @@ class RemoteHandle:
             alive = self.robot in self.run.ready.snapshot()
             self._seen = self._seen or alive
             if self._seen and not alive:
-                self.returncode = 0
+                self.returncode = 0  # it left (its token is gone) ...
+                hub = self.run.hub
+                # ... unless its token went with the hub: how it ended is then not known.
+                self.hub_lost = hub is not None and not hub.alive()
         return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
@@ -132,9 +139,12 @@ class AdoptedRobot(RobotProcess):
     def entry(self, out_dir: Path) -> dict[str, object]:
         """Its line in results.json's `robots`."""
         s = self.handle.status
+        lost = self.handle.hub_lost
         return {"id": self.id, "role": self.cfg.role, "pid": s.pid, "session": self.cfg.session,
-                "exit_code": self.exit_code(), "log": None, "adopted": True, "host": s.host,
-                "logs": self.handle.logs}
+                "exit_code": None if lost else self.exit_code(), "log": None, "adopted": True,
+                "host": s.host, "logs": self.handle.logs,
+                **({"note": "its token went with the hub: how it ended is not known"}
+                   if lost else {})}
 
 
 class Attach:

@@ -278,6 +278,9 @@ class FleetRun:
         return reply
 
     def _silent(self, robot: str, started: float, timeout: float, detail: str) -> str:
+        if self.hub is not None and not self.hub.alive():
+            return (f"{robot} is out of reach: the hub at {self.hub.endpoint} is gone (this "
+                    "supervisor is connected to no hub), and every robot on it with it")
         procs = [p for p in self.state.robots if p.id == robot]
         return why_silent(robot, procs[-1] if procs else None, self.ready, started, timeout,
                           detail)
