@@ -148,10 +148,15 @@ def test_a_living_fleet_is_not_moved_by_an_outsider(tmp_path):
         [r["id"] for r in clean_res["living"]["robots"]]
 
     def numbers(r: dict) -> list:
-        return [{k: v for k, v in row.items() if "wall" not in k}
+        # sent_bytes is a snapshot of a counter that answers served on transport threads
+        # also move, so mid-run it depends on timing (seen once under load); its final
+        # value is compared below.
+        return [{k: v for k, v in row.items() if k != "sent_bytes"}
                 for row in r["living"]["timeline"]]
 
     assert numbers(res) == numbers(clean_res)  # the same fleet, tick by tick
+    assert res["living"]["timeline"][-1]["sent_bytes"] == \
+        clean_res["living"]["timeline"][-1]["sent_bytes"]
     assert res["living"]["counts"] == clean_res["living"]["counts"]
     why = _rejected(res)  # the forged reports on the outsider's key reached the clock
     assert why.get("sender is not the key's robot", 0) > 0, why
