@@ -50,7 +50,8 @@ def own_student(X: np.ndarray, y: np.ndarray, num_classes: int, *, seed: int, in
 def teacher_view(s: StudentState) -> TeacherState:
     """What a peer shows as a teacher: its current black box, the classes it knows now, and
     (oracle strategies only) the real samples it holds."""
-    return TeacherState(s.model, s.known, s.num_classes, s.buffer_X, s.buffer_y)
+    return TeacherState(s.model, s.known, s.num_classes, s.buffer_X, s.buffer_y,
+                        replay_first_hand=s.own_rows)  # received rows answer with their label
 
 
 def answer_program(s: StudentState, body: ProgramQuery) -> PseudoReply:

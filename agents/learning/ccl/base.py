@@ -35,6 +35,9 @@ class TeacherState:
     replay_X: np.ndarray | None = None
     replay_y: np.ndarray | None = None
     queries: int = 0
+    # Rows of replay_X from this index on are real samples the teacher holds second-hand
+    # (a living-fleet robot keeps the replay rows it received); None: every row is its own.
+    replay_first_hand: int | None = None
 
     def __post_init__(self) -> None:
         cl = np.unique(np.asarray(self.classes, dtype=np.int64))

@@ -7,7 +7,7 @@ from msgspec.structs import replace
 
 from .base import ProgramRequest, PseudoSet, Strategy, TeacherState, finish
 from .entropy import EntropyStrategy
-from .replay import replay_pick
+from .replay import replay_answer
 from .rr import RRStrategy
 
 
@@ -26,9 +26,9 @@ class MixupStrategy(Strategy):
         rng = np.random.default_rng(req.seed)
         q0 = teacher.queries
         r = min(req.r, req.n)
-        Xr, lr = replay_pick(teacher, r, rng) if r else (
+        Xr, Pr, lr = replay_answer(teacher, r, rng) if r else (
+            np.zeros((0, teacher.num_classes), np.float32),
             np.zeros((0, teacher.num_classes), np.float32), np.zeros(0, np.int64))
-        Pr = teacher.query(Xr) if Xr.shape[0] else np.zeros((0, teacher.num_classes), np.float32)
         rep = finish(teacher, Xr, Pr, np.arange(Xr.shape[0]), lr, r, False, 0)
         # The base strategy runs per class count n - (replay rows actually found for the class).
         have = {int(c): int((lr == c).sum()) for c in teacher.classes}

@@ -39,11 +39,16 @@ class StudentState:
     num_classes: int
     buffer_X: np.ndarray | None = None
     buffer_y: np.ndarray | None = None
+    # The first `own_rows` buffer rows are the student's own (first-hand); the rest were
+    # received. None: every row given now is its own.
+    own_rows: int | None = None
 
     def __post_init__(self) -> None:
         self.known = np.unique(np.asarray(self.known, np.int64))
         if (self.buffer_X is None) != (self.buffer_y is None):
             raise ValueError("buffer_X and buffer_y must be given together")
+        if self.own_rows is None:
+            self.own_rows = 0 if self.buffer_y is None else int(self.buffer_y.size)
 
 
 @dataclass
@@ -190,11 +195,17 @@ def ccl_stage(
     model = distill(union.X(), union.P, student.num_classes, seed=seed, config=config)
     bx, by = student.buffer_X, student.buffer_y
     if bx is not None and by is not None and strategy_req.strategy in REPLAY_FAMILY:
-        # Received replay rows are real samples of the teacher: the student keeps them.
+        # Received replay rows are real samples of the teacher: the student keeps them, each
+        # once (in a living fleet most of an answer is rows the student holds already, its
+        # own sent back among them: kept again they grew a robot's buffer 26,213 rows for
+        # 3,425 distinct ones in 30 min).
         (_, _), (_, dl) = teacher_pseudo.split_rows()
-        bx = np.concatenate([bx, teacher_pseudo.x_dense.astype(np.float32)])
-        by = np.concatenate([by, dl])
-    new = StudentState(model, np.union1d(student.known, tc), student.num_classes, bx, by)
+        rx = teacher_pseudo.x_dense.astype(np.float32)
+        new_rows = _unseen(bx, rx)
+        bx = np.concatenate([bx, rx[new_rows]])
+        by = np.concatenate([by, dl[new_rows]])
+    new = StudentState(model, np.union1d(student.known, tc), student.num_classes, bx, by,
+                       own_rows=student.own_rows)
     return StageResult(new, mine, union.n)
 
 
@@ -225,3 +236,16 @@ def _classes(classes: list[int]) -> np.ndarray:
     if np.unique(tc).size != tc.size:
         raise ValueError("teacher 'classes' must be distinct")
     return tc.astype(np.int64)
+
+
+def _unseen(held: np.ndarray, received: np.ndarray) -> np.ndarray:
+    """Indices of the received rows not in `held` and not repeated among themselves; rows are
+    compared as float16 (the wire's precision for dense rows, so a row sent back matches)."""
+    seen = {r.tobytes() for r in np.asarray(held, np.float16)}
+    keep = []
+    for i, r in enumerate(np.asarray(received, np.float16)):
+        b = r.tobytes()
+        if b not in seen:
+            seen.add(b)
+            keep.append(i)
+    return np.asarray(keep, np.int64)
