@@ -78,15 +78,22 @@ def matches(expr: str, k: str) -> bool:
     return len(a) == len(b) and all(x in ("*", y) for x, y in zip(a, b, strict=True))
 
 
-def alive_pattern(run: str) -> str:
-    """Key expression matching every liveliness token of a run."""
+def alive_pattern(run: str, endpoint: str = ALIVE) -> str:
+    """Key expression matching every liveliness token of a run (with STARTING: those of its
+    robots still preparing)."""
     check_id(run, "run id")
-    return f"{ROOT}/{run}/*/{ALIVE}"
+    return f"{ROOT}/{run}/*/{_liveliness(endpoint)}"
 
 
-def alive_all() -> str:
+def alive_all(endpoint: str = ALIVE) -> str:
     """Key expression matching every robot's liveliness token, in every run."""
-    return f"{ROOT}/*/*/{ALIVE}"
+    return f"{ROOT}/*/*/{_liveliness(endpoint)}"
+
+
+def _liveliness(endpoint: str) -> str:
+    if endpoint not in (ALIVE, STARTING):
+        raise ValueError(f"{endpoint!r} is no liveliness endpoint ({ALIVE}, {STARTING})")
+    return endpoint
 
 
 def parse(k: str) -> tuple[str, str, str]:

@@ -100,8 +100,7 @@ class HubClient:
         """(run, robot) of every liveliness token the hub (and its mesh) knows of now (of the
         robots preparing to serve, with `endpoint` = STARTING); an empty answer is asked
         again, up to `asks` times in all (docs/protocol.md, Presence)."""
-        pattern = (keys.alive_pattern(run) if run else keys.alive_all()).replace(
-            f"/{keys.ALIVE}", f"/{endpoint}")
+        pattern = keys.alive_pattern(run, endpoint) if run else keys.alive_all(endpoint)
         found: set[tuple[str, str]] = set()
         for attempt in range(asks):
             if attempt:

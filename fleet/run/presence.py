@@ -8,6 +8,7 @@ from pathlib import Path
 
 from fleet.deploy import launcher
 from fleet.deploy.launcher import exit_text
+from fleet.deploy.zygote import ZygoteChild
 
 
 class Ready:
@@ -49,8 +50,8 @@ def _state(pid: int) -> str:
 
 def _zygote_note(proc: launcher.RobotProcess | None) -> str:
     """`; the zygote that forked it died (...)` when that is why a forked robot is gone."""
-    zygote = getattr(getattr(proc, "popen", None), "zygote", None)  # a ZygoteChild's
-    z = getattr(zygote, "proc", None)
+    child = proc.popen if proc is not None else None
+    z = child.zygote.proc if isinstance(child, ZygoteChild) else None
     if z is None or z.poll() is None:
         return ""
     return (f"; the zygote that forked it (pid {z.pid}) exited with code "

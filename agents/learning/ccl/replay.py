@@ -21,12 +21,6 @@ def replay_rows(teacher: TeacherState, n: int,
     return np.concatenate(idx).astype(np.int64), np.concatenate(lab)
 
 
-def replay_pick(teacher: TeacherState, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-    """Up to n buffer rows per known class without replacement -> (X, labels)."""
-    i, labels = replay_rows(teacher, n, rng)
-    return np.asarray(teacher.replay_X[i], np.float32), labels
-
-
 def replay_answer(teacher: TeacherState, n: int,
                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(X, P, labels) of up to n real rows per known class. P is the teacher's CPM for the rows

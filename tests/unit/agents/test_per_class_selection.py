@@ -10,7 +10,7 @@ import pytest
 from agents.learning.ccl.base import ProgramRequest, TeacherState, finish, select_per_class
 from agents.learning.ccl.features import entropy, khot_to_dense
 from agents.learning.ccl.registry import get_strategy
-from agents.learning.ccl.replay import replay_pick
+from agents.learning.ccl.replay import replay_rows
 
 # Known classes 1 and 3 of C = 4 (0 and 2 are not the teacher's). Each row's restricted argmax
 # (its label among the known classes) and score, by hand:
@@ -89,8 +89,8 @@ def test_replay_picks_at_most_n_distinct_rows_of_each_class() -> None:
     y = np.array([1, 1, 3, 1, 1, 1, 2])
     X = np.arange(7, dtype=np.float32)[:, None] * np.ones((1, 4), np.float32)
     teacher = TeacherState(None, CLASSES, 4, X, y)  # type: ignore[arg-type]
-    Xr, lr = replay_pick(teacher, 2, np.random.default_rng(0))
-    rows = Xr[:, 0].astype(int).tolist()
+    i, lr = replay_rows(teacher, 2, np.random.default_rng(0))
+    rows = X[i][:, 0].astype(int).tolist()
     assert lr.tolist() == [1, 1, 3] and len(set(rows)) == 3
     assert all(y[r] == c for r, c in zip(rows, lr.tolist(), strict=True))
 
