@@ -25,6 +25,7 @@ from agents.dsi_config import DsiConfig
 from agents.durable import write_atomic
 from agents.learning.analytic import Aggregator
 from agents.learning.analytic.aggregator import message_digest
+from agents.learning.analytic.dsi_learner import LearnerFailed, solve
 from agents.learning.analytic.teachers import num_classes
 from agents.robot import Robot
 from bus_sim.world import World, WorldConfig
@@ -165,7 +166,10 @@ class AggregatorRobot(Robot):
 
     def model(self, env: Envelope, body: Body) -> Body:
         if self._W is None or self._W[0] != len(self.seen):
-            self._W = (len(self.seen), self.agg.solve(self.dsi.lam))
+            try:  # the scenario's learner (ridge: Appendix A's closed form)
+                self._W = (len(self.seen), solve(self.dsi.learner, self.agg.total, self.dsi.lam))
+            except LearnerFailed as e:  # contained: the aggregator keeps its sums and serves
+                raise ProtocolError("internal", str(e)) from None
         return dsi.ModelReply(dim=self.dim, classes=self.classes, count=self.agg.count,
                               messages=len(self.seen), lam=self.dsi.lam,
                               W=np.ascontiguousarray(self._W[1], dtype="<f8").tobytes())

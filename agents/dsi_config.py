@@ -31,6 +31,10 @@ class DsiConfig(BaseModel):
         "netvlad", description="simulated descriptor the fleet uses")
     pattern: int = Field(1, ge=1, le=32, description="S2 Pattern whose classes are learned")
     lam: float = Field(1.0, gt=0, le=1e6, description="ridge lambda, added once at solve time")
+    # Checked against the learners installed (agents.learning.analytic.dsi_learner) by the
+    # scenario (fleet.scenario.schema.Scenario) and again where W is solved.
+    learner: str = Field("ridge", description="what W is solved with from the statistics: "
+                         "ridge (Appendix A), or an installed learner plugin")
     train_per_session: int = Field(200, ge=1, le=100_000, description="train frames drawn")
     test_per_session: int = Field(80, ge=1, le=100_000, description="test frames drawn")
     labels: Literal["truth", "teacher", "ccl_teacher"] = Field(

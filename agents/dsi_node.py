@@ -24,6 +24,7 @@ import numpy as np
 from agents.dsi_config import DsiConfig
 from agents.durable import write_atomic
 from agents.learning.analytic import Aggregator, DsiNode
+from agents.learning.analytic.dsi_learner import LearnerFailed, solve
 from agents.learning.analytic.fleet_data import (  # no torch in robots (but CCL teachers)
     SessionData,
     evaluate,
@@ -272,7 +273,10 @@ class DsiNodeRobot(Robot):
             fetched = self.bus.ledger.received["bytes"] - before
         else:
             self._await_peers(body.expect)
-            self.W = self.fleet.solve(self.dsi.lam)
+            try:  # the scenario's learner (ridge: Appendix A's closed form)
+                self.W = solve(self.dsi.learner, self.fleet.total, self.dsi.lam)
+            except LearnerFailed as e:
+                raise ProtocolError("internal", str(e)) from None
             self.W_meta = (self.fleet.count, self.fleet.accepted)
             fetched = self.bus.received_on(keys.STATS)
         res = evaluate(self.W, self.tests)

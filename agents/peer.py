@@ -15,13 +15,17 @@ from __future__ import annotations
 
 import math
 import queue
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from agents.budget import fit_budget
 from agents.learning.ccl.config import derive_seed, model_inputs
 from agents.learning.ccl.encounter import EncounterSpec
+from agents.learning.ccl.memory import MemoryRule
 from agents.learning.ccl.wire import WireEncoding
 from agents.learning.mlp import evaluate
 from agents.peer_config import PeerParams
@@ -35,14 +39,15 @@ from agents.peer_exchange import (
 from agents.peer_policy import Candidate, choose
 from agents.peer_world import features, shared_world
 from agents.robot import Robot
-from agents.teacher_endpoints import TeacherEndpoints
+from agents.teacher_endpoints import TeacherEndpoints, advertised
 from bus_sim.bus import AskResult
 from bus_sim.link import LinkSession
 from bus_sim.motion import Pose, Track, offset_s, predicted_window
-from protocol import keys
+from protocol import cells, keys
 from protocol import live as lv
 from protocol import messages as m
 from protocol.envelope import Envelope
+from protocol.status import StrategyInfo
 
 
 @dataclass
@@ -63,6 +68,7 @@ class _Exchange:
     asked_s: float
     spec: EncounterSpec
     classes: m.ClassesReply
+    hops: dict[int, int]  # how the teacher's pose said it knows each of its classes
     sent: Request
     link: LinkSession
     state: str = "asking"
@@ -88,8 +94,10 @@ class PeerRobot(Robot):
         self.track = Track.of_session(world.session(c.session),
                                       offset_s(track.duration, self.p.replica, self.p.replicas))
         X, y = features(world, c.session)
+        rule = (MemoryRule(self.p.memory_per_class, self.p.anchor, self.p.provenance)
+                if self.p.learner == "memory" else None)
         self.student = own_student(X, y, self.C, seed=c.seed, index=c.index, cfg=self.exp,
-                                   strategy=self.p.strategy)
+                                   strategy=self.p.strategy, memory=rule)
         Xt, yt = features(world, world.test_date)
         self.test_X, self.test_y = model_inputs(Xt, self.exp), np.asarray(yt, np.int64)
         self._evaluate()
@@ -99,6 +107,7 @@ class PeerRobot(Robot):
         self.poses: dict[int, dict[str, lv.PoseReport]] = {}
         self.met_t = self.status_t = -1
         self.open: dict[str, _Open] = {}
+        self.asked_s: dict[str, float] = {}  # peer -> when this robot last asked it
         self.exchange: _Exchange | None = None
         self.asks = 0
         self.kt_bytes = 0
@@ -112,12 +121,15 @@ class PeerRobot(Robot):
         self.acc, self.macro = evaluate(self.student.model, self.test_X, self.test_y)
 
     # ------------------------------------------------------------------ the bus
+    def strategies(self) -> list[StrategyInfo]:
+        return advertised()  # it teaches whoever asks
+
     def endpoints(self) -> None:
         # A teacher from its current model. Not inline: queries are handled in arrival order
         # with the ticks and poses, so an answer comes from the model of the tick it was asked.
         TeacherEndpoints(lambda: teacher_view(self.student)).serve(self.bus, inline=False)
         self.bus.subscribe(keys.CLOCK, self.on_tick, {lv.TICK}, robot=lv.CLOCK_ROBOT)
-        self.bus.subscribe(keys.POSE, self.on_pose, {lv.POSE})
+        self._discovery_start()
         self.bus.watch_alive(lambda robot, alive: self._presence.put((robot, alive)))
 
     def run(self) -> None:
@@ -130,6 +142,7 @@ class PeerRobot(Robot):
             self.bus.spin_once(timeout=0.2)
             while not self._presence.empty():
                 self._presence_change(*self._presence.get())
+        self.bus.ledger.extra["discovery"] = self.discovery_record()
         self.log("shutdown requested")
 
     # ------------------------------------------------------------------ a tick
@@ -138,21 +151,23 @@ class PeerRobot(Robot):
             return  # not (yet) in the simulation, or an old tick
         self.t, self.t_s, self.last = tick.t, tick.t_s, tick.last
         self.bus.stage = tick.t
-        self.expect = set(tick.roster) - {self.me} - self.gone
+        self.expect = self._neighbours(tick)
         self.poses = {k: v for k, v in self.poses.items() if k >= tick.t}
         ex = self.exchange
         if ex is not None and ex.state == "arrived" and ex.arrived_s < tick.t_s:
             ex.state = "matured"  # it arrived before this tick: whatever the range is now
         self._apply()  # distil before anyone can ask this tick
         pose = self.track.pose(tick.t_s)
+        hops = self.student.hops()
         body = lv.PoseReport(t=tick.t, x=pose.x, y=pose.y, heading=pose.heading, vx=pose.vx,
-                             vy=pose.vy, classes=self.student.known.tolist(),
-                             num_classes=self.C)
+                             vy=pose.vy, classes=list(hops), num_classes=self.C,
+                             hops=list(hops.values()))
         self.poses.setdefault(tick.t, {})[self.me] = body
-        self.bus.publish(keys.POSE, body)
+        self._publish_pose(body)
         self._maybe_meet()
 
     def on_pose(self, env: Envelope, body: lv.PoseReport) -> None:
+        self.pose_counts[body.t] = self.pose_counts.get(body.t, 0) + 1
         if env.src in self.gone or body.t < self.t:
             return
         self.poses.setdefault(body.t, {})[env.src] = body
@@ -166,9 +181,11 @@ class PeerRobot(Robot):
         if self.t < 0 or self.met_t == self.t or not self.expect <= have.keys():
             return
         self.met_t = self.t
+        self._moved()
         me = _pose(have[self.me])
-        for peer in sorted(self.expect):
-            near = math.dist((me.x, me.y), (have[peer].x, have[peer].y)) <= self.p.range_m
+        for peer in sorted(self._in_view()):
+            near = peer in have and math.dist((me.x, me.y),
+                                              (have[peer].x, have[peer].y)) <= self.p.range_m
             if peer in self.open and not near:
                 self._end(peer, "out of range")
             elif peer not in self.open and near:
@@ -183,6 +200,171 @@ class PeerRobot(Robot):
         elif self.exchange is None:
             self._decide(me, have)
         self._maybe_status()
+
+    # ------------------------------------------------------------------ who is near
+    def _discovery_start(self) -> None:
+        """Subscribe to the poses: every robot's (discovery "all"), or on spatial keys
+        (docs/fleet.md, "Poses on spatial keys") every robot's until this robot's first tick,
+        then those of the cells around it, moved as it drives (_moved)."""
+        self.spatial = self.p.discovery == "spatial"
+        self.side = self.p.range_m / self.p.cells_per_range  # of a grid cell, m
+        self.roster_now: set[str] | None = None  # this tick's roster (spatial)
+        self.first_t = -1  # the first tick this robot took part in
+        # tick -> robot -> the cell it said it drives into next (the tail of its pose key)
+        self.bound: dict[int, dict[str, cells.Cell]] = {}
+        self.my_next: cells.Cell | None = None
+        self.following: set[str] = set()  # the key expressions of our pose subscription
+        self._reached: dict[float, set[cells.Cell]] = {}  # virtual time -> _reach
+        self.coming: set[str] = set()  # ... that the next tick's poses need
+        self.pose_counts: dict[int, int] = {}  # tick -> pose messages handled of that tick
+        self.near_counts: list[int] = []  # per tick: the robots that could be in range
+        self.refused_poses = self.late_poses = 0
+        self.learning_s, self._timing = 0.0, 0
+        # Learning time, measured around the two steps that learn (distil, plan a query).
+        self._apply = self._timed(self._apply)  # type: ignore[method-assign]
+        self._ask = self._timed(self._ask)  # type: ignore[method-assign]
+        if self.spatial:
+            self._follow({keys.pose_pattern(self.cfg.run)})
+        else:
+            self.bus.subscribe(keys.POSE, self.on_pose, {lv.POSE})
+
+    def _timed(self, step: Callable[..., Any]) -> Callable[..., Any]:
+        def timed(*args: Any) -> Any:
+            self._timing += 1
+            t0 = time.perf_counter()
+            try:
+                return step(*args)
+            finally:
+                self._timing -= 1
+                if not self._timing:  # the outermost only: an ask can end in an apply
+                    self.learning_s += time.perf_counter() - t0
+        return timed
+
+    def _cell(self, t_s: float) -> cells.Cell:
+        pose = self.track.pose(t_s)
+        return cells.cell_of(pose.x, pose.y, self.side)
+
+    def _reach(self, t_s: float) -> set[cells.Cell]:
+        """The cells where a robot in range of this one at virtual time `t_s` can be (each
+        tick's asked for three times: kept for the ticks ahead)."""
+        got = self._reached.get(t_s)
+        if got is None:
+            pose = self.track.pose(t_s)
+            got = cells.reach(pose.x, pose.y, self.p.range_m, self.side)
+            self._reached = {k: v for k, v in self._reached.items() if k >= self.t_s}
+            self._reached[t_s] = got
+        return got
+
+    def _neighbours(self, tick: lv.Tick) -> set[str]:
+        """The robots whose poses this tick waits for: the roster (discovery "all"); on
+        spatial keys, those that said last tick they drive into a cell this robot's radio
+        disc touches (the only ones that can be in range), and those new in the roster (their
+        first pose goes to everyone). On its own first tick a robot hears everyone."""
+        roster = set(tick.roster)
+        if self.first_t < 0:
+            self.first_t = tick.t
+        if not self.spatial:
+            return roster - {self.me} - self.gone
+        before, self.roster_now = self.roster_now, roster
+        if before is None:
+            return roster - {self.me} - self.gone
+        if self.coming:  # every pose of the last tick is in (the clock waited for it)
+            self._follow(self.coming)
+        mine = self._reach(tick.t_s)
+        heard = {r for r, c in self.bound.get(tick.t - 1, {}).items() if c in mine}
+        self.bound = {k: v for k, v in self.bound.items() if k >= tick.t}
+        return (heard | (roster - before)) & roster - {self.me} - self.gone
+
+    def _in_view(self) -> set[str]:
+        """The robots to compare with this tick: those waited for, and on spatial keys the
+        open encounters whose peer left the neighbourhood (so out of range)."""
+        if not self.spatial or self.roster_now is None:
+            return self.expect
+        return self.expect | {p for p in self.open if p in self.roster_now}
+
+    def _in_roster(self, robot: str) -> bool:
+        """On spatial keys a robot of the roster not waited for now may be next tick (it
+        said it drives near): its leaving counts too."""
+        return self.spatial and self.roster_now is not None and robot in self.roster_now
+
+    def _publish_pose(self, body: lv.PoseReport) -> None:
+        if not self.spatial:
+            self.bus.publish(keys.POSE, body)
+            return
+        now = cells.cell_of(body.x, body.y, self.side)
+        if self.my_next is not None and now != self.my_next:
+            raise RuntimeError(f"{self.me}: tick {body.t} in cell {now}, not {self.my_next} as "
+                               "said last tick (the clock's tick_s is not the scenario's?)")
+        self.my_next = self._cell((body.t + 1) * self.p.tick_s)
+        here = cells.NEW if body.t == self.first_t else cells.chunk(now)
+        self.bus.publish(keys.POSE, body,
+                         key=keys.pose_key(self.cfg.run, self.me, here,
+                                           cells.chunk(self.my_next)))
+
+    def on_pose_at(self, env: Envelope, body: lv.PoseReport, key: str) -> None:
+        """A pose on spatial keys: its key's cells must be where the pose is (else it is
+        refused, changing nothing); the next cell is noted for the next tick's wait."""
+        try:
+            _, _, _, _, here, nxt = key.split("/")
+            keys.check_pose_tail(here, nxt)
+            if here != cells.NEW and cells.parse_chunk(here) != cells.cell_of(
+                    body.x, body.y, self.side):
+                raise ValueError(f"pose at ({body.x:g}, {body.y:g}) on the key of cell {here}")
+        except ValueError as err:
+            self.refused_poses += 1
+            if self.refused_poses == 1:
+                self.log(f"pose from {env.src} refused: {err}"[:300])
+            return
+        nxt_cell = cells.parse_chunk(nxt)
+        if body.t >= self.t:
+            self.bound.setdefault(body.t, {})[env.src] = nxt_cell
+        elif body.t == self.t - 1 and env.src not in self.expect and self.roster_now and \
+                env.src in self.roster_now and nxt_cell in self._reach(self.t_s):
+            # Said where it drives only after this tick began (a mesh can reorder): in time
+            # if this robot still waits; else this tick's view may lack it (counted).
+            if self.met_t != self.t:
+                self.expect.add(env.src)
+            else:
+                self.late_poses += 1
+        self.on_pose(env, body)
+
+    def _moved(self) -> None:
+        """Once a tick's poses are in: note the neighbourhood, and subscribe to what the next
+        tick's poses need (before this robot reports this tick, so before the clock can
+        start the next: none of them is missed). What only this tick needed goes when the
+        next begins (_neighbours): poses of this tick the robot did not wait for (where
+        robots drive next) may still be on their way until then."""
+        self.near_counts.append(len(self.expect))
+        if not self.spatial or self.last:
+            return
+        run, step = self.cfg.run, self.p.tick_s
+        here, there = (self._reach((self.t + k) * step) for k in (1, 2))
+        # The poses of the next tick: those published where this robot can reach, those
+        # that say they drive where it can reach after, and every robot's first.
+        self.coming = ({keys.pose_pattern(run, now=cells.NEW)}
+                       | {keys.pose_pattern(run, now=cells.chunk(c)) for c in here}
+                       | {keys.pose_pattern(run, nxt=cells.chunk(c)) for c in there})
+        self._follow(self.following | self.coming)
+
+    def _follow(self, patterns: set[str]) -> None:
+        if patterns != self.following:
+            self.bus.follow(keys.POSE, self.on_pose_at, {lv.POSE}, patterns)
+            self.following = set(patterns)
+
+    def discovery_record(self) -> dict[str, Any]:
+        """What discovery cost this robot (its ledger's `discovery`, results.json's
+        living.discovery): pose messages handled per tick it took part in, the robots it
+        waited for, and its wall time (learning, waiting, bus work)."""
+        first = max(self.first_t, 0)
+        w = self.bus.work
+        learning = w["query_s"] + self.learning_s  # answering as a teacher, distilling, asking
+        return {"mode": self.p.discovery, "first_t": first, "last_t": self.t,
+                "poses": [self.pose_counts.get(t, 0) for t in range(first, self.t + 1)],
+                "neighbours": self.near_counts, "refused": self.refused_poses,
+                "late": self.late_poses, "tick_s": self.p.tick_s,
+                "wall_s": {"learning": round(learning, 4), "waiting": round(w["idle_s"], 4),
+                           "bus": round(max(0.0, w["sample_s"] + w["reply_s"]
+                                            - self.learning_s), 4)}}
 
     def _end(self, peer: str, why: str) -> None:
         o = self.open.pop(peer)
@@ -208,14 +390,18 @@ class PeerRobot(Robot):
 
     # ------------------------------------------------------------------ asking
     def _decide(self, me: Pose, have: dict[str, lv.PoseReport]) -> None:
+        again = self.p.reask_s
         cands = [Candidate(peer, math.dist((me.x, me.y), (have[peer].x, have[peer].y)),
                            frozenset(have[peer].classes))
-                 for peer, o in sorted(self.open.items()) if not o.asked]
+                 for peer, o in sorted(self.open.items())
+                 if not o.asked and (again <= 0 or peer not in self.asked_s
+                                     or self.t_s - self.asked_s[peer] >= again)]
         peer = choose(self.p.policy, self.me, self.p.traveller,
                       frozenset(self.student.known.tolist()), cands)
         if peer is None:
             return
         self.open[peer].asked = True
+        self.asked_s[peer] = self.t_s
         self._ask(peer, me, have[peer])
 
     def _ask(self, peer: str, me: Pose, theirs: lv.PoseReport) -> None:
@@ -244,7 +430,8 @@ class PeerRobot(Robot):
             self.ended_ex.append(self._record(peer, self.t, -1.0, f"not asked: {err}"[:200],
                                               p.n, p.p_enc))
             return
-        self.exchange = _Exchange(peer, self.t, self.t_s, spec, classes, sent, link)
+        hops = dict(zip(theirs.classes, theirs.hops, strict=True))
+        self.exchange = _Exchange(peer, self.t, self.t_s, spec, classes, hops, sent, link)
         self.bus.ask(peer, sent.endpoint, sent.body, timeout=c.timeouts.query_s,
                      accept={sent.answer_kind, m.ERROR}, link=link, on_done=self._answered)
 
@@ -270,12 +457,13 @@ class PeerRobot(Robot):
             return
         try:
             res = finish_exchange(self.student, ex.classes, ex.sent, ex.answer, ex.spec,
-                                  self.exp)
+                                  self.exp, ex.hops)
         except ValueError as err:
             self._fail(ex, f"bad answer: {err}"[:200])
             return
-        self.student = res.student
-        self._evaluate()
+        if res.student is not self.student:  # a memory that learnt nothing keeps its model
+            self.student = res.student
+            self._evaluate()
         self.ended_ex.append(self._record(ex.teacher, ex.asked_t, ex.arrived_s, "learned",
                                           *self._used(ex), res.pseudo_samples, ex))
         self.exchange = None
@@ -315,7 +503,7 @@ class PeerRobot(Robot):
         goes on without it; its unanswered request fails on its own (no reply)."""
         if alive or robot == self.me or robot in self.gone:
             return
-        if robot not in self.expect and robot not in self.open:
+        if robot not in self.expect and robot not in self.open and not self._in_roster(robot):
             return
         self.gone.add(robot)
         self.expect.discard(robot)

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-Policy = Literal["traveller", "gossip", "novelty"]
-POLICIES: tuple[str, ...] = ("traveller", "gossip", "novelty")
+from agents.peer_policy import POLICIES
 
 
 class RadioLink(BaseModel):
@@ -31,7 +30,8 @@ class EncounterParams(BaseModel):
 
     range_m: float = Field(50.0, gt=0, le=10_000, description="radio range")
     tick_s: float = Field(5.0, gt=0, le=600, description="virtual seconds per clock tick")
-    policy: Policy = "novelty"
+    policy: str = Field("novelty", description="encounter policy (agents.peer_policy): "
+                        "traveller, gossip, novelty, or an installed policy plugin")
     traveller: str = Field("r00", description="traveller policy: the one robot that learns")
     strategy: str = Field("boundary", description="membership-inference query strategy")
     n: int = Field(10, ge=1, le=10_000, description="pseudo-samples per class asked for")
@@ -42,6 +42,34 @@ class EncounterParams(BaseModel):
                                "time in range")
     max_window_s: float = Field(120.0, gt=0, le=1e6, description="cap of a predicted window")
     link: RadioLink = Field(default_factory=RadioLink)
+    # How a robot keeps what it learns (docs/fleet.md, "Keeping what it learns").
+    learner: Literal["memory", "paper"] = Field(
+        "memory", description="memory: distil from a bounded per-class memory with "
+        "provenance; paper: I(M) U I*(teacher), I(M) rebuilt from the model (Sec. V-A (5))")
+    memory_per_class: int = Field(40, ge=1, le=10_000, description="learner memory: samples "
+                                  "kept per class (own rows and received ones, each)")
+    anchor: bool = Field(True, description="learner memory: the robot's own labelled rows are "
+                         "in every distillation")
+    provenance: bool = Field(True, description="learner memory: take a class only from a "
+                             "robot that knows it through fewer hops (topped up by as few)")
+    reask_s: float = Field(0.0, ge=0, le=1e7, description="a robot asks the same peer again "
+                           "only this long (virtual s) after it last asked it; 0: once per "
+                           "encounter")
+    # How robots find each other (docs/fleet.md, "Poses on spatial keys"): both give the
+    # same encounters; spatial costs what the neighbourhood holds, all what the fleet holds.
+    discovery: Literal["spatial", "all"] = Field(
+        "spatial", description="spatial: poses on the keys of grid cells, each robot hears and "
+        "waits for the cells its radio disc touches; all: every robot hears every robot's "
+        "pose each tick")
+    cells_per_range: int = Field(1, ge=1, le=8, description="spatial discovery: grid cells per "
+                                 "range_m (the key's cell side is range_m / this)")
+
+    @field_validator("policy")
+    @classmethod
+    def _known_policy(cls, v: str) -> str:
+        if not POLICIES.has(v):
+            raise ValueError(POLICIES.unknown(v))
+        return v
 
 
 class PeerParams(EncounterParams):

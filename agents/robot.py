@@ -13,7 +13,7 @@ from bus_sim.bus import Bus
 from protocol import keys
 from protocol import messages as m
 from protocol.envelope import Envelope
-from protocol.status import STATUS_QUERY, StatusReply
+from protocol.status import STATUS_QUERY, StatusReply, StrategyInfo
 
 
 class IdInUse(Exception):
@@ -60,7 +60,13 @@ class Robot:
                            session=c.session, scenario=c.scenario, seed=c.seed,
                            plan=self._plan, service=c.service, host=socket.gethostname(),
                            pid=os.getpid(), log_dir=str(Path(c.out_dir).resolve()),
-                           endpoints=self.bus.served_endpoints())
+                           endpoints=self.bus.served_endpoints(),
+                           strategies=self.strategies())
+
+    def strategies(self) -> list[StrategyInfo]:
+        """The query strategies this robot answers (its status reply says); a role that
+        teaches overrides it (agents.teacher_endpoints.advertised)."""
+        return []
 
     def check_id_free(self, *, starting_too: bool = False) -> None:
         """IdInUse if a robot with our id already serves the run (its token is up) or, with

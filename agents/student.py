@@ -21,7 +21,7 @@ from agents.learning.ccl.registry import get_strategy
 from agents.learning.ccl.wire import WireEncoding
 from agents.learning.mlp import evaluate_retention
 from agents.robot import Robot
-from bus_sim.bus import BusUnavailable
+from bus_sim.bus import BusUnavailable, RemoteError
 from bus_sim.link import LinkSession, Lost, WindowClosed
 from bus_sim.world import World, WorldConfig
 from protocol import messages as m
@@ -95,8 +95,9 @@ class StudentRobot(Robot):
         """M_s = L-bar( I(M_{s-1}) U I*(teacher) )  (paper Sec. III, multi-robot CCL).
 
         Over a simulated link (e.link) the student learns from what arrives before the
-        window closes; if the teacher is gone or nothing arrives, it keeps its model and
-        reports the stage with the outcome named.
+        window closes; if the teacher is gone, nothing arrives, or the teacher has not the
+        strategy or its program fails, it keeps its model and reports the stage with the
+        outcome named.
         """
         c = self.cfg
         if e.strategy != self.strategy:
@@ -119,6 +120,10 @@ class StudentRobot(Robot):
             outcome = "ok"
         except (WindowClosed, Lost, BusUnavailable) as err:
             result, outcome = None, f"{type(err).__name__}: {err}"[:200]
+        except RemoteError as err:  # the teacher lacks the strategy, or its program failed
+            if err.code not in m.PROGRAM_REFUSALS:
+                raise
+            result, outcome = None, f"{err.code}: {err.detail}"[:200]
         exchanged = led.sent["bytes"] + led.received["bytes"] - before
         if link is not None:
             extra["link"] = link.report()

@@ -8,9 +8,10 @@ import signal
 from agents.experience import LazySessions
 from agents.learning.ccl.experiment import build_teacher
 from agents.robot import Robot
-from agents.teacher_endpoints import TeacherEndpoints
+from agents.teacher_endpoints import TeacherEndpoints, advertised
 from bus_sim.world import World, WorldConfig
 from protocol.envelope import Envelope
+from protocol.status import StrategyInfo
 
 
 class TeacherRobot(Robot):
@@ -36,6 +37,9 @@ class TeacherRobot(Robot):
         # Inline: between queries a teacher only waits, and its handlers never query anyone,
         # so they may run on the transport's thread (Bus.serve; one hand-off less per query).
         self.teaching.serve(self.bus, inline=True)
+
+    def strategies(self) -> list[StrategyInfo]:
+        return advertised()
 
     def _fault(self, env: Envelope) -> None:
         if self.cfg.params.get("kill_on_program_stage") == env.stage:

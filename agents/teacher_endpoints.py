@@ -8,8 +8,9 @@ from typing import TypeVar
 
 from agents.learning.ccl.base import TeacherState
 from agents.learning.ccl.encounter import LocalTeacher
-from agents.learning.ccl.registry import get_strategy
+from agents.learning.ccl.registry import STRATEGIES, ProgramFailed
 from agents.learning.ccl.wire import WireEncoding
+from agents.plugins import UnknownPlugin
 from bus_sim.bus import Bus
 from protocol import keys
 from protocol import messages as m
@@ -26,6 +27,7 @@ from protocol.ccl import (
 )
 from protocol.envelope import Envelope, ProtocolError
 from protocol.pseudo import QueryBlock
+from protocol.status import StrategyInfo
 
 B = TypeVar("B", bound=m.Body)
 
@@ -60,13 +62,29 @@ class WirePort(ABC):
 
 
 def answer_program(teacher: TeacherState, body: ProgramQuery) -> PseudoReply:
-    """Teacher side of a program query (TypeError / ValueError: refused): the declared program
-    run on the black box; a student-side strategy (Prior) has no program to run."""
+    """Teacher side of a program query (ValueError / TypeError: refused): the declared program
+    run on the black box; a student-side strategy (Prior) has no program to run. Of the
+    refusals, UnknownPlugin says this teacher has no such strategy and ProgramFailed that a
+    plugin's program failed (raised, or answered rows it may not send, which the answer's
+    wire encoding may refuse too)."""
     enc = WireEncoding(x_dense=body.x_dense, p=body.p_enc, p_k=body.p_k)
-    strategy = get_strategy(body.request.strategy)
-    if strategy.student_side:
-        raise ValueError(f"{strategy.name!r} is student-side: send cpm queries")
-    return LocalTeacher(teacher).program(body.request, enc)
+    plugin = STRATEGIES.info(body.request.strategy)
+    if plugin.obj.student_side:
+        raise ValueError(f"{plugin.name!r} is student-side: send cpm queries")
+    try:
+        return LocalTeacher(teacher).program(body.request, enc)
+    except ProgramFailed:
+        raise
+    except (TypeError, ValueError) as e:
+        if plugin.builtin:
+            raise
+        raise ProgramFailed(f"strategy {plugin.label()}: its answer cannot be sent: {e}") \
+            from None
+
+
+def advertised() -> list[StrategyInfo]:
+    """Every strategy this process can answer, built-in and installed (a status reply's)."""
+    return [StrategyInfo(name=p.name, version=p.version) for p in STRATEGIES.plugins().values()]
 
 
 def answer_cpm(teacher: TeacherState, body: CpmQuery) -> CpmReply:
@@ -112,5 +130,9 @@ class TeacherEndpoints:
             self.before_program(env)
         try:
             return answer_program(self.state(), body)
+        except UnknownPlugin as e:  # a teacher answers only the programs it has
+            raise ProtocolError("unknown_program", str(e)) from None
+        except ProgramFailed as e:  # contained: this teacher stays up and keeps serving
+            raise ProtocolError("program_failed", str(e)) from None
         except (TypeError, ValueError) as e:
             raise ProtocolError("rejected", f"program request: {e}") from None

@@ -112,6 +112,12 @@ def rows_heap(out: str) -> list[Row]:
                 "the same with glibc's defaults")]
 
 
+def rows_engine(out: str) -> list[Row]:
+    m = _find(rf"^per run\s*: direct {NUM} ms, engine {NUM} ms", out)
+    return [Row("studies engine", "ms per null run through the engine", _f(m[2]), _f(m[1]),
+                "ms", "the same runs started directly")]
+
+
 @dataclass(frozen=True)
 class Bench:
     name: str
@@ -132,6 +138,8 @@ BENCHES = [
     Bench("ccl", ["-m", "benchmarks.bench_ccl_inprocess", "--skip-distill", "--strategies", "rr",
                   "--n", "5"], rows_ccl),
     Bench("heap", ["-m", "benchmarks.bench_heap", "--rounds", "2", "--n", "1000"], rows_heap),
+    Bench("engine", ["-m", "benchmarks.bench_engine", "--null", "10", "60", "--repeat", "1",
+                     "--smoke", "0"], rows_engine),
     Bench("fleet", ["-m", "benchmarks.bench_fleet_vs_inprocess", "--strategies", "rr", "--n", "2",
                     "--hidden", "256"], rows_fleet),
 ]

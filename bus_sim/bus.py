@@ -61,6 +61,8 @@ class IncomingSample:
 
 
 SampleHandler = Callable[[Envelope, Body], None]
+# A followed subscription's handler also gets the publication's key (Bus.follow).
+KeyedHandler = Callable[[Envelope, Body, str], None]
 
 
 @dataclass(slots=True)
@@ -111,9 +113,11 @@ class _Service:
 @dataclass
 class _Subscription:
     pattern: str  # key expression: fleet/<run>/<robot or *>/<endpoint>
-    handler: SampleHandler
+    handler: SampleHandler | KeyedHandler
     accept: frozenset[str]
     received: int = 0  # bytes of the publications handed to the handler
+    # Bus.follow: the key expressions declared now (the subscription moves), else None.
+    patterns: set[str] | None = None
 
 
 class Bus(ABC):
@@ -147,6 +151,12 @@ class Bus(ABC):
         self._subscriptions: dict[str, _Subscription] = {}
         self._caches: dict[str, int] = {}  # key -> cache size of its advanced publisher
         self.missed: dict[str, int] = {}  # subscription -> samples lost beyond recovery
+        # Bus.follow: the last payload handled per publishing robot, so a publication that
+        # matches two of a subscription's key expressions is handled once.
+        self._followed: dict[str, bytes] = {}
+        # Wall seconds of this robot's thread in spin_once: waiting for the inbox, and
+        # handling queries, publications and answers (docs/benchmarks.md, the living fleet).
+        self.work = {"idle_s": 0.0, "query_s": 0.0, "sample_s": 0.0, "reply_s": 0.0}
         self._asks: dict[int, _Ask] = {}  # our request seq -> its asynchronous exchange
         # The run's members (its plan's robots and supervisor identities). Requests from anyone
         # else, and every status query, are answered apart from the run's books: not logged,
@@ -205,11 +215,17 @@ class Bus(ABC):
         raise NotImplementedError(f"{type(self).__name__} has no advanced publications")
 
     def _declare_subscriber(self, pattern: str, name: str, *, history: bool = False,
-                            recovery: bool = False) -> None:
+                            recovery: bool = False, direct: bool = False) -> None:
         """Start delivering publications matching `pattern` to `self._inbox` as `name`; with
         `history`, first those the advanced publishers still cache (also of publishers that
-        appear later); with `recovery`, also samples it missed, from their caches."""
+        appear later); with `recovery`, also samples it missed, from their caches. `direct`:
+        enqueue on the transport's own receiving thread (cheap to declare and undeclare, as
+        Bus.follow does every tick, and in the order the samples arrived)."""
         raise NotImplementedError(f"{type(self).__name__} does not subscribe")
+
+    def _undeclare_subscriber(self, pattern: str, name: str) -> None:
+        """Stop delivering publications matching `pattern` as `name` (Bus.follow moved)."""
+        raise NotImplementedError(f"{type(self).__name__} does not unsubscribe")
 
     def _on_miss(self, name: str, count: int) -> None:
         """The transport saw `count` samples of subscription `name` that it could not recover
@@ -508,16 +524,23 @@ class Bus(ABC):
             raise RuntimeError(f"{key}: a handler served inline may not query other robots "
                                "(serve it without inline=True)")
 
-    def publish(self, endpoint: str, body: Body, *, cache: int = 0) -> int:
+    def publish(self, endpoint: str, body: Body, *, cache: int = 0,
+                key: str | None = None) -> int:
         """Publish `body` on this robot's `endpoint` to every subscriber; return its seq.
 
         Sent reliably and logged by the sender like every message (receiver `everyone`);
         each subscriber counts what it receives. `cache` > 0 makes the endpoint an advanced
         publication (Zenoh's AdvancedPublisher): its last `cache` samples stay available to
         subscribers that join late (`subscribe(history=True)`) or miss one
-        (`recovery=True`); the first publication on an endpoint fixes its cache.
+        (`recovery=True`); the first publication on an endpoint fixes its cache. `key`: a
+        concrete key of this robot's `endpoint` with a tail (a pose on spatial keys,
+        keys.pose_key) instead of the endpoint's own key.
         """
-        key = self._keys.get((self.robot, endpoint))
+        if key is not None:
+            if keys.parse(key) != (self.run, self.robot, endpoint):
+                raise ValueError(f"{key!r} is not a key of {self.robot}'s {endpoint}")
+        else:
+            key = self._keys.get((self.robot, endpoint))
         if key is None:
             key = self._keys[(self.robot, endpoint)] = keys.key(self.run, self.robot, endpoint)
         if cache:
@@ -554,6 +577,30 @@ class Bus(ABC):
         else:
             self._declare_subscriber(pattern, name)
 
+    def follow(self, endpoint: str, handler: KeyedHandler, accept: Iterable[str],
+               patterns: Iterable[str]) -> None:
+        """Hand every robot's publications on `endpoint` whose keys match one of the key
+        expressions `patterns` (keys.pose_pattern) to handler(env, body, key), once each
+        however many of them it matches. Called again, the subscription moves to the new
+        patterns: those it lacks are declared before those it no longer needs go, so a
+        publication that matches the old and the new set is never missed on the way."""
+        name = f"*/{endpoint}/follow"
+        want = set(patterns)
+        base = keys.pattern(self.run, "*", endpoint)
+        for p in want:
+            if not p.startswith(base + "/"):
+                raise ValueError(f"{p!r} is no key expression under {base}")
+        sub = self._subscriptions.get(name)
+        if sub is None:
+            sub = self._subscriptions[name] = _Subscription(base, handler, frozenset(accept),
+                                                            patterns=set())
+        assert sub.patterns is not None
+        for p in sorted(want - sub.patterns):
+            self._declare_subscriber(p, name, direct=True)
+        for p in sorted(sub.patterns - want):
+            self._undeclare_subscriber(p, name)
+        sub.patterns = want
+
     def received_on(self, endpoint: str, robot: str = "*") -> int:
         """Bytes of the publications our subscription to `robot`'s `endpoint` handled."""
         sub = self._subscriptions.get(f"{robot}/{endpoint}")
@@ -561,8 +608,8 @@ class Bus(ABC):
 
     def subscription_for(self, key: str) -> str | None:
         """The name of our subscription that `key` falls under (None: none)."""
-        return next((n for n, s in self._subscriptions.items() if keys.matches(s.pattern, key)),
-                    None)
+        return next((n for n, s in self._subscriptions.items() if keys.matches(s.pattern, key)
+                     or s.patterns is not None and _under(s.pattern, key)), None)
 
     def served_endpoints(self) -> list[str]:
         """The endpoints this robot serves."""
@@ -572,6 +619,8 @@ class Bus(ABC):
         """Handle at most one incoming query or publication; return whether one was handled
         on this thread (queries of inline endpoints may be handled meanwhile, elsewhere)."""
         inline = self._inline_on  # read once: release and acquire must pair
+        work = self.work
+        t0 = time.perf_counter()
         if inline:
             self._busy.release()  # inline handlers may run while we wait
         try:
@@ -581,6 +630,8 @@ class Bus(ABC):
         finally:
             if inline:
                 self._busy.acquire()  # and never beside what this thread does next
+        t1 = time.perf_counter()
+        work["idle_s"] += t1 - t0
         if self._inline_failure is not None:
             failure, self._inline_failure = self._inline_failure, None
             raise failure
@@ -588,10 +639,13 @@ class Bus(ABC):
             return False
         if isinstance(item, IncomingSample):
             self._deliver(item)
+            work["sample_s"] += time.perf_counter() - t1
         elif isinstance(item, IncomingReply):
             self._answered(item)
+            work["reply_s"] += time.perf_counter() - t1
         else:
             self._handle(item)
+            work["query_s"] += time.perf_counter() - t1
         return True
 
     def _deliver(self, s: IncomingSample) -> None:
@@ -599,6 +653,11 @@ class Bus(ABC):
         sub = self._subscriptions.get(s.subscription)
         if sub is None or s.key.split("/", 3)[2:3] == [self.robot]:
             return  # not ours to handle, or our own publication looped back: not received
+        if sub.patterns is not None:  # followed: once, though it matched two of its patterns
+            who = s.key.split("/", 3)[2]
+            if self._followed.get(who) == s.payload:
+                return
+            self._followed[who] = s.payload
         try:
             env, body = decode(s.payload, run=self.run, accept=sub.accept,
                                max_bytes=self.max_bytes)
@@ -622,7 +681,10 @@ class Bus(ABC):
         self.ledger.on_receive(s.payload, stage=env.stage)
         self.ledger.on_input(env.src, env.seq)
         sub.received += len(s.payload)
-        sub.handler(env, body)
+        if sub.patterns is not None:
+            sub.handler(env, body, s.key)  # type: ignore[call-arg]
+        else:
+            sub.handler(env, body)  # type: ignore[call-arg]
 
     def _handle(self, q: IncomingQuery) -> None:
         service = self._services[q.endpoint]
@@ -683,6 +745,13 @@ def _answer(service: _Service, env: Envelope, body: Body) -> Body:
                      detail=e.detail[:2000])
     except Exception as e:  # noqa: BLE001 - a failing handler answers, never dies
         return Error(code="internal", detail=f"{type(e).__name__}: {e}"[:2000])
+
+
+def _under(prefix: str, key: str) -> bool:
+    """Whether `key` extends the key expression `prefix` (Bus.follow: a publication handled
+    under a pattern the subscription has since left, as a replay feeds it)."""
+    head = key.split("/")[:len(prefix.split("/"))]
+    return len(key.split("/")) > len(head) and keys.matches(prefix, "/".join(head))
 
 
 _header = msgspec.msgpack.Decoder(Envelope)

@@ -38,6 +38,15 @@ class _Sub:
     history: bool = False
     recovery: bool = False
     last: dict[str, int] = field(default_factory=dict)  # key -> newest sample number handed
+    chunks: tuple[str, ...] = ()  # the pattern's chunks, split once
+
+    def __post_init__(self) -> None:
+        self.chunks = tuple(self.pattern.split("/"))
+
+    def matches(self, chunks: list[str]) -> bool:
+        """keys.matches(self.pattern, key) for a key already split (publish splits it once)."""
+        return len(chunks) == len(self.chunks) and all(
+            x == "*" or x == y for x, y in zip(self.chunks, chunks, strict=True))
 
 
 class InboxNetwork:
@@ -82,20 +91,31 @@ class InboxNetwork:
                         bus.enqueue(IncomingSample(key, name, payload))
                         sub.last[key] = number
 
+    def unsubscribe(self, pattern: str, name: str, bus: InboxBus) -> None:
+        with self._lock:
+            self._subscribers = [s for s in self._subscribers
+                                 if not (s.bus is bus and s.name == name and s.pattern == pattern)]
+
     def declare_publisher(self, key: str, cache: int) -> None:
         with self._lock:
             self._caches[key] = deque(maxlen=cache)
             self._numbers[key] = 0
 
     def publish(self, key: str, payload: bytes) -> None:
-        """Every matching subscription gets the sample in its robot's inbox, in order."""
+        """Every matching subscription gets the sample in its robot's inbox, in order (once
+        per subscription, however many of its key expressions match, as Zenoh sends a
+        sample once to a session)."""
         with self._lock:
             number = None
             if key in self._caches:
                 number = self._numbers[key]
                 self._numbers[key] = number + 1
                 self._caches[key].append((number, payload))
-            targets = [s for s in self._subscribers if keys.matches(s.pattern, key)]
+            targets, seen, chunks = [], set(), key.split("/")
+            for s in self._subscribers:
+                if (id(s.bus), s.name) not in seen and s.matches(chunks):
+                    seen.add((id(s.bus), s.name))
+                    targets.append(s)
             for sub in targets:
                 if number is None:
                     sub.bus.enqueue(IncomingSample(key, sub.name, payload))
@@ -202,8 +222,11 @@ class InboxBus(Bus):
         self.network.declare_publisher(key, cache)
 
     def _declare_subscriber(self, pattern: str, name: str, *, history: bool = False,
-                            recovery: bool = False) -> None:
+                            recovery: bool = False, direct: bool = False) -> None:
         self.network.subscribe(pattern, name, self, history=history, recovery=recovery)
+
+    def _undeclare_subscriber(self, pattern: str, name: str) -> None:
+        self.network.unsubscribe(pattern, name, self)
 
     def _declare_queryable(self, key: str, endpoint: str) -> None:
         self.network.serve(key, self)

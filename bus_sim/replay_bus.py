@@ -80,8 +80,11 @@ class ReplayBus(Bus):
         pass  # nobody joins late in a replay: there is no cache to keep
 
     def _declare_subscriber(self, pattern: str, name: str, *, history: bool = False,
-                            recovery: bool = False) -> None:
+                            recovery: bool = False, direct: bool = False) -> None:
         pass  # publications come from the script, recovered ones where they were handled
+
+    def _undeclare_subscriber(self, pattern: str, name: str) -> None:
+        pass
 
     def declare_alive(self) -> None:
         pass

@@ -39,6 +39,7 @@ class ZenohBus(Bus):
         self._entities: list[object] = []
         self._starting: zenoh.LivelinessToken | None = None
         self._publishers: dict[str, zext.AdvancedPublisher] = {}
+        self._plain: dict[tuple[str, str], zenoh.Subscriber] = {}  # (pattern, name) -> it
         self._closed = False
 
     def _get(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
@@ -139,7 +140,7 @@ class ZenohBus(Bus):
         self._entities.append(pub)
 
     def _declare_subscriber(self, pattern: str, name: str, *, history: bool = False,
-                            recovery: bool = False) -> None:
+                            recovery: bool = False, direct: bool = False) -> None:
         put = self._inbox.put
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -147,7 +148,13 @@ class ZenohBus(Bus):
             put(IncomingSample(str(sample.key_expr), name, sample.payload.to_bytes()))
 
         if not (history or recovery):
-            self._entities.append(self.session.declare_subscriber(pattern, on_sample))
+            # A plain Python callback gets a thread of its own (zenoh-python's "indirect"
+            # callbacks): ~1.4 ms to declare here, against ~0.04 ms run on zenoh's receiving
+            # thread, which only enqueues (docs/benchmarks.md, the living fleet at 256).
+            handler = zenoh.handlers.Callback(on_sample, indirect=False) if direct else on_sample
+            sub = self.session.declare_subscriber(pattern, handler)
+            self._entities.append(sub)
+            self._plain[(pattern, name)] = sub
             return
         sub = zext.declare_advanced_subscriber(
             self.session, pattern, on_sample,
@@ -157,6 +164,12 @@ class ZenohBus(Bus):
         self._entities.append(sub)
         self._entities.append(sub.sample_miss_listener(
             lambda miss: self._on_miss(name, int(miss.nb))))
+
+    def _undeclare_subscriber(self, pattern: str, name: str) -> None:
+        sub = self._plain.pop((pattern, name), None)
+        if sub is not None:
+            self._entities.remove(sub)
+            sub.undeclare()
 
     def declare_alive(self) -> None:
         token = self.session.liveliness().declare_token(

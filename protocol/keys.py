@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import re
 
+from protocol import cells
+
 ROOT = "fleet"
 
 # Endpoints a robot serves (queryables) or declares (liveliness).
@@ -62,6 +64,30 @@ def key(run: str, robot: str, endpoint: str) -> str:
     return f"{ROOT}/{run}/{robot}/{endpoint}"
 
 
+def pose_key(run: str, robot: str, now: str, nxt: str) -> str:
+    """A pose on spatial keys: `fleet/<run>/<robot>/pose/<now>/<next>`, the cells (protocol.cells)
+    of the robot at this tick (`new` on its first tick) and at the next. The robot's id stays
+    in the key: only that robot may publish there (bus_sim.identity), and a receiver checks
+    that the sender is the key's robot."""
+    check_pose_tail(now, nxt)
+    return f"{key(run, robot, POSE)}/{now}/{nxt}"
+
+
+def pose_pattern(run: str, now: str = "*", nxt: str = "*") -> str:
+    """Key expression of every robot's poses whose cells match `now` / `next` (`*`: any)."""
+    check_id(run, "run id")
+    for c in (now, nxt):
+        if c != "*" and c != cells.NEW and not cells.is_chunk(c):
+            raise ValueError(f"not a cell chunk or '*': {c!r}")
+    return f"{ROOT}/{run}/*/{POSE}/{now}/{nxt}"
+
+
+def check_pose_tail(now: str, nxt: str) -> None:
+    """ValueError unless `now` is a cell chunk or `new` and `nxt` a cell chunk."""
+    if not (now == cells.NEW or cells.is_chunk(now)) or not cells.is_chunk(nxt):
+        raise ValueError(f"a pose key ends in <cell now or new>/<cell next>, not {now!r}/{nxt!r}")
+
+
 def pattern(run: str, robot: str, endpoint: str) -> str:
     """Key expression of one endpoint of one robot, or of every robot with `robot = "*"`."""
     check_id(run, "run id")
@@ -97,8 +123,12 @@ def _liveliness(endpoint: str) -> str:
 
 
 def parse(k: str) -> tuple[str, str, str]:
-    """Split a concrete key into (run, robot, endpoint); raise ValueError if it is not ours."""
+    """Split a concrete key into (run, robot, endpoint); raise ValueError if it is not ours
+    (a pose on spatial keys, `pose_key`, is one of ours too)."""
     parts = str(k).split("/")
+    if len(parts) == 6 and parts[3] == POSE:
+        check_pose_tail(parts[4], parts[5])
+        parts = parts[:4]
     if len(parts) != 4 or parts[0] != ROOT:
         raise ValueError(f"not a fleet key: {k!r}")
     _, run, robot, endpoint = parts

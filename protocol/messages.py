@@ -33,8 +33,13 @@ ERROR_CODES = (
     "rejected",  # well-formed request the robot refuses (e.g. unknown teacher)
     "forbidden",  # the sender may not use this endpoint (control is the supervisors')
     "internal",  # the handler failed; the robot's state is unchanged
+    "unknown_program",  # a teacher has no query strategy of the requested name
+    "program_failed",  # the strategy's program failed on the teacher (a plugin, named)
     "unavailable",  # no reply (peer gone) or timeout, raised locally by the caller
 )
+# A teacher's refusals of a program that end an encounter cleanly: the student keeps its model
+# and reports the stage with the code as its outcome; the supervisor files it as a failure.
+PROGRAM_REFUSALS = ("unknown_program", "program_failed")
 
 MAX_CLASSES = 4096  # place classes of any message (the world has at most 50 x 50 = 2,500)
 MAX_ID_LEN = 64

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
+import msgspec
 from msgspec import Meta
 
 from protocol.messages import Body, register
@@ -33,6 +34,17 @@ def session_dates(session: str) -> list[str]:
     return session.split(",") if session else []
 
 
+MAX_STRATEGIES = 256  # strategies one status reply may advertise
+
+
+class StrategyInfo(msgspec.Struct, forbid_unknown_fields=True):
+    """A query strategy a robot can answer: its name and the version of the package that
+    ships it (the fleet's own version for a built-in)."""
+
+    name: Annotated[str, Meta(min_length=1, max_length=32)]
+    version: ShortText
+
+
 class StatusQuery(Body):
     """Anyone holding the fleet's credential -> robot: who are you?"""
 
@@ -53,6 +65,8 @@ class StatusReply(Body):
     pid: Annotated[int, Meta(ge=0)]
     log_dir: Annotated[str, Meta(max_length=4096)]  # where it writes robots/<id>.mcap
     endpoints: Annotated[list[ShortText], Meta(max_length=16)]  # the endpoints it serves
+    # The programs it answers (a teacher, a peer; [] for the others), built-in and plugins.
+    strategies: Annotated[list[StrategyInfo], Meta(max_length=MAX_STRATEGIES)]
 
     def __post_init__(self) -> None:
         if self.role not in ROLES:

@@ -59,6 +59,8 @@ class Ledger:
         self.exchanges: list[tuple[int, tuple[str, int] | None]] = []
         # (sender, seq) of every message handled, in the order handled: a replay feeds these.
         self.inputs: list[tuple[str, int]] = []
+        # What a role adds to its `<robot>.ledger.json` (a living robot: what discovery cost).
+        self.extra: dict[str, object] = {}
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self._log: McapLog | None = None
         if self.out_dir is not None:
@@ -142,6 +144,7 @@ class Ledger:
             "by_stage": {str(k): dict(v) for k, v in sorted(self.by_stage.items())},
             "by_kind": {k: dict(v) for k, v in sorted(self.by_kind.items())},
             "links": {k: dict(v) for k, v in sorted(self.links.items())},
+            **({"extra": dict(self.extra)} if self.extra else {}),
         }
 
     def close(self) -> None:

@@ -10,6 +10,7 @@ import msgpack
 import numpy as np
 
 from protocol.tolerance import Digest, FloatBlock, FloatScalar, Rule, float_fields
+from recordings.fleet_file import recording_path
 from recordings.mcap_io import Recorded, iter_fleet, read_messages
 
 ENVELOPE_FIELDS = ("v", "kind", "run", "src", "dst", "seq", "stage", "t", "body")
@@ -41,9 +42,8 @@ class Recording:
 
 def load(path: str | Path) -> Recording:
     """Read a fleet.mcap and its `fleet` metadata record (scenario text, seed, run id, version)."""
+    path = recording_path(path)  # BadRecording (a ValueError): what the file is instead
     _, meta, _ = read_messages(path)
-    if "fleet" not in meta or "scenario" not in meta["fleet"] or "run_id" not in meta["fleet"]:
-        raise ValueError(f"{path}: no 'fleet' metadata record with scenario and run_id")
     return Recording(meta["fleet"], list(iter_fleet(path)), meta)
 
 

@@ -9,6 +9,7 @@ import msgspec
 
 from protocol.ccl import CPM_REPLY, PSEUDO_REPLY, CpmReply, PseudoReply
 from protocol.envelope import ProtocolError, decode
+from recordings.fleet_file import recording_path
 from recordings.mcap_io import iter_fleet
 
 
@@ -32,7 +33,8 @@ def report(path: str | Path) -> dict[str, object]:
     stages: dict[str, dict[str, int]] = defaultdict(_row)
     total = _row()
     undecodable = 0
-    for rec in iter_fleet(path):
+    # BadRecording: what the file is instead (a robot's own log is counted too)
+    for rec in iter_fleet(recording_path(path, fleet_only=False)):
         n = len(rec.data)
         try:
             env, body = decode(rec.data, max_bytes=max(n, 1))

@@ -6,6 +6,7 @@ local frame. Robots that move are logged on the `virtual_time` timeline.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -19,46 +20,73 @@ def xy(p: tuple[float, float]) -> tuple[float, float]:
     return (p[1], -p[0])
 
 
-def draw_campus(rec: Any, campus: Campus) -> None:
-    """Static: cells with their class ids, each robot's tracks, a start marker, a legend."""
+def _legend_layout(campus: Campus) -> tuple[np.ndarray, float, int] | None:
+    """The map's extent (x0, y0, x1, y1 in view coordinates), a legend row's height and the
+    number of legend rows under it."""
+    pts = [xy(p) for t in campus.tracks for s in t.segments for p in s]
+    pts += [xy(p) for c in campus.cells for p in (c.corners or [c.centre])]
+    if not pts:
+        return None
+    a = np.array(pts)
+    robots = list(dict.fromkeys(t.robot for t in campus.tracks))
+    rows = -(-len(robots) // LEGEND_COLUMNS)
+    return np.r_[a.min(0), a.max(0)], 0.07 * float(np.ptp(a[:, 1]) or 1.0), rows
+
+
+LEGEND_COLUMNS = 2
+
+
+def campus_bounds(campus: Campus) -> tuple[float, float, float, float] | None:
+    """The whole map and its legend, with a margin: the view opens on all of it."""
+    lay = _legend_layout(campus)
+    if lay is None:
+        return None
+    (x0, y0, x1, y1), h, rows = lay
+    bottom = y1 + h * (1.5 + rows)
+    mx, my = 0.06 * (x1 - x0), 0.04 * (bottom - y0)
+    return (float(x0 - mx), float(x1 + mx), float(y0 - my), float(bottom + my))
+
+
+def draw_campus(rec: Any, campus: Campus,
+                colour: Callable[[str], tuple[int, int, int]]) -> None:
+    """Static: cells with their class ids, each robot's tracks (in its colour), a start
+    marker, a legend under the map."""
     import rerun as rr
 
     boxes = [[xy(c) for c in cell.corners + cell.corners[:1]]
              for cell in campus.cells if cell.corners]
     if boxes:
         rec.log(f"{L.CAMPUS}/cells", rr.LineStrips2D(
-            boxes, colors=(150, 150, 150, 120), radii=rr.Radius.ui_points(0.5)), static=True)
+            boxes, colors=(120, 120, 120, 110), radii=rr.Radius.ui_points(0.5)), static=True)
     if campus.cells:
         rec.log(f"{L.CAMPUS}/classes", rr.Points2D(
             [xy(c.centre) for c in campus.cells], labels=[str(c.id) for c in campus.cells],
-            colors=(190, 190, 190), radii=rr.Radius.ui_points(1.5), show_labels=True),
+            colors=(110, 110, 110), radii=rr.Radius.ui_points(1.0), show_labels=True),
             static=True)
     robots = list(dict.fromkeys(t.robot for t in campus.tracks))
-    colour = {r: L.TRACK_COLOURS[i % len(L.TRACK_COLOURS)] for i, r in enumerate(robots)}
+    alpha = 190 if len(campus.tracks) <= 10 else 110  # many sessions on one loop: see through
     for r in robots:
         strips = [[xy(p) for p in seg] for t in campus.tracks if t.robot == r
                   for seg in t.segments]
         if not strips:
             continue
         rec.log(f"{L.CAMPUS}/tracks/{L.path_part(r)}", rr.LineStrips2D(
-            strips, colors=colour[r], radii=rr.Radius.ui_points(1.2)), static=True)
+            strips, colors=(*colour(r), alpha), radii=rr.Radius.ui_points(1.2)), static=True)
         rec.log(f"{L.CAMPUS}/starts/{L.path_part(r)}", rr.Points2D(
-            [strips[0][0]], colors=colour[r], radii=rr.Radius.ui_points(6)), static=True)
-    pts = [xy(p) for t in campus.tracks for s in t.segments for p in s]
-    pts += [xy(p) for c in campus.cells for p in (c.corners or [c.centre])]
-    if robots and pts:  # a legend in rows under the map: a dot and "robot  session"
-        a = np.array(pts)
-        (x0, y0), (x1, y1) = a.min(0), a.max(0)
-        cols = min(2, len(robots))
-        w, h = (x1 - x0) / cols, 0.1 * (y1 - y0)
-        dates = {r: ", ".join(t.session for t in campus.tracks if t.robot == r)
-                 for r in robots}
+            [strips[0][0]], colors=colour(r), radii=rr.Radius.ui_points(5)), static=True)
+    lay = _legend_layout(campus)
+    if robots and lay is not None:  # rows under the map: a dot and "robot  session"
+        (x0, _, x1, y1), h, _ = lay
+        w = (x1 - x0) / LEGEND_COLUMNS
+        dates = {r: [t.session for t in campus.tracks if t.robot == r] for r in robots}
         rec.log(f"{L.CAMPUS}/legend", rr.Points2D(
-            [(x0 + w * (i % cols), y1 + h * (1.5 + i // cols)) for i in range(len(robots))],
-            colors=[colour[r] for r in robots], radii=rr.Radius.ui_points(6),
-            labels=[f"{r}  {dates[r][:32]}" for r in robots], show_labels=True),
+            [(x0 + w * (0.5 + i % LEGEND_COLUMNS), y1 + h * (1.5 + i // LEGEND_COLUMNS))
+             for i in range(len(robots))],
+            colors=[colour(r) for r in robots], radii=rr.Radius.ui_points(6),
+            labels=[f"{r}  " + (", ".join(dates[r]) if len(dates[r]) <= 2
+                                else f"{len(dates[r])} sessions") for r in robots],
+            show_labels=True),
             static=True)
-
 
 
 def log_pose(rec: Any, robot: str, t_s: float, x: float, y: float, heading: float | None,
@@ -86,7 +114,7 @@ def log_encounter(rec: Any, t_s: float, a: str, b: str, xy_a: tuple[float, float
     rec.log(f"{L.CAMPUS}/encounters/{L.path_part(a)}/{L.path_part(b)}",
             rr.LineStrips2D([[xy(xy_a), xy(xy_b)]], colors=(255, 60, 60),
                             radii=rr.Radius.ui_points(2)))
-    rec.log(L.EVENTS, rr.TextLog(text or f"{a} meets {b}", level="INFO"))
+    rec.log(L.ENCOUNTERS, rr.TextLog(text or f"{a} meets {b}", level="INFO"))
     rec.reset_time()
 
 
@@ -106,21 +134,13 @@ def log_link(rec: Any, t_s: float, a: str, b: str, xy_a: tuple[float, float],
     rec.reset_time()
 
 
-def end_link(rec: Any, t_s: float, a: str, b: str, text: str) -> None:
-    """The encounter is over: its line disappears, an event says what it carried."""
+def end_link(rec: Any, t_s: float, a: str, b: str, text: str, level: str = "INFO") -> None:
+    """The encounter is over: its line disappears, the encounters log says what it carried."""
     import rerun as rr
 
     rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
     rec.log(f"{L.CAMPUS}/encounters/{L.path_part(a)}/{L.path_part(b)}", rr.Clear(recursive=False))
-    rec.log(L.EVENTS, rr.TextLog(text, level="INFO"))
-    rec.reset_time()
-
-
-def log_encounter_event(rec: Any, t_s: float, text: str) -> None:
-    import rerun as rr
-
-    rec.set_time(L.VIRTUAL_TIME, duration=float(t_s))
-    rec.log(L.EVENTS, rr.TextLog(text, level="INFO"))
+    rec.log(L.ENCOUNTERS, rr.TextLog(text, level=level))
     rec.reset_time()
 
 

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import re
+import tomllib
 from pathlib import Path
 
 from recordings import fleet_meta
+from recordings import rerun_layout as L
 from recordings.fleet_file import Envelope, FleetFile, open_recording, unpack
 from recordings.report import report
-from recordings.rerun_view import FleetView
+from recordings.rerun_fleet import KT_KINDS, add_living, tick_times
+from recordings.rerun_view import FleetView, kb
 
 OLD_RECORDING = ("older recording: no plan/campus metadata records; robots and stages are "
                  "inferred from the messages, no campus panel")
@@ -55,8 +59,8 @@ def add_events(view: FleetView, envs: list[tuple[int, Envelope]]) -> int:
         elif e.kind == "control.stage_report":
             view.stage_report(int(b["stage"]), e.src, float(b["accuracy"]),
                               float(b["macro_accuracy"]), t_ns=e.t, condition=conds.get(i, ""),
-                              detail=f"{b.get('pseudo_samples', 0)} pseudo-samples, outcome "
-                                     f"{b.get('outcome', 'ok')}")
+                              detail=f"{b.get('pseudo_samples', 0)} pseudo-samples"
+                                     + ("" if b.get("outcome", "ok") == "ok" else ", failed"))
             n += 1
         elif e.kind == "control.dsi_session":
             view.event(f"stage {e.stage}: session {b.get('session')} ({b.get('date')}) -> "
@@ -76,8 +80,65 @@ def add_events(view: FleetView, envs: list[tuple[int, Envelope]]) -> int:
     return n
 
 
-def add_traffic(view: FleetView, envs: list[tuple[int, Envelope]], sizes: list[int]) -> None:
+def _teacher_of(envs: list[tuple[int, Envelope]], i: int, student: str) -> str:
+    """The teacher the student met in the encounter a stage report closes."""
+    met = [e.body.get("teacher", "") for j, e in envs
+           if j < i and e.kind == "control.encounter" and e.dst == student]
+    return str(met[-1]) if met else ""
+
+
+def _why(outcome: str) -> str:
+    """An outcome in plain words: `BusUnavailable: unavailable: no reply from
+    fleet/<run>/teacher2/program within 5 s` -> `no reply from teacher2/program within 5 s
+    (BusUnavailable)`."""
+    text = re.sub(r"fleet/[^/\s]+/", "", outcome)
+    m = re.match(r"^([A-Z]\w+): (?:\w+: )?(.*)$", text)
+    return f"{m.group(2)} ({m.group(1)})" if m else text
+
+
+def add_failures(view: FleetView, envs: list[tuple[int, Envelope]],
+                 gaps: dict | None = None) -> int:
+    """What failed, as ERROR/WARN events naming the robot, marked on the graph and on the
+    accuracy plot: failed encounters (a stage report's outcome), error answers, living-fleet
+    exchanges that did not end in learning, robots whose logs ended early."""
+    n = 0
     for i, e in envs:
+        b = e.body
+        if e.kind == "control.stage_report" and str(b.get("outcome", "ok")) != "ok":
+            teacher = _teacher_of(envs, i, e.src) if int(b.get("stage", 0)) else ""
+            who = f"{e.src} meets {teacher}" if teacher else f"{e.src}"
+            why = _why(str(b["outcome"]))
+            view.failure(teacher or e.src, f"FAILED stage {b.get('stage')}, {who}: {why}",
+                         mark=f"stage {b.get('stage')}",
+                         t_ns=e.t, stage=e.stage, accuracy=float(b["accuracy"]))
+            n += 1
+        elif e.kind == "error":
+            view.failure(e.src, f"stage {e.stage}: {e.src} answered {e.dst} with error "
+                                f"{b.get('code')}: {_why(str(b.get('detail', '')))[:200]}",
+                         t_ns=e.t, stage=e.stage, level="WARN")
+            n += 1
+        elif e.kind == "status.report":
+            for x in b.get("exchanges", []):
+                if x.get("outcome") != "learned":
+                    view.failure(str(x.get("teacher")),
+                                 f"{e.src} asked {x.get('teacher')} for pseudo-samples: "
+                                 f"{x.get('outcome')} ({kb(int(x.get('bytes', 0)))} spent)",
+                                 t_ns=e.t, stage=e.stage, level="WARN")
+                    n += 1
+    t_end = max((e.t for _, e in envs), default=0)
+    last = max((e.stage for _, e in envs), default=0)
+    for robot in sorted(gaps or {}):
+        view.failure(robot, f"{robot}'s log ended early (its process was killed or crashed): "
+                            "messages it sent last may be missing", t_ns=t_end, stage=last,
+                     level="WARN")
+        n += 1
+    return n
+
+
+def add_traffic(view: FleetView, envs: list[tuple[int, Envelope]], sizes: list[int]) -> None:
+    """Every message, stage by stage (the plots' x axis): a message sent late with an early
+    stage counts towards that stage."""
+    for i, e in sorted(envs, key=lambda ie: (ie[1].stage, ie[1].t, ie[0])):
         view.message(e.t, e.src, e.dst, e.kind, sizes[i], e.stage, e.seq)
 
 
@@ -106,21 +167,44 @@ def envelopes(rec: FleetFile) -> tuple[list[tuple[int, Envelope]], list[int]]:
     return envs, [len(m.data) for m in rec.messages]
 
 
+def recording_mode(rec: FleetFile, plan: fleet_meta.Plan | None) -> str:
+    """ccl, sweep, dsi or living: the plan's mode, a sweep when its scenario has one."""
+    if plan is not None and plan.mode in ("dsi", "living"):
+        return plan.mode
+    if plan is None and any(m.topic.endswith("/stats") for m in rec.messages):
+        return "dsi"
+    try:
+        scenario = tomllib.loads(str(rec.metadata.get("fleet", {}).get("scenario", "")))
+    except tomllib.TOMLDecodeError:
+        scenario = {}
+    return "sweep" if "sweep" in scenario else "ccl"
+
+
+def span_of(envs: list[tuple[int, Envelope]]) -> L.Span:
+    """The run's whole range: its last stage, and a living fleet's last virtual time."""
+    ticks = tick_times(envs)
+    return L.Span(stages=max((e.stage for _, e in envs), default=0),
+                  virtual_s=max(ticks.values(), default=0.0))
+
+
 def add_recording(view: FleetView, path: str | Path, *, live: bool = False) -> dict[str, int]:
-    """Log a recording into a view. `live`: only its traffic and totals (the live view already
-    showed the plan, the stages and the events as they happened)."""
+    """Log a recording into a view. `live`: only its traffic, failures and totals (the live
+    view already showed the plan, the stages and the events as they happened)."""
     rec = open_recording(path)
     envs, sizes = envelopes(rec)
     stats = {"messages": len(rec.messages), "undecodable": len(rec.messages) - len(envs),
              "stages": 0, "robots": 0}
     t_end = max((e.t for _, e in envs), default=0)
     last_stage = max((e.stage for _, e in envs), default=0)
+    gaps = rec.metadata.get("gaps", {})
+    plan, campus, outcome = fleet_meta.from_records(rec.metadata)
+    if (view.plan or plan) is not None and (view.plan or plan).mode == "living":
+        view.clock = tick_times(envs)  # every log of a living fleet also at its virtual time
     if live and view.dsi:
         # The live DSI view gets no stage hooks as a run goes (the sessions are reported by
         # the nodes): its sessions and evaluations come from the recording at the end.
         stats["stages"] = add_events(view, envs)
     if not live:
-        plan, campus, outcome = fleet_meta.from_records(rec.metadata)
         t0 = min((e.t for _, e in envs), default=0)
         if plan is None:
             plan = fleet_meta.infer_plan([(e.kind, e.src, e.dst, e.stage, e.body)
@@ -131,17 +215,16 @@ def add_recording(view: FleetView, path: str | Path, *, live: bool = False) -> d
         for r in plan.robots:
             view.robot_joined(r.id, t0, 0, how=how)
         stats["stages"] = add_events(view, envs)
+    every = envs
     if _living(view.plan):
-        from recordings.rerun_fleet import KT_KINDS, add_living
-
         stats.update(add_living(view, envs, sizes))
         # Ticks, poses and statuses are in the campus and accuracy views: the traffic views
         # show the knowledge transfer (each of those messages, as for every fleet).
         envs = [(i, e) for i, e in envs if e.kind in KT_KINDS]
     add_traffic(view, envs, sizes)
+    stats["failures"] = add_failures(view, every, gaps)
     view.totals(totals_markdown(report(path)), t_ns=t_end, stage=last_stage)
     if not live:
-        gaps = rec.metadata.get("gaps", {})
         if outcome is not None:
             view.outcome(outcome.status, outcome.detail, t_ns=t_end + 1, stage=last_stage)
         else:
@@ -152,21 +235,19 @@ def add_recording(view: FleetView, path: str | Path, *, live: bool = False) -> d
                          "every robot acknowledged its shutdown (inferred)" if done else
                          "not every robot acknowledged a shutdown (inferred)",
                          t_ns=t_end + 1, stage=last_stage)
-        if gaps:
-            view.event(f"logs that ended early: {', '.join(sorted(gaps))}", t_ns=t_end + 1,
-                       stage=last_stage, level="WARN")
-    stats["robots"] = len({r for _, e in envs for r in (e.src, e.dst)})
+    stats["robots"] = len({r for _, e in envs for r in (e.src, e.dst)
+                           if L.is_robot(view.plan, r)})
     return stats
 
 
 def mcap_to_rrd(mcap_path: str | Path, rrd_path: str | Path) -> dict[str, int]:
-    """Convert a fleet.mcap into a Rerun file with its default blueprint; what was written."""
+    """Convert a fleet.mcap into a Rerun file with its mode's application id and default
+    blueprint, its plots fixed to the run's whole range; what was written."""
     rec = open_recording(mcap_path)
     plan, campus, _ = fleet_meta.from_records(rec.metadata)
-    dsi = (plan.mode == "dsi" if plan is not None else
-           any(m.topic.endswith("/stats") for m in rec.messages))
-    view = FleetView(rec.run_id, save=rrd_path, dsi=dsi, campus=campus is not None,
-                     living=_living(plan))
+    envs, _ = envelopes(rec)
+    view = FleetView(rec.run_id, mode=recording_mode(rec, plan), save=rrd_path,
+                     campus=campus, plan=plan, span=span_of(envs))
     try:
         info = add_recording(view, mcap_path)
     finally:

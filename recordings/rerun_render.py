@@ -1,6 +1,6 @@
 """Render a .rrd in the real Rerun viewer, headless, and screenshot it and each of its views.
 
-    python -m recordings.rerun_render RUN.rrd OUT.png [--views DIR]
+    python -m recordings.rerun_render RUN.rrd OUT.png [--views DIR] [--small WIDTH]
 
 needs a Vulkan driver; on Debian Mesa's software one (`apt-get install mesa-vulkan-drivers`).
 """
@@ -57,9 +57,11 @@ def render(rrd: str | Path, out_png: str | Path, *, views_dir: Path | None = Non
 
 
 def render_all(jobs: list[tuple[str | Path, str | Path, Path | None]], *,
-               window_size: str = "1600x1000", settle_s: float = 3.0
-               ) -> list[list[RenderedView]]:
-    """`render` for several recordings, one after the other in one headless viewer."""
+               window_size: str = "1600x1000", settle_s: float = 3.0,
+               keep_open: frozenset[int] = frozenset()) -> list[list[RenderedView]]:
+    """`render` for several recordings, one after the other in one headless viewer; each is
+    closed before the next opens, except the jobs whose index is in `keep_open` (to see what
+    the viewer shows of a recording opened beside another)."""
     from rerun.experimental import ViewerClient
 
     viewer = start_viewer(headless=True, window_size=window_size,
@@ -67,9 +69,10 @@ def render_all(jobs: list[tuple[str | Path, str | Path, Path | None]], *,
     try:
         client = _connect(ViewerClient, viewer.url)
         out = []
-        for rrd, png, views_dir in jobs:
+        for k, (rrd, png, views_dir) in enumerate(jobs):
             out.append(_render_one(client, Path(rrd), Path(png), views_dir, settle_s))
-            client.close("all")
+            if k not in keep_open:
+                client.close("all")
         return out
     finally:
         viewer.stop()
@@ -115,10 +118,26 @@ def _shot(client, view_id: str) -> bytes | None:
             c["active_tab"] = ref
             client.set_blueprint(bp.blueprint, store_id=bp.store_id)
             time.sleep(1.5)
-    try:
-        return client.take_screenshot(view_id)
-    except ConnectionError:
-        return None
+    for attempt in range(3):  # a loaded machine can miss the client's deadline: try again
+        try:
+            return client.take_screenshot(view_id)
+        except TimeoutError:
+            time.sleep(2.0 * (attempt + 1))
+        except ConnectionError:
+            return None
+    return None
+
+
+def shrink(png: Path, width: int, colours: int = 256) -> None:
+    """Rewrite a screenshot `width` pixels wide with a palette of `colours`: small enough to
+    commit, legible still (the viewer's dark theme has few colours)."""
+    from PIL import Image
+
+    with Image.open(png) as im:
+        rgb = im.convert("RGB")
+    h = round(rgb.height * width / rgb.width)
+    small = rgb.resize((width, h), Image.Resampling.LANCZOS)
+    small.quantize(colours, method=Image.Quantize.FASTOCTREE).save(png, optimize=True)
 
 
 def _connect(client_cls, url: str, wait_s: float = 30.0):
@@ -140,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("png")
     p.add_argument("--views", help="folder for one screenshot per view")
     p.add_argument("--size", default="1600x1000", help="window size, e.g. 1600x1000")
+    p.add_argument("--small", type=int, metavar="WIDTH",
+                   help="then rewrite OUT.png WIDTH pixels wide, palette colours (for docs)")
     a = p.parse_args(argv)
     why = missing_renderer()
     if why:
@@ -149,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
                     window_size=a.size):
         print(f"{v.view_class:12s} {v.name!r}: {v.entities} entities, ink {v.ink:.3f}"
               f"{' ' + '; '.join(v.reports) if v.reports else ''}")
+    if a.small:
+        shrink(Path(a.png), a.small)
     print(f"wrote {a.png}")
     return 0
 

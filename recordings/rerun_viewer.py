@@ -7,6 +7,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +46,7 @@ class ViewerError(RuntimeError):
 class Viewer:
     proc: subprocess.Popen
     port: int
+    state_dir: str | None = None  # a headless viewer's own data folder, removed at stop
 
     @property
     def url(self) -> str:
@@ -59,6 +61,8 @@ class Viewer:
             except (ProcessLookupError, subprocess.TimeoutExpired):
                 os.killpg(self.proc.pid, 9)
                 self.proc.wait(10)
+        if self.state_dir is not None:
+            shutil.rmtree(self.state_dir, ignore_errors=True)
 
 
 def start_viewer(*, headless: bool = False, window_size: str = "1600x1000",
@@ -73,17 +77,23 @@ def start_viewer(*, headless: bool = False, window_size: str = "1600x1000",
     port = free_port()
     cmd = [exe, "--port", str(port), "--bind", "127.0.0.1", "--hide-welcome-screen"]
     env = {**os.environ, "RERUN_APP_ONLY": "true"}
+    state_dir = None
     if headless:
         cmd += ["--headless", "--renderer", "vulkan", "--window-size", window_size]
+        # Its own data folder: the viewer keeps each application's last layout there, and
+        # a render must show a recording's default blueprint, not a layout left by the last.
+        state_dir = tempfile.mkdtemp(prefix="rerun-headless-")
+        env["XDG_DATA_HOME"] = state_dir
         if Path(LAVAPIPE_ICD).exists() and "VK_ICD_FILENAMES" not in env:
             env["VK_ICD_FILENAMES"] = LAVAPIPE_ICD
     out = open(log, "wb") if log is not None else subprocess.DEVNULL  # noqa: SIM115
     proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, start_new_session=True)
-    viewer = Viewer(proc, port)
+    viewer = Viewer(proc, port, state_dir)
     deadline = time.monotonic() + wait_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
+            viewer.stop()  # removes its data folder
             raise ViewerError(f"the Rerun viewer exited with code {proc.returncode} at start")
         try:
             with socket.create_connection(("127.0.0.1", port), timeout=0.5):

@@ -1,4 +1,4 @@
-"""The `fleet` command: `fleet up [SCENARIO]`, `check`, `report`, `replay`, `merge`, `world`."""
+"""The `fleet` command: one subcommand per entry of COMMANDS (`fleet --help` lists them)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from pathlib import Path
 from bus_sim.zenoh_mesh import DEFAULT_LISTEN
 from fleet import scenario as scenario_mod
 from fleet.run.context import EXIT_INTERRUPTED, EXIT_INVALID
+from fleet.run.results import package_version
 from fleet.scenario import conditions as conditions_mod
 
 
@@ -68,8 +69,14 @@ def _up_connect_options(up: argparse.ArgumentParser) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="fleet", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
+    p = argparse.ArgumentParser(
+        prog="fleet", description="A multi-robot Continual Communicative Learning fleet "
+        "(simulated world, robots as processes over Zenoh). Commands: "
+        + ", ".join(COMMANDS) + ".", epilog="`fleet COMMAND --help` gives a command's "
+        "options; README.md and docs/ say what each one does.")
+    p.add_argument("--version", action="version", version=f"fleet {package_version()}",
+                   help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     up = sub.add_parser("up", help="launch a fleet on a scenario (default: embedded quickstart)")
     up.add_argument("scenario", nargs="?", help="scenario TOML file")
     up.add_argument("--out", help="run folder, new or empty (default "

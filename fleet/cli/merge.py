@@ -53,7 +53,7 @@ class _Silent(Progress):
     def stage_done(self, row: dict[str, object]) -> None:
         pass
 
-    def advance(self) -> None:
+    def advance(self, **counts: int) -> None:
         pass
 
 

@@ -21,10 +21,12 @@ from fleet.run.context import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_INVALID, Group
 from fleet.run.lifecycle import FleetRun
 from fleet.run.results import package_version
 from fleet.scenario import conditions as conditions_mod
+from fleet.scenario.plugins import missing as plugins_missing
 from protocol import keys
 from recordings import replay
 from recordings.files import short
 from recordings.fingerprint import differences, fingerprint_id, numeric_fingerprint
+from recordings.fleet_file import recording_path
 from recordings.mcap_io import Recorded, iter_fleet
 
 
@@ -38,7 +40,15 @@ def replay_command(path: str, out: str | None, quiet: bool, exact: bool = False,
     """Exit 0 identical/equivalent, 1 diverged or the replayed fleet failed, 2 when the
     recording cannot be read or replayed (one line per problem, no traceback)."""
     try:
+        path = str(recording_path(path))  # a run folder names its fleet.mcap
         rec = replay.load(path)
+        lacking, notes = plugins_missing(rec.metadata.get("plugins"))
+        if lacking:  # named before the scenario's own check would refuse their names
+            for line in lacking:
+                _say(f"{short(path)}: cannot replay: {line}")
+            return EXIT_INVALID
+        for line in notes:
+            _say(line)
         sc = scenario_mod.parse(rec.scenario_text, f"{short(path)} (recorded scenario)")
         keys.check_id(rec.run_id, "recorded run id")
     except OSError as e:

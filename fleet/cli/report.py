@@ -10,6 +10,7 @@ from rich.table import Table
 
 from fleet.run.context import EXIT_INVALID
 from recordings.files import InputFileError, short
+from recordings.fleet_file import BadRecording
 from recordings.report import report
 
 
@@ -17,8 +18,8 @@ def report_command(path: str, as_json: bool) -> int:
     """Exit 0 with the tables; 2 if the recording cannot be read (one line, no traceback)."""
     try:
         rep = report(path)
-    except InputFileError as e:  # not a regular file, too large, not (or not all) MCAP
-        print(f"fleet report: {e}", file=sys.stderr)
+    except (InputFileError, BadRecording) as e:  # not a regular file, too large, not MCAP,
+        print(f"fleet report: {e}", file=sys.stderr)  # not (all) a fleet recording
         return EXIT_INVALID
     except OSError as e:
         print(f"fleet report: {short(path)}: cannot read: {e.strerror}", file=sys.stderr)

@@ -26,11 +26,16 @@ from protocol import keys
 def robot_command(scenario: str | None, robot: str, run: str, connect: str,
                   out: str | None = None, tls_ca: str = "") -> int:
     """Check everything, then become the robot (exec `python -m agents.run CONFIG`)."""
+    lacking: set[str] = set()  # strategies the plan names that this host has no plugin for
     try:
-        sc, text = scenario_mod.load(scenario)
+        sc, text = scenario_mod.load(scenario, lacking=lacking)
     except scenario_mod.ScenarioError as e:
         print(f"fleet robot: {e}", file=sys.stderr)
         return EXIT_INVALID
+    if lacking:
+        print(f"fleet robot: note: no plugin here for strategy {', '.join(sorted(lacking))}: "
+              f"{robot} answers it with unknown_program, and a fleet up --connect that needs "
+              "it refuses this robot", file=sys.stderr)
     problems = invalid(sc, run)
     try:
         keys.check_id(robot, "robot id")

@@ -19,9 +19,13 @@ def _write(cmd: str, src: str, out: str, force: bool,
            convert: Callable[[Path, Path], dict]) -> tuple[int, dict | None]:
     """Check the paths, convert into a temporary file beside `out`, then move it in place:
     bad input changes nothing on disk."""
-    from recordings.fleet_file import BadRecording, open_recording
+    from recordings.fleet_file import BadRecording, open_recording, recording_path
 
-    s, o = Path(src), Path(out)
+    o = Path(out)
+    try:
+        s = recording_path(src)  # a run folder names its fleet.mcap
+    except BadRecording as e:
+        return _fail(cmd, str(e)), None
     if o.exists() and s.exists() and o.resolve() == s.resolve():
         return _fail(cmd, f"the output {o} is the input; choose another -o"), None
     if o.exists() and not force:

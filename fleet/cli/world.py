@@ -12,6 +12,7 @@ import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
 from bus_sim.world import World, WorldConfig
+from fleet.scenario.load import locate
 from fleet.scenario.schema import Scenario
 
 # The scenario's own `seed` (type and bounds): `fleet world` refuses what `fleet check` refuses
@@ -23,7 +24,7 @@ def load_world_scenario(path: str | None) -> tuple[WorldConfig, int]:
     """(WorldConfig from the [world] table, top-level seed) of a scenario TOML; defaults if None."""
     if path is None:
         return WorldConfig(), 0
-    p = Path(path)
+    p = locate(path)  # the docs' `scenarios/...` from any folder; ScenarioError otherwise
     if not p.is_file():
         raise ValueError(f"scenario file {p} does not exist")
     try:

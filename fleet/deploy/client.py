@@ -72,7 +72,8 @@ class Alive:
                 "sessions": session_dates(s.session), "index": s.index,
                 "scenario": s.scenario, "seed": s.seed, "service": s.service, "host": s.host,
                 "pid": s.pid, "plan": s.plan, "log_dir": s.log_dir,
-                "endpoints": list(s.endpoints)}
+                "endpoints": list(s.endpoints),
+                "strategies": [{"name": x.name, "version": x.version} for x in s.strategies]}
 
 
 class HubClient:

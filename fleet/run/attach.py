@@ -26,6 +26,7 @@ from bus_sim.zenoh_mesh import EndpointError, Tls, check_connect, client_config,
 from fleet.deploy.hub import SUPERVISOR_CHUNK_BYTES, Hub
 from fleet.deploy.launcher import RobotProcess
 from fleet.run.context import SUPERVISOR, RunFailed
+from fleet.scenario.conditions import needed_strategies
 from protocol import keys
 from protocol.envelope import decode, encode
 from protocol.status import StatusQuery, StatusReply
@@ -229,6 +230,14 @@ def check_plan(run: RunContext, cfg: RobotConfig, status: StatusReply) -> None:
             f"{status.role}, session {status.session}, seed {status.seed}; plan digest "
             f"{status.plan}, ours {cfg.plan_digest()}): start it with this scenario, or "
             "stop it first (fleet down)")
+    if cfg.role in ("teacher", "peer"):  # it must answer every strategy the plan asks for
+        have = {s.name for s in status.strategies}
+        lack = [s for s in needed_strategies(run.sc) if s not in have]
+        if lack:
+            raise RunFailed(
+                f"{cfg.robot} (on {status.host}) cannot answer strategy "
+                f"{', '.join(map(repr, lack))}: no such plugin is installed where it runs; "
+                "install the package that ships it there and restart the robot")
 
 
 def adopt(run: RunContext, cfg: RobotConfig, status: StatusReply) -> AdoptedRobot:

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from fleet.deploy.launcher import exit_text
+from fleet.scenario.plugins import used as plugins_used
 from fleet.view.records import records as view_records
 from protocol import PROTOCOL_VERSION
 from recordings.files import MiB, read_capped
@@ -58,6 +59,8 @@ def write_results(sc: Scenario, text: str, state: RunState,
                       "name": sc.name, "fingerprint": json.dumps(fp, sort_keys=True)}}
     if state.conditions:
         meta["fleet"]["conditions"] = json.dumps(state.conditions)
+    plugins = plugins_used(sc)  # what a replay must have installed (fleet replay says)
+    meta["fleet"]["plugins"] = json.dumps(plugins)
     # plan, campus, outcome: the recording explains itself
     meta.update(view_records(sc, [p.cfg for p in [*state.robots, *state.adopted]],
                              state.status, state.failures))
@@ -87,6 +90,7 @@ def write_results(sc: Scenario, text: str, state: RunState,
         "protocol_version": PROTOCOL_VERSION,
         "fingerprint": fp,
         "fingerprint_id": fingerprint_id(fp),
+        "plugins": plugins,
         "status": state.status,
         "wall_seconds": round(time.monotonic() - state.started, 3),
         "robots": [{"id": p.id, "role": p.cfg.role, "pid": p.pid, "session": p.cfg.session,

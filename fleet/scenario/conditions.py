@@ -19,6 +19,15 @@ class Condition:
     p_enc: str = ""  # wire encoding of P(y|x); "" = the scenario's [ccl] p_enc
 
 
+def needed_strategies(sc: Scenario) -> list[str]:
+    """The query strategies the scenario's teachers (a living fleet's robots) must answer."""
+    if sc.mode == "living":
+        return [sc.living.strategy]
+    if sc.mode == "dsi":
+        return []
+    return list(dict.fromkeys(c.strategy for c in conditions(sc)))
+
+
 def conditions(sc: Scenario) -> list[Condition]:
     """Every condition of the scenario, scenario-major (robots are built once per j)."""
     if sc.sweep is None:

@@ -1,4 +1,5 @@
-"""Names a scenario gives: robot ids (`student0`, `teacher1` …, `dsi0` …), its strategies."""
+"""Names a scenario gives: robot ids (`student0`, `teacher1` …, `dsi0` …), its strategies and
+learners (built-in or installed plugins, agents.plugins)."""
 
 from __future__ import annotations
 
@@ -21,12 +22,29 @@ def sweep_prefix(sweep: bool, j: int) -> str:
     return f"j{j}-" if sweep else ""
 
 
-def known_strategy(name: str) -> str:
-    """`name` if a query strategy of that name is registered, else ValueError listing them."""
+def known_strategy(name: str, context: object = None) -> str:
+    """`name` if a query strategy of that name is built in or installed as a plugin, else
+    ValueError listing both (agents.plugins). With a validation context holding a set
+    `lacking` (a robot that only serves, `fleet robot`), a name not installed here is noted
+    there instead: that robot refuses it when asked (`unknown_program`)."""
     # Imported here, not at the top: the registry loads torch, which `fleet check` of a
     # scenario without strategies never needs (no circle: agents never imports fleet).
-    from agents.learning.ccl.registry import REGISTRY
+    from agents.learning.ccl.registry import STRATEGIES
 
-    if name not in REGISTRY:
-        raise ValueError(f"unknown strategy {name!r}; known: {', '.join(sorted(REGISTRY))}")
+    if not STRATEGIES.has(name):
+        lacking = context.get("lacking") if isinstance(context, dict) else None
+        if not isinstance(lacking, set):
+            raise ValueError(STRATEGIES.unknown(name))
+        lacking.add(name)
+    return name
+
+
+def known_learner(name: str) -> str:
+    """`name` if a DSI learner of that name is built in or installed, else ValueError."""
+    # Imported here, as the strategies are: the learners load scipy, which `fleet check` of a
+    # scenario otherwise never needs.
+    from agents.learning.analytic.dsi_learner import LEARNERS
+
+    if not LEARNERS.has(name):
+        raise ValueError(LEARNERS.unknown(name))
     return name

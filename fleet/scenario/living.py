@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from agents.peer_config import EncounterParams
 from fleet.scenario.ids import known_strategy
@@ -50,8 +50,8 @@ class LivingConfig(EncounterParams):
 
     @field_validator("strategy")
     @classmethod
-    def _known_strategy(cls, v: str) -> str:
-        return known_strategy(v)
+    def _known_strategy(cls, v: str, info: ValidationInfo) -> str:
+        return known_strategy(v, info.context)
 
     @model_validator(mode="after")
     def _robots_exist(self) -> LivingConfig:

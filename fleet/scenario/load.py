@@ -25,6 +25,9 @@ from recordings.files import SCENARIO_CAP, InputFileError, read_capped, short
 # memory grow with the square of a dotted key's parts (10 KB of `a.a.a...` took 149 MB, 200 KB
 # 7.9 GB), so a 1 MiB file of one such key would meet the OOM killer. No scenario key has more
 # than 4 parts or is longer than a few dozen characters.
+# Where relative scenario paths are looked for when they are not in the current folder: the
+# repository this package runs from (its scenarios/ folder is what the docs name).
+REPO = Path(__file__).resolve().parents[2]
 MAX_KEY_PARTS = 16
 MAX_KEY_CHARS = 1024
 _DOTTED = re.compile(r"""(?:(?:[A-Za-z0-9_-]+|"[^"\n]*"|'[^'\n]*')[ \t]*\.[ \t]*)"""
@@ -35,14 +38,17 @@ def default_text() -> str:
     return resources.files("fleet.data").joinpath(DEFAULT_SCENARIO).read_text()
 
 
-def load(path: str | Path | None) -> tuple[Scenario, str]:
+def load(path: str | Path | None, *,
+         lacking: set[str] | None = None) -> tuple[Scenario, str]:
     """Parse and validate a scenario file (None = the embedded default); return it and its text.
 
     The file must be a regular file of at most SCENARIO_CAP bytes (a FIFO, a device such as
-    /dev/zero or a huge file is refused before it is read)."""
+    /dev/zero or a huge file is refused before it is read). With a set `lacking`, query
+    strategies not installed here are added to it instead of refused (`parse`)."""
     if path is None:
         text, where = default_text(), f"<embedded {DEFAULT_SCENARIO}>"
     else:
+        path = locate(path)
         try:
             raw = read_capped(path, SCENARIO_CAP, "scenario")
         except InputFileError as e:
@@ -52,12 +58,32 @@ def load(path: str | Path | None) -> tuple[Scenario, str]:
         except UnicodeDecodeError:
             raise ScenarioError(f"{short(str(path))}: scenario is not UTF-8 text") from None
         where = short(str(path))
-    return parse(text, where), text
+    return parse(text, where, lacking=lacking), text
 
 
-def parse(text: str, where: str = "<scenario>") -> Scenario:
+def locate(path: str | Path) -> Path:
+    """`path` itself if it exists; else, for a relative path such as the docs' own
+    `scenarios/fleet8.toml`, the repository's copy (the folder this package is installed
+    from), so the docs' commands work from any folder; else ScenarioError saying where it
+    looked."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return p
+    repo = REPO / p
+    if repo.is_file():
+        return repo
+    raise ScenarioError(f"{short(str(path))}: no such scenario file (looked in the current "
+                        f"folder, {Path.cwd()}, and in the repository, {REPO})")
+
+
+def parse(text: str, where: str = "<scenario>", *,
+          lacking: set[str] | None = None) -> Scenario:
     """Validate a scenario: TOML, then finite values only, then the schema with strict types
-    (no booleans or strings where numbers belong), then settings that would do nothing."""
+    (no booleans or strings where numbers belong), then settings that would do nothing.
+
+    A query strategy is a name built in or installed as a plugin; with a set `lacking`, a
+    name not installed here is added to it instead (a robot that only serves: it refuses
+    that strategy when asked)."""
     too_long = _key_too_long(text)
     if too_long:
         raise ScenarioError(f"{where}: not a scenario: {too_long}")
@@ -73,7 +99,9 @@ def parse(text: str, where: str = "<scenario>") -> Scenario:
         try:
             # JSON mode + strict: ints stay ints (a bool or "3" is refused), arrays may fill
             # tuples; non-finite floats were refused above.
-            sc = Scenario.model_validate_json(json.dumps(data), strict=True)
+            sc = Scenario.model_validate_json(
+                json.dumps(data), strict=True,
+                context=None if lacking is None else {"lacking": lacking})
         except ValidationError as e:
             errors = [(err["loc"], "unknown key" if err["type"] == "extra_forbidden"
                        else err["msg"]) for err in e.errors(include_url=False)]

@@ -19,7 +19,7 @@ from pydantic import (
 from agents.config import LearningConfig, Timeouts
 from agents.dsi_config import MAX_NODES, DsiConfig
 from bus_sim.world import WorldConfig
-from fleet.scenario.ids import known_strategy
+from fleet.scenario.ids import known_learner, known_strategy
 from fleet.scenario.living import LivingConfig
 from protocol import keys
 from protocol.messages import Link
@@ -59,8 +59,8 @@ class CclConfig(BaseModel):
 
     @field_validator("strategy")
     @classmethod
-    def _known_strategy(cls, v: str) -> str:
-        return known_strategy(v)
+    def _known_strategy(cls, v: str, info: ValidationInfo) -> str:
+        return known_strategy(v, info.context)
 
 
 class SweepConfig(BaseModel):
@@ -91,9 +91,9 @@ class SweepConfig(BaseModel):
 
     @field_validator("strategies")
     @classmethod
-    def _known(cls, v: list[str]) -> list[str]:
+    def _known(cls, v: list[str], info: ValidationInfo) -> list[str]:
         for name in v:
-            CclConfig._known_strategy(name)
+            known_strategy(name, info.context)
         if len(set(v)) != len(v):
             raise ValueError("strategies repeat")
         return v
@@ -192,6 +192,17 @@ class Scenario(BaseModel):
     learning: LearningConfig = Field(default_factory=LearningConfig)
     world: WorldConfig = Field(default_factory=WorldConfig)
     timeouts: Timeouts = Field(default_factory=Timeouts)
+
+    @field_validator("dsi")
+    @classmethod
+    def _known_learner(cls, v: DsiConfig) -> DsiConfig:
+        if "learner" not in v.model_fields_set:  # the default is a built-in
+            return v
+        try:  # the [dsi] table's learner: built in or installed (agents.dsi_config says why)
+            known_learner(v.learner)
+        except ValueError as e:
+            raise ValueError(f"learner: {e}") from None
+        return v
 
     @field_validator("name")
     @classmethod

@@ -1,7 +1,9 @@
-"""The terminal view of a run (rich): robots joining, stages advancing, the results table."""
+"""The terminal view of a run (rich): robots joining, the mode's work advancing, the results
+table (its rows and columns are the mode's: `Mode.table_rows`)."""
 
 from __future__ import annotations
 
+import re
 import sys
 import threading
 import time
@@ -10,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.progress import Progress as RichProgress
 from rich.table import Table
@@ -19,9 +22,72 @@ if TYPE_CHECKING:
     from fleet.scenario import Scenario
 
 
+# A row of the results table: column heading -> value, in column order (the mode's words).
+Row = dict[str, object]
+OK = "ok"
+# "fleet/<run>/<robot>/<endpoint>" in an error: said as "<robot>'s <endpoint> endpoint".
+_KEY = re.compile(r"fleet/[A-Za-z0-9_\-]+/([A-Za-z0-9_\-]+)/([a-z_]+)")
+# What each mode's progress bar counts (the living fleet: clock ticks of virtual time).
+_BAR = {"ccl": "stages", "dsi": "sessions", "living": "ticks"}
+
+
+def plain_outcome(text: object) -> str:
+    """An outcome as a person reads it: "ok", or what failed without the exception's class
+    name and with keys said as robots ("BusUnavailable: unavailable: no reply from
+    fleet/r/teacher2/program within 5 s" -> "no reply from teacher2's program endpoint
+    within 5 s")."""
+    s = str(text or OK).strip()
+    if s == OK:
+        return OK
+    s = re.sub(r"^[A-Z][A-Za-z]*(Error|Exception|Unavailable|Failed|Timeout)?: ", "", s)
+    s = re.sub(r"^unavailable: ", "", s)
+    return _KEY.sub(lambda mt: f"{mt.group(1)}'s {mt.group(2)} endpoint", s)
+
+
+def cell(value: object) -> str:
+    """One table cell: accuracies to 3 decimals, counts with thousands separators."""
+    if value is None or value == "":
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    if isinstance(value, int):
+        return f"{value:,}"
+    return str(value)
+
+
+def results_table(title: str, rows: list[Row]) -> Table:
+    """The results table: one column per key of the rows (in order), numbers right-aligned;
+    an `outcome` column other than "ok" in red."""
+    table = Table(title=title)
+    cols = list(rows[0]) if rows else []
+    for col in cols:
+        numeric = all(isinstance(r.get(col), int | float) for r in rows)
+        table.add_column(col, justify="right" if numeric else "left",
+                         overflow="fold", no_wrap=False)
+    for r in rows:
+        cells = [cell(r.get(c)) for c in cols]
+        style = "red" if str(r.get("outcome", OK)) != OK else None
+        table.add_row(*cells, style=style)
+    return table
+
+
+def outcome_title(results: dict, rows: list[Row]) -> str:
+    """`run ID - STATUS`, and how many rows of the table did not end "ok"."""
+    title = f"run {results['run_id']} - {results['status']}"
+    bad = [r for r in rows if str(r.get("outcome", OK)) != OK]
+    if bad:
+        title += f", {len(bad)} of {len(rows)} rows failed (see outcome)"
+    if any("strategy" in r for r in rows):
+        title += " (after the last teacher; all stages in results.csv)"
+    return title
+
+
 class Progress:
     def __init__(self, *, quiet: bool = False) -> None:
-        self.console = Console(stderr=True, quiet=quiet)
+        # log_path=False: a progress line ends with what happened, not with this file's name.
+        self.console = Console(stderr=True, quiet=quiet, log_path=False)
         self._bar = RichProgress(TextColumn("{task.description}"), BarColumn(),
                                  MofNCompleteColumn(), TimeElapsedColumn(),
                                  console=self.console, transient=False)
@@ -29,6 +95,8 @@ class Progress:
         self.view = None  # a recordings.rerun_view.FleetView when --rerun is on
         self._view_setup: threading.Thread | None = None
         self._sweep = False
+        self._mode = "ccl"
+        self._bar_label = "stages"
 
     def warn(self, text: str) -> None:
         """One warning line (also when --quiet: a warning is not progress)."""
@@ -41,6 +109,7 @@ class Progress:
         """The live view gets the plan and the campus (built on a thread: robots start
         meanwhile)."""
         self._sweep = sc.sweep is not None
+        self._mode = sc.mode
         if self.view is None:
             return
         from fleet.view.records import build
@@ -54,7 +123,8 @@ class Progress:
         self.console.print(f"[bold]fleet up[/] run [cyan]{run_id}[/]: {', '.join(robots)}")
         self._bar.start()
         self._robots = self._bar.add_task("robots ready", total=len(robots))
-        self._stages = self._bar.add_task("stages", total=stages)
+        self._bar_label = _BAR.get(self._mode, "stages")
+        self._stages = self._bar.add_task(self._bar_label, total=stages)
 
     def joined(self, robot: str) -> None:
         self._bar.console.log(f"{robot} joined")
@@ -69,8 +139,12 @@ class Progress:
             self.view.event(f"stage {stage}: {what}", stage=stage)
 
     def stage_done(self, row: dict[str, object]) -> None:
-        self._bar.console.log(f"stage {row['stage']}: accuracy {row['accuracy']:.3f}, "
-                              f"macro {row['macro_accuracy']:.3f}")
+        outcome = plain_outcome(row.get("outcome"))
+        met = f" ({row['teacher']})" if row.get("teacher") else ""
+        failed = "" if outcome == OK else f"; FAILED: {outcome}"
+        self._bar.console.log(f"stage {row['stage']}{met}: accuracy {row['accuracy']:.3f}, "
+                              f"macro {row['macro_accuracy']:.3f}{failed}",
+                              style="red" if failed else None, markup=False)
         self._bar.advance(self._stages)
         if self.view is not None:
             cond = f"{row.get('strategy')} n={row.get('n')}" if self._sweep else ""
@@ -78,40 +152,31 @@ class Progress:
                                    float(row["accuracy"]), float(row["macro_accuracy"]),
                                    condition=cond, detail=f"outcome {row.get('outcome', 'ok')}")
 
-    def advance(self) -> None:
-        """One more unit of work on the stages bar (a DSI session, say)."""
+    def advance(self, **counts: int) -> None:
+        """One more unit of the mode's work on its bar (a DSI session, a clock tick); `counts`
+        (a living fleet's encounters and exchanges so far, say) are shown beside the bar."""
         if self._stages is not None:
-            self._bar.advance(self._stages)
+            what = ", ".join(f"{n:,} {name}" for name, n in counts.items())
+            self._bar.update(self._stages, advance=1,
+                             description=f"{self._bar_label} ({what})" if what else None)
 
     def finish(self, results: dict, mcap: Path | None = None) -> None:
+        """The results table (`results["stages"]` holds the mode's table rows), the ledger
+        and every failure."""
         self._bar.stop()
         if self.view is not None:
             self._finish_view(results, mcap)
-        table = Table(title=f"run {results['run_id']} - {results['status']}")
-        rows = results["stages"]
-        sweep = any("strategy" in r for r in rows) and len(rows) > 4
-        cols = ["stage", "teacher", "accuracy", "macro acc.", "pseudo-samples",
-                "payload bytes", "message bytes"]
-        if sweep:
-            cols = ["strategy", "n", "scenario"] + cols
-            rows = [r for r in rows if r["stage"] == max(x["stage"] for x in rows)]
-            table.title += " (after the last teacher; all stages in results.csv)"
-        for col in cols:
-            table.add_column(col, justify="right")
-        for r in rows:
-            cells = [str(r["stage"]), r["teacher"] or "-", f"{r['accuracy']:.3f}",
-                     f"{r['macro_accuracy']:.3f}", str(r["pseudo_samples"]), str(r["bytes"]),
-                     str(r["message_bytes"])]
-            if sweep:
-                cells = [str(r["strategy"]), str(r["n"]), str(r["scenario"])] + cells
-            table.add_row(*cells)
-        self.console.print(table)
+        rows: list[Row] = results["stages"]
+        self.console.print(results_table(outcome_title(results, rows), rows))
         led = results["ledger"]
         self.console.print(f"ledger: {led['total_messages']} messages, {led['total_bytes']} bytes"
                            f" (fleet.mcap: {results['mcap']['messages']} messages, "
                            f"{results['mcap']['bytes']} bytes)")
         for f in results["failures"]:
-            self.console.print(f"[red]failure[/]: {f}")
+            who = f"{f['robot']}: " if f.get("robot") else ""
+            what = f.get("error") or f"exited with code {f.get('exit_code')}"
+            self.console.print(f"[red]failure[/]: {escape(who + plain_outcome(what))}",
+                               highlight=False)
 
     def _finish_view(self, results: dict, mcap: Path | None) -> None:
         """Robot-to-robot traffic (known once every robot's log is merged), the outcome."""

@@ -1,7 +1,13 @@
 """Small committed summaries of DSI scenario runs: one JSON per run and one markdown table.
 
-    python -m studies.dsi.runs_table RUN_DIR [RUN_DIR ...] [--out docs/results/dsi]
-        [--note RUN_DIR=TEXT ...]
+    python -m studies.dsi.runs_table [RUN_DIR ...] [--run SCENARIO.toml ...]
+        [--runs-dir runs] [--out docs/results/dsi] [--note RUN_DIR=TEXT ...]
+        [--jobs N | --scheduler tcp://HOST:PORT]
+
+`--run` runs each scenario first, each one task of the studies' engine (studies.engine: `fleet
+up` and the privacy audit on a worker of an embedded local cluster or of `--scheduler`); its
+results.json, scenario.toml and privacy_audit.txt come back into RUNS-DIR/<scenario name>/ (a
+folder already holding an ok run of the same scenario text is reused) and join the table.
 
 Reads each RUN_DIR/results.json (RUN_DIR/memory.json when bench_dsi_memory made the run, and
 RUN_DIR/privacy_audit.txt, the output of `python -m fleet.replay.privacy RUN_DIR/fleet.mcap`),
@@ -14,11 +20,14 @@ stay out of the repository; the summaries say which command and scenario made th
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
+import tomllib
 from pathlib import Path
 
-from studies import REPO
+from fleet.runs import open_run
+from studies import REPO, engine
 
 DSI_KEYS = ("topology", "nodes", "dim", "classes", "lam", "fleet_seconds", "w_max_rel_diff",
             "w_rtol", "w_equal", "same_w_everywhere", "pooled_count", "admitted_count",
@@ -27,10 +36,11 @@ DSI_KEYS = ("topology", "nodes", "dim", "classes", "lam", "fleet_seconds", "w_ma
 
 
 def summary(run: Path) -> dict:
-    r = json.loads((run / "results.json").read_text())
+    opened = open_run(run)
+    r = opened.results
     d = r["dsi"]
     kinds: dict[str, dict[str, int]] = {}
-    for m in d.get("messages", []):
+    for m in opened.exchanges().to_dict("records"):  # a DSI run's statistics messages
         k = kinds.setdefault(m["kind"], {"messages": 0, "chunks": 0, "bytes": 0})
         k["messages"] += 1
         k["chunks"] += int(m.get("chunks", 1))
@@ -66,14 +76,74 @@ def row(s: dict) -> str:
             f"{s['wall_seconds']:.0f} | {audit} |")
 
 
+def run_task(ctx: engine.RunContext, name: str, text: str) -> dict[str, bytes]:
+    """One DSI run on an engine worker: `fleet up`, then the privacy audit of its recording
+    (which stays on the worker); what the table reads comes back."""
+    toml, out = ctx.scratch / f"{name}.toml", ctx.scratch / name
+    toml.write_text(text)
+    ctx.run([sys.executable, "-m", "fleet.cli.main", "up", str(toml), "--out", str(out),
+             "--quiet"], "fleet.log")
+    code = ctx.run([sys.executable, "-m", "fleet.replay.privacy", str(out / "fleet.mcap")],
+                   "privacy.log", check=False)
+    if code not in (0, 1):  # 1: violations, which the table shows; anything else: no audit
+        raise engine.RunFailed(f"{name}: the privacy audit exited {code}",
+                               engine.tail(ctx.scratch / "privacy.log"))
+    audit = (ctx.scratch / "privacy.log").read_text().replace(f"{out}/", "")
+    return {"results.json": (out / "results.json").read_bytes(),
+            "scenario.toml": (out / "scenario.toml").read_bytes(),
+            "privacy_audit.txt": audit.encode()}
+
+
+def finished(run_dir: Path, text: str) -> bool:
+    """The folder holds an ok run of this scenario text, with its audit."""
+    try:
+        return ((run_dir / "scenario.toml").read_text() == text
+                and (run_dir / "privacy_audit.txt").is_file()
+                and json.loads((run_dir / "results.json").read_text()).get("status") == "ok")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return False
+
+
+def run_scenarios(paths: list[Path], runs: Path, *, scheduler: str | None,
+                  jobs: int) -> tuple[list[Path], list[engine.Outcome]]:
+    """Run these DSI scenarios on the engine into RUNS/<name>/; (run folders, failures)."""
+    tasks = []
+    for p in paths:
+        text = p.read_text()
+        name = str(tomllib.loads(text).get("name") or p.stem)
+        tasks.append(engine.Task(name, run_task, (name, text), runs / name,
+                                 done=functools.partial(finished, text=text)))
+    runs.mkdir(parents=True, exist_ok=True)
+    outcomes = engine.run_plan(tasks, scheduler=scheduler, jobs=jobs, title="dsi-runs")
+    return ([t.dest for t in tasks], [o for o in outcomes if o.status not in ("ok", "skipped")])
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("runs", nargs="*", type=Path)
+    ap.add_argument("--run", nargs="+", type=Path, default=[], metavar="SCENARIO.toml",
+                    help="run these DSI scenarios first (on the engine) and add them")
+    ap.add_argument("--runs-dir", type=Path, default=Path("runs"),
+                    help="where the runs of --run come back (default runs/)")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "dsi")
     ap.add_argument("--note", action="append", default=[],
                     help="RUN_DIR=TEXT: how that run was made (the command)")
+    engine.add_arguments(ap)
     args = ap.parse_args(argv)
+    if not args.runs and not args.run:
+        ap.error("name run folders, or scenarios to run with --run")
     notes = dict(n.split("=", 1) for n in args.note)
+    if args.run:
+        try:
+            ran, failed = run_scenarios(args.run, args.runs_dir, scheduler=args.scheduler,
+                                        jobs=args.jobs or 1)
+        except (engine.EngineError, OSError, tomllib.TOMLDecodeError) as e:
+            print(f"runs_table: {e}", file=sys.stderr)
+            return 2
+        if failed:
+            print("\n".join(engine.summary_lines(failed)), file=sys.stderr)
+            return 1
+        args.runs += ran
     (args.out / "run_summaries").mkdir(parents=True, exist_ok=True)
     lines = ["# DSI scenario runs (issue 15)", "",
              "Made by `python -m studies.dsi.runs_table " + " ".join(

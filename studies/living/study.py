@@ -3,25 +3,32 @@ then one comparison (docs/fleet.md, results in docs/results/fleet/).
 
     python -m studies.living.study scenarios/fleet_study.toml --out docs/results/fleet
         [--policies traveller gossip novelty] [--strategies rr boundary] [--seeds 0 1 2]
-        [--runs runs/fleet_study] [--report-only]
+        [--runs runs/fleet_study] [--report-only] [--jobs N | --scheduler tcp://HOST:PORT]
 
 The base scenario must be a living fleet (mode "living") with top-level `name` and `seed` and
-[living] `policy` and `strategy` lines; each run replaces those four. Runs go one at a time
-(each a fresh `fleet up` process) into `--runs`; a run folder that already holds an `ok`
-results.json of the same scenario text is reused (so an interrupted study goes on where it
-stopped). `--out` receives the plots, results.csv, summary.md and study.json.
+[living] `policy` and `strategy` lines; each run replaces those four. Each run is one task of
+the studies' engine (studies.engine: a fresh `fleet up` process on a worker of an embedded local
+cluster, `--jobs` at a time, default one, since a living fleet uses the cores; or
+`--scheduler tcp://HOST:PORT`); its results.json and scenario.toml come back into `--runs`/<run>/
+(the robots' logs and MCAPs stay in the worker's scratch directory, removed after the run). A
+run folder that already holds an `ok` results.json of the same scenario text is reused (so an
+interrupted study goes on where it stopped). `--out` receives the plots, results.csv,
+summary.md and study.json.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
-import subprocess
 import sys
+import time
 from pathlib import Path
 
 from fleet import scenario as scenario_mod
+from fleet.runs import open_run
+from studies import engine
 from studies.living.report import write_report
 
 DEFAULTS = {"policies": ["traveller", "gossip", "novelty"], "strategies": ["rr", "boundary"],
@@ -42,27 +49,41 @@ def variant(text: str, *, name: str, seed: int, policy: str, strategy: str) -> s
     return out
 
 
-def run_one(text: str, run_dir: Path) -> dict:
-    """`fleet up` of one variant (reused when its folder already holds this run, ok)."""
-    done = run_dir / "results.json"
-    if done.exists() and (run_dir / "scenario.toml").exists() \
-            and (run_dir / "scenario.toml").read_text() == text:
-        res = json.loads(done.read_text())
-        if res.get("status") == "ok":
-            return res
-    run_dir.parent.mkdir(parents=True, exist_ok=True)
-    if run_dir.exists():
-        import shutil
+def finished(run_dir: Path, text: str) -> bool:
+    """The folder holds an `ok` run of this very scenario text (a later study reuses it)."""
+    done, toml = run_dir / "results.json", run_dir / "scenario.toml"
+    if not (done.is_file() and toml.is_file() and toml.read_text() == text):
+        return False
+    try:
+        return json.loads(done.read_text()).get("status") == "ok"
+    except (json.JSONDecodeError, AttributeError):
+        return False
 
-        shutil.rmtree(run_dir)
-    path = run_dir.parent / f"{run_dir.name}.toml"
+
+def run_task(ctx: engine.RunContext, name: str, text: str) -> dict[str, bytes]:
+    """One run on an engine worker: `fleet up` of this variant in the scratch directory; its
+    results.json and scenario.toml come back (RunFailed with the log's tail unless ok)."""
+    path, out = ctx.scratch / f"{name}.toml", ctx.scratch / name
     path.write_text(text)
-    proc = subprocess.run([sys.executable, "-m", "fleet.cli.main", "up", str(path), "--out",
-                           str(run_dir), "--quiet"], capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"{run_dir.name}: fleet up exited {proc.returncode}: "
-                           f"{proc.stderr[-1500:]}")
-    return json.loads(done.read_text())
+    t0 = time.monotonic()
+    ctx.run([sys.executable, "-m", "fleet.cli.main", "up", str(path), "--out", str(out),
+             "--quiet"], "fleet.log")
+    ctx.record["wall_seconds"] = round(time.monotonic() - t0, 1)
+    res = json.loads((out / "results.json").read_text())
+    if res.get("status") != "ok":
+        raise engine.RunFailed(f"{name}: fleet up wrote status {res.get('status')!r}",
+                               engine.tail(ctx.scratch / "fleet.log"))
+    return {f: (out / f).read_bytes() for f in ("results.json", "scenario.toml")}
+
+
+def _said(task: engine.Task, outcome: engine.Outcome) -> None:
+    if outcome.status != "ok":
+        return
+    res = json.loads((task.dest / "results.json").read_text())
+    f = res["living"]
+    print(f"  {task.name}: top-1 {f['timeline'][0]['top1_mean']:.3f} -> "
+          f"{f['timeline'][-1]['top1_mean']:.3f}, {f['timeline'][-1]['kt_bytes']:,} B, "
+          f"{res['wall_seconds']:.0f} s", file=sys.stderr, flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--strategies", nargs="+", default=DEFAULTS["strategies"])
     ap.add_argument("--seeds", type=int, nargs="+", default=DEFAULTS["seeds"])
     ap.add_argument("--report-only", action="store_true", help="only aggregate finished runs")
+    engine.add_arguments(ap, jobs_help="worker processes of the embedded local cluster, one "
+                         "run each at a time (default 1: a living fleet uses the cores)")
     args = ap.parse_args(argv)
     try:
         sc, text = scenario_mod.load(args.scenario)
@@ -93,25 +116,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fleet study: {e}", file=sys.stderr)
         return 2
     runs = Path(args.runs)
-    results = []
-    for i, (name, t) in enumerate(variants, 1):
-        run_dir = runs / name
-        if args.report_only:
-            if not (run_dir / "results.json").exists():
-                continue
-            results.append(json.loads((run_dir / "results.json").read_text()))
-            continue
-        print(f"[{i}/{len(variants)}] {name} ...", file=sys.stderr, flush=True)
+    if not args.report_only:
+        tasks = [engine.Task(name, run_task, (name, t), runs / name,
+                             done=functools.partial(finished, text=t)) for name, t in variants]
+        runs.mkdir(parents=True, exist_ok=True)
         try:
-            res = run_one(t, run_dir)
-        except RuntimeError as e:
+            outcomes = engine.run_plan(tasks, scheduler=args.scheduler, jobs=args.jobs or 1,
+                                       title="living-study", on_outcome=_said)
+        except engine.EngineError as e:
             print(f"fleet study: {e}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print("fleet study: interrupted; the finished runs are kept (run the same "
+                  "command again to go on)", file=sys.stderr)
+            return 130
+        failed = [o for o in outcomes if o.status not in ("ok", "skipped")]
+        if failed:
+            print("fleet study: " + "\n".join(engine.summary_lines(failed)), file=sys.stderr)
             return 1
-        f = res["living"]
-        print(f"  top-1 {f['timeline'][0]['top1_mean']:.3f} -> "
-              f"{f['timeline'][-1]['top1_mean']:.3f}, {f['timeline'][-1]['kt_bytes']:,} B, "
-              f"{res['wall_seconds']:.0f} s", file=sys.stderr, flush=True)
-        results.append(res)
+    results = [open_run(runs / name).results for name, _ in variants
+               if (runs / name / "results.json").exists()]
     command = "python -m studies.living.study " + " ".join(argv if argv is not None
                                                         else sys.argv[1:])
     written = write_report(results, Path(args.out), command=command)

@@ -29,3 +29,8 @@ def rows(rrd: Path) -> tuple[dict[str, list[dict]], set[str], int]:
 
 def texts(entity_rows: list[dict]) -> list[tuple[int, str]]:
     return [(r["stage"], r["TextLog:text"][0]) for r in entity_rows]
+
+
+def static_paths(rrd: Path) -> set[str]:
+    """Entities with static data (the map, the totals, series styles)."""
+    return {c.entity_path for c in RrdReader(str(rrd)).store().stream() if c.is_static}

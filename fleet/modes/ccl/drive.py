@@ -90,5 +90,8 @@ def record_stage(state: RunState, progress: Progress, report: m.StageReport,
                known_classes=list(report.known_classes))
     with state.lock:
         state.stages.append(row)
+        if report.outcome.startswith(m.PROGRAM_REFUSALS):  # the run fails, the teacher named
+            state.failures.append({"robot": report.teacher, "stage": report.stage,
+                                   "error": report.outcome})
     progress.stage_done(row)
     return row

@@ -13,6 +13,7 @@ from fleet.modes.ccl.drive import drive_conditions, record_stage
 from fleet.modes.ccl.plan import plan_groups
 from fleet.run.context import Group, PlanContext, RunContext
 from fleet.scenario.conditions import Condition
+from fleet.view.terminal import Row, plain_outcome
 from protocol import messages as m
 from recordings.fingerprint import fingerprint_id, numeric_fingerprint
 
@@ -80,14 +81,46 @@ class CclMode:
         if run.sc.sweep is not None and any("strategy" in r for r in run.state.stages):
             sweep_outputs(run, self.levels)
 
-    def table_rows(self, run: RunContext, results: dict[str, Any]) -> list[dict[str, Any]]:
-        return list(results["stages"])
+    def table_rows(self, run: RunContext, results: dict[str, Any]) -> list[Row]:
+        return stage_table(results)
 
     def sections(self, run: RunContext) -> dict[str, Any]:
         return {"seeds": [run.sc.seed]}  # the seeds of the run's conditions
 
     def report(self, run: RunContext) -> None:
         pass
+
+
+def stage_table(results: dict[str, Any]) -> list[Row]:
+    """The terminal's rows: one per stage (a sweep: per condition, after its last teacher),
+    its outcome naming what failed and the fault the scenario injected there."""
+    rows = list(results["stages"])
+    sweep = any("strategy" in r for r in rows) and len(rows) > 4
+    if sweep:
+        last = max(int(r["stage"]) for r in rows)
+        rows = [r for r in rows if r["stage"] == last]
+    students = {r.get("student") for r in rows}
+    faults: dict[int, list[str]] = {}
+    for f in results.get("faults") or []:
+        if f.get("stage") is not None:
+            who = f" {f['robot']}" if f.get("robot") else ""
+            faults.setdefault(int(f["stage"]), []).append(f"{f['kind']}{who}")
+    out: list[Row] = []
+    for r in rows:
+        row: Row = {}
+        if sweep:
+            row.update({"strategy": r["strategy"], "n": r["n"], "scenario j": r["scenario"]})
+        if len(students) > 1:
+            row["student"] = r.get("student")
+        row.update({"stage": r["stage"], "teacher met": r["teacher"] or "- (supervised)",
+                    "top-1 acc.": r["accuracy"], "macro acc.": r["macro_accuracy"],
+                    "pseudo-samples received": r["pseudo_samples"],
+                    "payload bytes": r["bytes"], "message bytes": r["message_bytes"]})
+        if faults and not sweep:
+            row["fault injected"] = ", ".join(faults.get(int(r["stage"]), []))
+        row["outcome"] = plain_outcome(r.get("outcome"))
+        out.append(row)
+    return out
 
 
 def sweep_outputs(run: RunContext, background: ReferenceLevels | None = None) -> None:

@@ -8,6 +8,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from agents.learning.analytic.dsi_learner import solve
 from agents.learning.analytic.fleet_data import (
     evaluate,
     num_classes,
@@ -32,7 +33,7 @@ def exactness(sc: Scenario, out: DsiPlan, progress: Progress) -> dict[str, Any]:
     progress.console.print(f"centralised reference: pooling {len(units)} units in-process ...")
     ccl = sc.learning.experiment_config() if sc.dsi.labels == "ccl_teacher" else None
     ref = reference(World(sc.world, seed=sc.seed), sc.dsi, sc.seed, units, ccl_cfg=ccl)
-    W_c = ref.pooled.solve(sc.dsi.lam)
+    W_c = solve(sc.dsi.learner, ref.pooled, sc.dsi.lam)  # the fleet's learner
     diffs = {robot: rel_diff(W, W_c) for robot, W in sorted(out.models.items())}
     digests = {w_digest(W) for W in out.models.values()}
     node_digests = {e["w_digest"] for e in out.evals.values()}
@@ -42,7 +43,8 @@ def exactness(sc: Scenario, out: DsiPlan, progress: Progress) -> dict[str, Any]:
     acc = evaluate(W_c, ref.tests)
     counts = {r: e["count"] for r, e in out.evals.items()}
     withheld = sum(ref.withheld.values())
-    admitted_diff = (rel_diff(ref.admitted.solve(sc.dsi.lam), W_c) if withheld else 0.0)
+    admitted_diff = (rel_diff(solve(sc.dsi.learner, ref.admitted, sc.dsi.lam), W_c)
+                     if withheld else 0.0)
     return {"w_max_rel_diff": worst, "w_rtol": sc.dsi.w_rtol,
             "w_equal": bool(diffs) and worst <= sc.dsi.w_rtol and served
             and (same or sc.dsi.topology == "p2p")
@@ -86,7 +88,8 @@ def summary(sc: Scenario, out: DsiPlan, check: dict[str, Any], mcap: Path,
         pt["accuracy"] = pt["correct"] / pt["test_samples"] if pt["test_samples"] else 0.0
     fleet_acc = sum(e["correct"] for e in out.evals.values()) / n_test if n_test else 0.0
     return {"topology": sc.dsi.topology, "nodes": sc.dsi.nodes, "dim": D, "classes": C,
-            "lam": sc.dsi.lam, "fleet_seconds": round(fleet_seconds, 2),
+            "lam": sc.dsi.lam, "learner": sc.dsi.learner,
+            "fleet_seconds": round(fleet_seconds, 2),
             **check, "fleet_accuracy": fleet_acc,
             "fleet_macro_accuracy": macro_accuracy(correct, total),
             "dense_bytes": wire.dense_nbytes(D, C), "naive_bytes": wire.naive_nbytes(D, C),

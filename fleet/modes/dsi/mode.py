@@ -12,7 +12,7 @@ from fleet.modes.dsi.drive import drive, record
 from fleet.modes.dsi.plan import DsiPlan, plan_group
 from fleet.modes.dsi.table import write_table
 from fleet.run.context import Group, PlanContext, RunContext, RunFailed
-from fleet.view.terminal import Progress
+from fleet.view.terminal import Progress, Row
 from protocol import messages as m
 
 
@@ -63,15 +63,22 @@ class DsiMode:
         if run.sc.dsi.table:
             write_table(run.sc, run.out_dir, run.progress)
 
-    def table_rows(self, run: RunContext, results: dict[str, Any]) -> list[dict[str, Any]]:
-        """One row per node's evaluation (results.json keeps the `dsi` section)."""
+    def table_rows(self, run: RunContext, results: dict[str, Any]) -> list[Row]:
+        """One row per node's last evaluation of the fleet's W (results.json keeps the `dsi`
+        section): how many training samples W pools, its accuracy on the node's own test
+        frames, what the node fetched to build it, and whether W matched the centralised W."""
         p = self.plan
         if p is None:
             return []
-        return [{"stage": len(p.sessions) + 1, "teacher": r, "accuracy": e["accuracy"],
-                 "macro_accuracy": macro_accuracy(e["class_correct"], e["class_total"]),
-                 "pseudo_samples": e["count"], "bytes": e["fetched_bytes"],
-                 "message_bytes": e["fetched_bytes"]} for r, e in p.evals.items()]
+        w = self.check_.get("w_equal")
+        verdict = ("ok" if w else "W differs from the centralised W" if w is not None
+                   else "W not checked")
+        return [{"node": r, "sessions trained": sum(x["node"] == r for x in p.sessions),
+                 "samples in W": e["count"], "top-1 acc.": e["accuracy"],
+                 "macro acc.": macro_accuracy(e["class_correct"], e["class_total"]),
+                 "test frames": e["test_samples"], "fetched bytes": e["fetched_bytes"],
+                 "outcome": verdict if results.get("status") == "ok" else
+                 str(results.get("status"))} for r, e in p.evals.items()]
 
     def sections(self, run: RunContext) -> dict[str, Any]:
         """results.json's `dsi` section."""

@@ -95,6 +95,15 @@ class Events:
         self.run.progress.console.log(f"tick {t} ({t_s:g} s): {kind} {robot}")
 
 
+def tick_counts(mode: ClockHolder) -> dict[str, int]:
+    """What the progress bar shows beside the ticks: encounters ended, exchanges done."""
+    book = mode.clock.book if mode.clock is not None else None
+    if book is None:
+        return {}
+    ended = {(frozenset((s["robot"], s["peer"])), s["start_t"]) for s in book.sides}
+    return {"encounters": len(ended), "exchanges": len(book.exchanges)}
+
+
 def drive(run: RunContext, bus: ZenohBus, group: Group, mode: ClockHolder) -> None:
     """Ticks 0 .. last, then shut every robot that is still running down."""
     f = run.sc.living
@@ -106,7 +115,8 @@ def drive(run: RunContext, bus: ZenohBus, group: Group, mode: ClockHolder) -> No
     mode.clock = Clock(bus, f, [c.robot for c in group.robots],
                        timeout_s=run.sc.timeouts.stage_s,
                        admissible=set(group.plan.configs), before=events.before,
-                       after=events.after, on_tick=run.progress.advance, why=why)
+                       after=events.after, why=why,
+                       on_tick=lambda: run.progress.advance(**tick_counts(mode)))
     mode.clock.run()
     bus.stage = f.ticks
     run.shutdown(bus, group)

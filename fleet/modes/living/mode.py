@@ -10,12 +10,14 @@ from typing import Any
 
 from bus_sim.zenoh_bus import ZenohBus
 from fleet.deploy import zygote
+from fleet.modes.living import discovery
 from fleet.modes.living.clock import Clock
 from fleet.modes.living.drive import drive
 from fleet.modes.living.memory import PssSampler
 from fleet.modes.living.plan import LivingPlan, plan_group
 from fleet.modes.living.report import Book
 from fleet.run.context import Group, PlanContext, RunContext
+from fleet.view.terminal import Row
 from protocol import live as lv
 from protocol import messages as m
 
@@ -78,12 +80,41 @@ class LivingMode:
 
         run_plots(run.out_dir / "results.json", run.out_dir)
 
-    def table_rows(self, run: RunContext, results: dict[str, Any]) -> list[dict[str, Any]]:
-        """One row per robot: its accuracy when it started and at the end."""
-        robots = results.get("living", {}).get("robots", [])
-        return [{"stage": r["last_t"], "teacher": r["id"], "accuracy": r["top1_end"],
-                 "macro_accuracy": r["macro_end"], "pseudo_samples": r["classes_end"],
-                 "bytes": r["kt_bytes"], "message_bytes": r["kt_bytes"]} for r in robots]
+    def table_rows(self, run: RunContext, results: dict[str, Any]) -> list[Row]:
+        """One row per robot: accuracy and classes known at its first and last report, the
+        encounters it had and the exchanges it asked for, the knowledge-transfer bytes it
+        received, and whether it lasted to the end (else when it left and why)."""
+        f = results.get("living", {})
+        last_tick = int(f.get("ticks") or run.sc.living.ticks) - 1
+        exits = {r["id"]: r.get("exit_code") for r in results.get("robots", [])}
+        faults = {x.get("robot"): x for x in results.get("faults") or [] if x.get("robot")}
+        met: dict[str, int] = {}
+        for e in f.get("encounters", []):
+            for r in e["robots"]:
+                met[r] = met.get(r, 0) + 1
+        asked: dict[str, list[str]] = {}
+        for e in f.get("exchanges", []):
+            asked.setdefault(e["student"], []).append(e["outcome"])
+        rows: list[Row] = []
+        for r in f.get("robots", []):
+            outcomes = asked.get(r["id"], [])
+            outcome = "ok"
+            if r["last_t"] < last_tick:
+                fault = faults.get(r["id"])
+                why = (f"{fault['kind']} fault" if fault else
+                       f"exit code {exits.get(r['id'])}")
+                outcome = f"left at tick {r['last_t']} ({why})"
+            elif exits.get(r["id"]) not in (0, None):
+                outcome = f"exit code {exits[r['id']]}"
+            rows.append({"robot": r["id"], "ticks": f"{r['first_t']}-{r['last_t']}",
+                         "top-1 first": r["top1_start"], "top-1 last": r["top1_end"],
+                         "macro last": r["macro_end"],
+                         "classes known": f"{r['classes_start']} -> {r['classes_end']}",
+                         "encounters": met.get(r["id"], 0),
+                         "exchanges learned/asked":
+                             f"{outcomes.count('learned')}/{len(outcomes)}",
+                         "KT bytes received": r["kt_bytes"], "outcome": outcome})
+        return rows
 
     def sections(self, run: RunContext) -> dict[str, Any]:
         if self.sampler is not None and not self.memory:
@@ -94,6 +125,11 @@ class LivingMode:
             "range_m": f.range_m, "tick_s": f.tick_s, "duration_s": f.duration_s,
             "ticks": f.ticks, "hidden": run.sc.learning.hidden, "zygote": f.zygote,
             "memory": self.memory}
+        # What discovery cost (poses per robot per tick, neighbourhood, wall split): from
+        # the robots' ledgers (fleet.modes.living.discovery).
+        found, unreadable = discovery.read(run.robots_dir)
+        if found or unreadable:
+            out["discovery"] = {**discovery.summarize(found), "unreadable": unreadable}
         c = self.clock
         if c is None and self.read_back:  # `fleet merge`: the book again, from the logs
             book = Book(f.tick_s)
@@ -123,8 +159,9 @@ class LivingMode:
         first, last = c.book.timeline[0], c.book.timeline[-1]
         n = c.book.section()["counts"]
         con.print(f"living fleet ({run.sc.living.policy}, {run.sc.living.strategy}): "
-                  f"{n['encounters']} encounters, {n['exchanges']} exchanges "
-                  f"{n['exchange_outcomes']}; fleet top-1 {first['top1_mean']:.3f} -> "
+                  f"{n['encounters']} encounters, {n['exchanges']} exchanges ("
+                  + ", ".join(f"{k} {v}" for k, v in n["exchange_outcomes"].items())
+                  + f"); fleet top-1 {first['top1_mean']:.3f} -> "
                   f"{last['top1_mean']:.3f} ± {last['top1_sd']:.3f}, "
                   f"{last['kt_bytes']:,} KT bytes; simulated {run.sc.living.duration_s:g} s "
                   f"in {c.wall_s:.1f} s")

@@ -3,10 +3,11 @@ whom (a graph: an arrow teacher -> student per pair, as wide as the times it lea
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
+
+from fleet.runs import open_run
 
 
 def _plt():
@@ -61,7 +62,7 @@ def learned_graph(ax: Any, fleet: dict[str, Any], title: str) -> None:
 
 def run_plots(results_json: Path, out_dir: Path) -> list[Path]:
     """timeline.png and learned_from.png of one run."""
-    res = json.loads(Path(results_json).read_text())
+    res = open_run(Path(results_json).parent).results
     fleet = res.get("living", {})
     if not fleet.get("timeline"):
         return []

@@ -14,7 +14,7 @@ from protocol import live as lv
 from protocol import messages as m
 from protocol.envelope import ProtocolError, decode, encode
 from protocol.messages import REGISTRY
-from protocol.status import StatusQuery, StatusReply
+from protocol.status import StatusQuery, StatusReply, StrategyInfo
 
 META = dict(run="r", src="a", dst="b", seq=0, stage=1, t=1)
 _P = np.full((2, 4), 0.25, np.float32)
@@ -72,10 +72,11 @@ EXAMPLES: dict[str, m.Body] = {
     "status.reply": StatusReply(robot="teacher1", run="r", role="teacher", index=1,
                                 session="2012-02-12", scenario=0, seed=0, plan="0" * 32,
                                 service=True, host="h", pid=1, log_dir="/x",
-                                endpoints=["classes"]),
+                                endpoints=["classes"],
+                                strategies=[StrategyInfo(name="rr", version="0.1.0")]),
     lv.TICK: lv.Tick(t=3, t_s=15.0, roster=["r00", "r01"], last=False),
     lv.POSE: lv.PoseReport(t=3, x=1.0, y=-2.0, heading=0.5, vx=0.1, vy=0.0, classes=[1, 2],
-                           num_classes=4),
+                           hops=[0, 1], num_classes=4),
     lv.STATUS: lv.StatusReport(
         t=3, accuracy=0.5, macro_accuracy=0.4, classes=[1, 2], num_classes=4, kt_bytes=10,
         sent_bytes=20,

@@ -93,7 +93,7 @@ def test_program_request_sends_every_field_but_reads_omitted_ones_as_defaults():
 def _status(session: str) -> bytes:
     body = StatusReply(robot="dsi0", run="r", role="dsi", index=1, session=session,
                        scenario=0, seed=0, plan="0" * 32, service=False, host="h", pid=1,
-                       log_dir="/", endpoints=[])
+                       log_dir="/", endpoints=[], strategies=[])
     return encode(body, run="r", src="dsi0", dst="me", seq=0, stage=0, t=0)
 
 

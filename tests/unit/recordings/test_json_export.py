@@ -8,13 +8,12 @@ import subprocess
 import sys
 
 import jsonschema
-import msgspec
 import pytest
 from mcap.reader import make_reader
 
-from protocol.envelope import decode, encode
+from protocol.envelope import decode
 from protocol.messages import REGISTRY
-from recordings.json_export import export_json, message_type, schema
+from recordings.json_export import export_json, from_json, schema
 from recordings.mcap_io import read_messages
 from tests.helpers.view import GOLDEN
 
@@ -49,10 +48,9 @@ def test_every_message_validates_against_its_kinds_schema(tmp_path, name):
         assert (m.log_time, m.publish_time, m.sequence) == (rec.log_time, rec.publish_time,
                                                             rec.sequence)
         # The same message: re-encoded from its JSON it is the recorded msgpack byte for byte.
-        back = msgspec.json.decode(m.data, type=message_type(doc["kind"]))
-        again = encode(back.body, run=back.run, src=back.src, dst=back.dst, seq=back.seq,
-                       stage=back.stage, t=back.t)
-        assert again == rec.data
+        assert from_json(m.data) == rec.data
+        env, _ = decode(rec.data)
+        assert doc["t"] == {"sec": env.t // 10**9, "nsec": env.t % 10**9}  # Foxglove's time
 
 
 def test_bytes_are_base64_and_schemas_are_not_vacuous(tmp_path):

@@ -12,12 +12,14 @@ from tests.helpers.paths import DATA
 rr = pytest.importorskip("rerun")
 
 from fleet.view.live import open_view  # noqa: E402
+from recordings import fleet_meta  # noqa: E402
 from recordings import rerun_layout as L  # noqa: E402
+from recordings.fleet_file import open_recording  # noqa: E402
 from recordings.mcap_io import read_messages  # noqa: E402
-from recordings.rerun_convert import OLD_RECORDING, mcap_to_rrd  # noqa: E402
+from recordings.rerun_convert import OLD_RECORDING, add_recording, mcap_to_rrd  # noqa: E402
 from recordings.rerun_view import FleetView  # noqa: E402
 from recordings.rerun_viewer import viewer_executable  # noqa: E402
-from tests.helpers.rrd import rows, texts  # noqa: E402
+from tests.helpers.rrd import rows, static_paths, texts  # noqa: E402
 from tests.helpers.view import GOLDEN, with_records  # noqa: E402
 
 OLD_CCL = DATA / "ccl_small_before_plan_records.mcap"
@@ -28,6 +30,7 @@ def converted(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("view")
     mcap = with_records("ccl_small", tmp / "fleet.mcap")
     info = mcap_to_rrd(mcap, tmp / "view.rrd")
+    assert "/summary/totals" in static_paths(tmp / "view.rrd")  # on every timeline
     return info, *rows(tmp / "view.rrd")
 
 
@@ -61,7 +64,7 @@ def test_accuracy_and_cumulative_bytes(converted):
     control = [r["Scalars:scalars"][0] for r in ents["/traffic/control/all"]]
     msgs, _, _ = read_messages(GOLDEN / "ccl_small.mcap")
     assert allk[-1] + control[-1] == sum(len(m.data) for m in msgs)  # every byte, once
-    assert "/summary/totals" in ents and len(ents["/fleet/links/teacher2/student0"]) == 2
+    assert len(ents["/fleet/links/teacher2/student0"]) == 2
 
 
 def test_old_recordings_convert_with_one_line_saying_so(tmp_path):
@@ -152,3 +155,22 @@ def test_sweep_reports_are_named_by_their_condition():
     ]))
     assert _conditions(envs) == {1: "rr n=5", 3: "rr n=5", 5: "us n=10", 7: "us n=10"}
     assert _conditions(envs[:4]) == {}  # one condition: series named by the student alone
+
+
+def test_a_live_view_of_a_living_fleet_takes_its_layout_and_virtual_time(tmp_path):
+    """`fleet up --rerun` opens before the plan is known (as CCL); the living fleet's plan
+    brings its blueprint, and the recorded traffic at the end lands on virtual time."""
+    mcap = DATA / "view_living.mcap"
+    plan, campus, _ = fleet_meta.from_records(open_recording(mcap).metadata)
+    view = FleetView("live-living", save=tmp_path / "live.rrd")
+    view.start(plan, campus)
+    assert view.mode == "living"
+    add_recording(view, mcap, live=True)
+    view.outcome("ok")
+    view.close()
+    ents, timelines, blueprints = rows(tmp_path / "live.rrd")
+    assert L.VIRTUAL_TIME in timelines and blueprints == 2  # CCL's default, then living's
+    assert {f"/accuracy/r0{k}" for k in range(4)} <= set(ents)
+    assert all(r.get(L.VIRTUAL_TIME) is not None for r in ents["/fleet/robots"][1:])
+    assert "/fleet/robots" in ents and not [p for p in ents if p.endswith("/everyone")
+                                            and p.startswith("/fleet/")]

@@ -156,9 +156,10 @@ def test_stage_references_are_reused_per_seed_and_scenario(tmp_path) -> None:
 
 
 def test_references_two_at_a_time_are_the_serial_ones(tmp_path) -> None:
-    # Plan seeds computes a run's stage references in two processes; each scenario's are
-    # computed on their own, so they must equal one in-process call over both scenarios.
+    # A run's task computes its stage references in two processes (studies.ccl.refs); each
+    # scenario's are computed on their own, so they must equal one in-process call over both.
     from fleet.modes.ccl.ceilings import stage_references
+    from studies.engine import RunContext
 
     spec = ccl_science.RunSpec("default", "rrf-100", 0, ["rr"], [1], [0, 1])
     toml = tmp_path / "small.toml"
@@ -166,20 +167,31 @@ def test_references_two_at_a_time_are_the_serial_ones(tmp_path) -> None:
     sc = parse(toml.read_text())
     assert sc.learning.hidden == 16
     serial = stage_references(sc.world, sc.learning, sc.seed, [0, 1], sc.ccl.teachers)
-    assert ccl_science.references(toml, [0, 1]) == serial
-    assert ccl_science.references(toml, [1]) == {"1": serial["1"]}
+    ctx = RunContext(tmp_path, "test")
+    assert ccl_science.references(ctx, toml, [0, 1]) == serial
+    assert ccl_science.references(ctx, toml, [1]) == {"1": serial["1"]}
 
 
-def test_prune_keeps_what_the_reports_read(tmp_path) -> None:
+def test_a_run_brings_back_what_the_reports_read(tmp_path) -> None:
     run = tmp_path / "default-rrf-100-s0-all"
     (run / "robots").mkdir(parents=True)
     (run / "robots" / "j0-student0.mcap").write_bytes(b"x")
     (run / "fleet.mcap").write_bytes(b"x")
-    with pytest.raises(FileNotFoundError):  # not finished: nothing is removed
-        ccl_science.prune(run)
-    assert (run / "fleet.mcap").exists()
+    with pytest.raises(FileNotFoundError, match="lacks levels.json"):  # not finished
+        ccl_science.kept_files(run)
+    assert not ccl_science.finished(run)
     for f in ccl_science.KEPT:
         (run / f).write_text("{}")
-    assert ccl_science.prune(run) == ["fleet.mcap", "robots"]
-    assert sorted(p.name for p in run.iterdir()) == sorted(ccl_science.KEPT)
-    assert ccl_science.prune(run) == []  # a pruned folder stays as it is
+    assert ccl_science.finished(run)
+    assert ccl_science.kept_files(run) == {f: b"{}" for f in ccl_science.KEPT}
+
+
+def test_smoke_plan_is_small_and_valid() -> None:
+    smoke = ccl_science.plan("smoke")
+    assert len(smoke) >= 4 and len({s.name for s in smoke}) == len(smoke)
+    for spec in smoke:
+        sc = parse(ccl_science.scenario_text(spec))
+        assert sc.learning.hidden == 64 and sc.sweep.scenarios == [0] and sc.ccl.teachers == 1
+        assert spec.conditions == 2
+    names = {s.name for p in ("seeds", "full") for s in ccl_science.plan(p)}
+    assert not names & {s.name for s in smoke}

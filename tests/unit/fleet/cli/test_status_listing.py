@@ -163,7 +163,7 @@ def test_fleet_down_stops_the_dsi_node_before_its_aggregator(hub, serving, env, 
 def _status(robot: str, role: str) -> StatusReply:
     return StatusReply(robot=robot, run=RUN, role=role, index=0, session="", scenario=0,
                        seed=0, plan="0" * 32, service=False, host="h", pid=1, log_dir="/",
-                       endpoints=[])
+                       endpoints=[], strategies=[])
 
 
 def test_shutdown_order_students_first_nodes_before_their_aggregator():

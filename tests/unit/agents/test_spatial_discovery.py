@@ -1,0 +1,99 @@
+"""Poses on spatial keys against all-to-all discovery, on one scenario and seed (in-process,
+real PeerRobots and the real clock): the same encounters, exchanges and learning, byte for
+byte the same bytes sent, with fewer pose messages handled; each robot waited only for the
+robots that could be in range."""
+
+from __future__ import annotations
+
+import pytest
+
+from fleet.modes.living import discovery
+from fleet.scenario.living import LivingConfig
+from tests.helpers.live import configs, expected_encounters, run_inprocess
+
+# Two in-process fleets in one fixture: minutes on a loaded 2-core machine.
+pytestmark = pytest.mark.timeout(900)
+
+BASE = {"robots": 6, "duration_s": 100, "tick_s": 5, "range_m": 50, "policy": "gossip",
+        "strategy": "rr", "n": 2, "link": {"bandwidth_bps": 64_000, "latency_s": 0.05,
+                                            "loss": 0.2, "retries": 3}}
+
+
+@pytest.fixture(scope="module")
+def both():
+    out = {}
+    for mode in ("spatial", "all"):
+        f = LivingConfig(**BASE, discovery=mode)
+        clock, robots = run_inprocess(f, None)
+        out[mode] = (f, clock.book.section(), [r.discovery_record() for r in robots])
+    return out
+
+
+def _without_mid_run_sent_bytes(section: dict) -> dict:
+    # sent_bytes is a mid-run snapshot (answers sent before or after a status: timing);
+    # its final value is compared.
+    tl = section["timeline"]
+    return {**section, "timeline": [{k: v for k, v in p.items() if k != "sent_bytes"}
+                                    for p in tl], "sent_final": tl[-1]["sent_bytes"]}
+
+
+def test_encounters_exchanges_and_learning_are_identical(both):
+    f, spatial, _ = both["spatial"]
+    _, everyone, _ = both["all"]
+    assert spatial["counts"]["encounters"] >= 5 and spatial["counts"]["exchanges"] >= 5
+    assert _without_mid_run_sent_bytes(spatial) == _without_mid_run_sent_bytes(everyone)
+    got = {(*e["robots"], e["start_t"], e["end_t"]) for e in spatial["encounters"]}
+    assert got == expected_encounters(f, configs(f, None))
+
+
+def test_spatial_keys_handle_fewer_poses_and_wait_only_for_the_neighbourhood(both):
+    f, _, recs = both["spatial"]
+    _, _, all_recs = both["all"]
+    for r in all_recs:  # all-to-all: every other robot's pose, every tick
+        assert r["poses"] == [5] * f.ticks and r["neighbours"] == [5] * f.ticks
+    for r, a in zip(recs, all_recs, strict=True):
+        assert r["refused"] == r["late"] == 0
+        assert r["poses"][0] == 5  # the first tick: everyone is new, everyone is heard
+        assert all(p <= 5 for p in r["poses"]) and all(n <= 5 for n in r["neighbours"])
+        assert sum(r["poses"]) < sum(a["poses"])
+    s = discovery.summarize([discovery.Record(**{**r, "wall_s": discovery.WallSplit(
+        **r["wall_s"])}) for r in recs])
+    a = discovery.summarize([discovery.Record(**{**r, "wall_s": discovery.WallSplit(
+        **r["wall_s"])}) for r in all_recs])
+    assert s["poses_total"] < a["poses_total"] == 6 * 5 * f.ticks
+    assert s["neighbourhood_mean"] < a["neighbourhood_mean"] == 5
+    assert s["mode"] == ["spatial"] and set(s["wall_per_virtual_hour_s"]) == {
+        "learning", "waiting", "bus"}
+
+
+def test_a_pose_whose_key_is_not_where_it_is_is_refused_and_changes_nothing(tmp_path):
+    from agents.peer import PeerRobot
+    from bus_sim.inbox_bus import InboxBus, InboxNetwork
+    from protocol import cells, keys
+    from protocol import live as lv
+    from recordings.ledger import Ledger
+    from tests.helpers.live import RUN
+
+    f = LivingConfig(**BASE)
+    cfg = configs(f, None)[0]
+    net = InboxNetwork()
+    robot = PeerRobot(cfg, InboxBus(RUN, cfg.robot, Ledger(cfg.robot, RUN, None), network=net))
+    other = InboxBus(RUN, "r01", Ledger("r01", RUN, None), network=net)
+    robot.setup()
+    robot.register()
+    side = f.range_m / f.cells_per_range
+    body = lv.PoseReport(t=0, x=10.0, y=20.0, heading=0.0, vx=0.0, vy=0.0, classes=[0],
+                         num_classes=robot.C, hops=[0])
+    here = cells.chunk(cells.cell_of(10.0, 20.0, side))
+    elsewhere = cells.chunk(cells.cell_of(500.0, 20.0, side))
+    other.publish(keys.POSE, body, key=keys.pose_key(RUN, "r01", elsewhere, here))
+    while robot.bus.spin_once(timeout=0.1):
+        pass
+    assert robot.refused_poses == 1 and robot.poses == {} and robot.bound == {}
+    other.publish(keys.POSE, body, key=keys.pose_key(RUN, "r01", here, elsewhere))
+    while robot.bus.spin_once(timeout=0.1):
+        pass
+    assert robot.refused_poses == 1 and robot.poses[0]["r01"] == body
+    assert robot.bound == {0: {"r01": cells.parse_chunk(elsewhere)}}
+    for b in (robot.bus, other):
+        b.close()
