@@ -22,6 +22,7 @@ import numpy as np
 from agents.budget import fit_budget
 from agents.learning.ccl.config import derive_seed, model_inputs
 from agents.learning.ccl.encounter import EncounterSpec
+from agents.learning.ccl.memory import MemoryRule
 from agents.learning.ccl.wire import WireEncoding
 from agents.learning.mlp import evaluate
 from agents.peer_config import PeerParams
@@ -63,6 +64,7 @@ class _Exchange:
     asked_s: float
     spec: EncounterSpec
     classes: m.ClassesReply
+    hops: dict[int, int]  # how the teacher's pose said it knows each of its classes
     sent: Request
     link: LinkSession
     state: str = "asking"
@@ -88,8 +90,10 @@ class PeerRobot(Robot):
         self.track = Track.of_session(world.session(c.session),
                                       offset_s(track.duration, self.p.replica, self.p.replicas))
         X, y = features(world, c.session)
+        rule = (MemoryRule(self.p.memory_per_class, self.p.anchor, self.p.provenance)
+                if self.p.learner == "memory" else None)
         self.student = own_student(X, y, self.C, seed=c.seed, index=c.index, cfg=self.exp,
-                                   strategy=self.p.strategy)
+                                   strategy=self.p.strategy, memory=rule)
         Xt, yt = features(world, world.test_date)
         self.test_X, self.test_y = model_inputs(Xt, self.exp), np.asarray(yt, np.int64)
         self._evaluate()
@@ -99,6 +103,7 @@ class PeerRobot(Robot):
         self.poses: dict[int, dict[str, lv.PoseReport]] = {}
         self.met_t = self.status_t = -1
         self.open: dict[str, _Open] = {}
+        self.asked_s: dict[str, float] = {}  # peer -> when this robot last asked it
         self.exchange: _Exchange | None = None
         self.asks = 0
         self.kt_bytes = 0
@@ -145,9 +150,10 @@ class PeerRobot(Robot):
             ex.state = "matured"  # it arrived before this tick: whatever the range is now
         self._apply()  # distil before anyone can ask this tick
         pose = self.track.pose(tick.t_s)
+        hops = self.student.hops()
         body = lv.PoseReport(t=tick.t, x=pose.x, y=pose.y, heading=pose.heading, vx=pose.vx,
-                             vy=pose.vy, classes=self.student.known.tolist(),
-                             num_classes=self.C)
+                             vy=pose.vy, classes=list(hops), num_classes=self.C,
+                             hops=list(hops.values()))
         self.poses.setdefault(tick.t, {})[self.me] = body
         self.bus.publish(keys.POSE, body)
         self._maybe_meet()
@@ -208,14 +214,18 @@ class PeerRobot(Robot):
 
     # ------------------------------------------------------------------ asking
     def _decide(self, me: Pose, have: dict[str, lv.PoseReport]) -> None:
+        again = self.p.reask_s
         cands = [Candidate(peer, math.dist((me.x, me.y), (have[peer].x, have[peer].y)),
                            frozenset(have[peer].classes))
-                 for peer, o in sorted(self.open.items()) if not o.asked]
+                 for peer, o in sorted(self.open.items())
+                 if not o.asked and (again <= 0 or peer not in self.asked_s
+                                     or self.t_s - self.asked_s[peer] >= again)]
         peer = choose(self.p.policy, self.me, self.p.traveller,
                       frozenset(self.student.known.tolist()), cands)
         if peer is None:
             return
         self.open[peer].asked = True
+        self.asked_s[peer] = self.t_s
         self._ask(peer, me, have[peer])
 
     def _ask(self, peer: str, me: Pose, theirs: lv.PoseReport) -> None:
@@ -244,7 +254,8 @@ class PeerRobot(Robot):
             self.ended_ex.append(self._record(peer, self.t, -1.0, f"not asked: {err}"[:200],
                                               p.n, p.p_enc))
             return
-        self.exchange = _Exchange(peer, self.t, self.t_s, spec, classes, sent, link)
+        hops = dict(zip(theirs.classes, theirs.hops, strict=True))
+        self.exchange = _Exchange(peer, self.t, self.t_s, spec, classes, hops, sent, link)
         self.bus.ask(peer, sent.endpoint, sent.body, timeout=c.timeouts.query_s,
                      accept={sent.answer_kind, m.ERROR}, link=link, on_done=self._answered)
 
@@ -270,12 +281,13 @@ class PeerRobot(Robot):
             return
         try:
             res = finish_exchange(self.student, ex.classes, ex.sent, ex.answer, ex.spec,
-                                  self.exp)
+                                  self.exp, ex.hops)
         except ValueError as err:
             self._fail(ex, f"bad answer: {err}"[:200])
             return
-        self.student = res.student
-        self._evaluate()
+        if res.student is not self.student:  # a memory that learnt nothing keeps its model
+            self.student = res.student
+            self._evaluate()
         self.ended_ex.append(self._record(ex.teacher, ex.asked_t, ex.arrived_s, "learned",
                                           *self._used(ex), res.pseudo_samples, ex))
         self.exchange = None

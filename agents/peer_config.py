@@ -42,6 +42,19 @@ class EncounterParams(BaseModel):
                                "time in range")
     max_window_s: float = Field(120.0, gt=0, le=1e6, description="cap of a predicted window")
     link: RadioLink = Field(default_factory=RadioLink)
+    # How a robot keeps what it learns (docs/fleet.md, "Keeping what it learns").
+    learner: Literal["memory", "paper"] = Field(
+        "memory", description="memory: distil from a bounded per-class memory with "
+        "provenance; paper: I(M) U I*(teacher), I(M) rebuilt from the model (Sec. V-A (5))")
+    memory_per_class: int = Field(40, ge=1, le=10_000, description="learner memory: samples "
+                                  "kept per class (own rows and received ones, each)")
+    anchor: bool = Field(True, description="learner memory: the robot's own labelled rows are "
+                         "in every distillation")
+    provenance: bool = Field(True, description="learner memory: take a class only from a "
+                             "robot that knows it through fewer hops (topped up by as few)")
+    reask_s: float = Field(0.0, ge=0, le=1e7, description="a robot asks the same peer again "
+                           "only this long (virtual s) after it last asked it; 0: once per "
+                           "encounter")
 
 
 class PeerParams(EncounterParams):

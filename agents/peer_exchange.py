@@ -28,6 +28,7 @@ from agents.learning.ccl.encounter import (
     meet,
 )
 from agents.learning.ccl.experiment import BUFFER_STRATEGIES, model_data
+from agents.learning.ccl.memory import ClassMemory, MemoryRule
 from agents.learning.ccl.pipeline import StudentState
 from agents.learning.ccl.wire import WireEncoding
 from agents.learning.mlp import train_supervised
@@ -37,14 +38,25 @@ from protocol.messages import Body, ClassesReply
 
 
 def own_student(X: np.ndarray, y: np.ndarray, num_classes: int, *, seed: int, index: int,
-                cfg: ExperimentConfig, strategy: str) -> StudentState:
+                cfg: ExperimentConfig, strategy: str,
+                memory: MemoryRule | None = None) -> StudentState:
     """Robot `index` knows K random classes of its own session (all their frames there),
-    drawn and trained from (seed, index) alone; it keeps its samples for oracle strategies."""
+    drawn and trained from (seed, index) alone; it keeps its samples for oracle strategies.
+    With a memory rule it keeps what it learns in a ClassMemory (its own rows first), and
+    an oracle's buffer is the memory's real rows."""
     classes, Xi, yi = model_data([(X, y)], 0, index, seed=seed, cfg=cfg)
     model = train_supervised(Xi, yi, num_classes, seed=derive_seed(seed, index, 0, "train"),
                              config=cfg.train)
     keep = strategy in BUFFER_STRATEGIES
-    return StudentState(model, classes, num_classes, Xi if keep else None, yi if keep else None)
+    if memory is None:
+        return StudentState(model, classes, num_classes, Xi if keep else None,
+                            yi if keep else None)
+    mem = ClassMemory.first_hand(Xi, yi, num_classes, memory,
+                                 seed=derive_seed(seed, index, 0, "classes"))
+    if not keep:
+        return StudentState(model, classes, num_classes, memory=mem)
+    bx, by, own = mem.real_rows()
+    return StudentState(model, classes, num_classes, bx, by, own_rows=own, memory=mem)
 
 
 def teacher_view(s: StudentState) -> TeacherState:
@@ -128,12 +140,15 @@ def plan_exchange(student: StudentState, classes: ClassesReply, spec: EncounterS
 
 
 def finish_exchange(student: StudentState, classes: ClassesReply, sent: Request, answer: Body,
-                    spec: EncounterSpec, cfg: ExperimentConfig) -> EncounterResult:
+                    spec: EncounterSpec, cfg: ExperimentConfig,
+                    teacher_hops: dict[int, int] | None = None) -> EncounterResult:
     """Second pass of `meet` with the teacher's answer: the distilled student (BadAnswer or
-    TeacherMismatch, both ValueError, if the answer cannot be used)."""
+    TeacherMismatch, both ValueError, if the answer cannot be used). `teacher_hops`: how
+    the teacher's pose said it knows each class."""
     fitted = sent.fitted
     fit = (lambda n, p, k: fitted) if fitted is not None else None
-    return meet(student, _AnswerPort(classes, sent, answer), spec, cfg, fit=fit)
+    return meet(student, _AnswerPort(classes, sent, answer), spec, cfg, fit=fit,
+                teacher_hops=teacher_hops)
 
 
 def warm_up(X: np.ndarray, y: np.ndarray, num_classes: int, strategy: str) -> None:

@@ -24,6 +24,7 @@ STATUS = "status.report"
 
 MAX_ROSTER = 1024  # robots in one living fleet
 MAX_RECORDS = 4096  # exchange / encounter records in one status
+MAX_HOPS = MAX_ROSTER  # a class travels at most once through every robot
 
 
 def _finite(owner: object, *names: str) -> None:
@@ -59,8 +60,10 @@ class Tick(Body):
 
 
 class PoseReport(Body):
-    """Robot -> everyone: where it is at tick `t`, how it moves, and which classes it knows
-    (what a `classes.query` would answer, so an encounter needs no classes round trip)."""
+    """Robot -> everyone: where it is at tick `t`, how it moves, which classes it knows
+    (what a `classes.query` would answer, so an encounter needs no classes round trip) and
+    how it knows each (`hops[i]` for `classes[i]`: 0 = from its own data, h = learnt from a
+    robot that knew it through h - 1 hops; the provenance a student weighs, docs/fleet.md)."""
 
     t: Count
     x: float  # north, m
@@ -70,12 +73,15 @@ class PoseReport(Body):
     vy: float  # velocity east, m/s
     classes: list[int]
     num_classes: int
+    hops: list[Count]
 
     def __post_init__(self) -> None:
         if self.t < 0:
             raise ValueError("tick t must be >= 0")
         _finite(self, "x", "y", "heading", "vx", "vy")
         _classes(self.classes, self.num_classes)
+        if len(self.hops) != len(self.classes) or any(h > MAX_HOPS for h in self.hops):
+            raise ValueError(f"hops must give one count in 0..{MAX_HOPS} per class")
 
 
 class ExchangeRecord(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):

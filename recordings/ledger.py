@@ -13,9 +13,11 @@ from recordings.mcap_io import (
     EXCHANGES,
     INPUTS,
     ROBOT_CHUNK_BYTES,
+    SPILL_ROWS,
     McapLog,
     exchanges_record,
     inputs_record,
+    part_name,
 )
 
 
@@ -59,6 +61,7 @@ class Ledger:
         self.exchanges: list[tuple[int, tuple[str, int] | None]] = []
         # (sender, seq) of every message handled, in the order handled: a replay feeds these.
         self.inputs: list[tuple[str, int]] = []
+        self._spilled = {EXCHANGES: 0, INPUTS: 0}  # parts already written to the log
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self._log: McapLog | None = None
         if self.out_dir is not None:
@@ -124,10 +127,22 @@ class Ledger:
         """A request of ours went out and this message (None: nothing) came back for it."""
         if request is not None and request[0] == self.robot:
             self.exchanges.append((request[1], reply))
+            if len(self.exchanges) >= SPILL_ROWS and self._log is not None:
+                self._spill(EXCHANGES, exchanges_record(self.exchanges))
+                self.exchanges = []
 
     def on_input(self, src: str, seq: int) -> None:
         """A received query or publication was handed to its handler (in this order)."""
         self.inputs.append((src, seq))
+        if len(self.inputs) >= SPILL_ROWS and self._log is not None:
+            self._spill(INPUTS, inputs_record(self.inputs))
+            self.inputs = []
+
+    def _spill(self, name: str, record: dict[str, str]) -> None:
+        """Write the rows held so far to the log as the next part (mcap_io.SPILL_ROWS)."""
+        assert self._log is not None
+        self._log.metadata(part_name(name, self._spilled[name]), record)
+        self._spilled[name] += 1
 
     def summary(self) -> dict[str, object]:
         return {

@@ -53,6 +53,36 @@ def inputs_record(inputs: list[tuple[str, int]]) -> dict[str, str]:
     return {"handled": json.dumps([list(i) for i in inputs])}
 
 
+# A process spills its `inputs` and `exchanges` to its log in parts of this many rows as it
+# goes (metadata records `inputs#0`, `inputs#1`, ..., then the rest as `inputs` when it
+# closes), so a robot that runs for days holds a bounded book; the merge joins them again.
+SPILL_ROWS = 4096
+_ROWS_KEY = {EXCHANGES: "requests", INPUTS: "handled"}
+
+
+def part_name(name: str, k: int) -> str:
+    """The metadata name of the k-th spilled part of record `name`."""
+    return f"{name}#{k}"
+
+
+def joined(meta: dict[str, dict[str, str]], name: str) -> dict[str, str] | None:
+    """Record `name` of one process's log with its spilled parts before it, in order (None:
+    the log has neither); ValueError if a part is not a record of that kind."""
+    key = _ROWS_KEY[name]
+    parts = sorted((int(n.split("#", 1)[1]), n) for n in meta
+                   if n.startswith(name + "#") and n.split("#", 1)[1].isdigit())
+    names = [n for _, n in parts] + ([name] if name in meta else [])
+    if not names:
+        return None
+    rows: list[object] = []
+    for n in names:
+        try:
+            rows.extend(json.loads(meta[n][key]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"not an {name} record ({n}): {e}") from None
+    return {key: json.dumps(rows)}
+
+
 def parse_inputs(record: dict[str, str]) -> list[tuple[str, int]]:
     """Inverse of `inputs_record` (ValueError if it is not one)."""
     try:
@@ -247,8 +277,13 @@ def merge(parts: list[Path], out: Path, metadata: dict[str, dict[str, str]]) -> 
         robot = meta.get("robot", {}).get("id", p.stem)
         everything.extend((m.log_time, robot, m.sequence, m) for m in msgs)
         for name in (EXCHANGES, INPUTS):
-            if name in meta:
-                metadata = {**metadata, f"{name}/{robot}": meta[name]}
+            try:
+                rec = joined(meta, name)
+            except ValueError as e:
+                unreadable[p.stem] = str(e)
+                continue
+            if rec is not None:
+                metadata = {**metadata, f"{name}/{robot}": rec}
     everything.sort(key=lambda r: r[:3])
     gaps = {robot: "log ended early (process killed); complete chunks kept, messages of its "
             "last chunk lost" for robot in incomplete}

@@ -85,6 +85,11 @@ def robot_env(extra_env: dict[str, str] | None = None, *,
     """
     env = {k: v for k, v in os.environ.items() if k not in (SECRET_ENV, CREDENTIAL_ENV)}
     env["PYTHONUNBUFFERED"] = "1"
+    # glibc gives each thread that allocates its own heap arena (up to 8 per core); a robot's
+    # Zenoh, torch and bus threads each fragment theirs, and a long run's PSS crept up with
+    # them. Two arenas kept a 4-virtual-hour gossip fleet8 flat: +4.6 % over the last three
+    # quarters against +6.5 % (docs/fleet.md, "Memory over days"). An operator's value wins.
+    env.setdefault("MALLOC_ARENA_MAX", "2")
     for var in THREAD_VARS:
         if keep_threads:
             env.setdefault(var, "1")

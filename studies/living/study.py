@@ -28,9 +28,17 @@ DEFAULTS = {"policies": ["traveller", "gossip", "novelty"], "strategies": ["rr",
             "seeds": [0, 1, 2]}
 
 
-def variant(text: str, *, name: str, seed: int, policy: str, strategy: str) -> str:
-    """The base scenario's text with these four values (ValueError if a line is missing)."""
+def variant(text: str, *, name: str, seed: int, policy: str, strategy: str,
+            learner: str | None = None) -> str:
+    """The base scenario's text with these four values (ValueError if a line is missing) and,
+    if given, its [living] `learner` (set after the `strategy` line when the base has none)."""
     out = text
+    if learner is not None:
+        line = re.compile(r"(?m)^learner\s*=.*$")
+        if line.search(out):
+            out = line.sub(f'learner = "{learner}"', out, count=1)
+        else:
+            out = re.sub(r"(?m)^(strategy\s*=.*)$", rf'\1\nlearner = "{learner}"', out, count=1)
     for key, value, table in (("name", f'"{name}"', None), ("seed", str(seed), None),
                               ("policy", f'"{policy}"', "living"),
                               ("strategy", f'"{strategy}"', "living")):
@@ -74,6 +82,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policies", nargs="+", default=DEFAULTS["policies"])
     ap.add_argument("--strategies", nargs="+", default=DEFAULTS["strategies"])
     ap.add_argument("--seeds", type=int, nargs="+", default=DEFAULTS["seeds"])
+    ap.add_argument("--learners", nargs="+", default=None,
+                    help="[living] learner values (memory, paper); default: the base's")
+    ap.add_argument("--only", nargs="+", default=None, metavar="POLICY:STRATEGY:LEARNER",
+                    help="run only these combinations of the grid")
     ap.add_argument("--report-only", action="store_true", help="only aggregate finished runs")
     args = ap.parse_args(argv)
     try:
@@ -82,13 +94,20 @@ def main(argv: list[str] | None = None) -> int:
             raise scenario_mod.ScenarioError(f"{args.scenario}: not a living fleet "
                                              "(mode = 'living')")
         variants = []
-        for policy in args.policies:
-            for strategy in args.strategies:
-                for seed in args.seeds:
-                    name = f"{sc.name}-{policy}-{strategy}-s{seed}"
-                    t = variant(text, name=name, seed=seed, policy=policy, strategy=strategy)
-                    scenario_mod.parse(t, name)  # every variant valid before anything runs
-                    variants.append((name, t))
+        learners = args.learners or [None]
+        only = set(args.only) if args.only else None
+        for seed in args.seeds:  # every condition of seed 0 first: a study cut short has them
+            for learner in learners:
+                for policy in args.policies:
+                    for strategy in args.strategies:
+                        if only is not None and f"{policy}:{strategy}:{learner}" not in only:
+                            continue
+                        tag = f"-{learner}" if learner else ""
+                        name = f"{sc.name}-{policy}-{strategy}{tag}-s{seed}"
+                        t = variant(text, name=name, seed=seed, policy=policy,
+                                    strategy=strategy, learner=learner)
+                        scenario_mod.parse(t, name)  # every variant valid before anything runs
+                        variants.append((name, t))
     except (scenario_mod.ScenarioError, ValueError) as e:
         print(f"fleet study: {e}", file=sys.stderr)
         return 2

@@ -38,6 +38,12 @@ def test_fresh_interpreters_meet_as_the_trajectories_say_and_replay_identically(
     f = scenario.load(path)[0].living
     got = {(*e["robots"], e["start_t"], e["end_t"]) for e in res["living"]["encounters"]}
     assert got == expected_encounters(f, configs(f, None)) and len(got) >= 5
+    refs = res["living"]["references"]  # floor and ceilings (issue 30), trained after the run
+    starts = [r["top1_start"] for r in res["living"]["robots"]]
+    assert refs["floor_top1"] == pytest.approx(sum(starts) / len(starts), abs=1e-4)
+    assert 0 < refs["pooled_top1"] <= 1 and len(refs["robots"]) == 6
+    assert all(1 <= r["contacts"] <= 6 for r in refs["robots"])
+    assert refs["peak_to_end_drop"] >= 0 and refs["raw_rows_bytes"] > 0
     msgs = list(iter_fleet(out / "fleet.mcap"))
     assert res["ledger"]["total_messages"] == len(msgs) == res["mcap"]["messages"]
     assert res["ledger"]["total_bytes"] == sum(len(m.data) for m in msgs)

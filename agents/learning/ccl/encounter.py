@@ -9,7 +9,7 @@ fleet run the same code and give the same numbers. Every random choice is seeded
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -103,7 +103,8 @@ FitBudget = Callable[[int, str, int], tuple[int, str]]
 
 
 def meet(student: StudentState, teacher: TeacherPort, spec: EncounterSpec,
-         cfg: ExperimentConfig, *, fit: FitBudget | None = None) -> EncounterResult:
+         cfg: ExperimentConfig, *, fit: FitBudget | None = None,
+         teacher_hops: Mapping[int, int] | None = None) -> EncounterResult:
     """The student meets one teacher: ask its classes, query it, distil -> the new student.
 
     Prior (an oracle) sends the student's own samples as explicit queries — instead of any
@@ -111,8 +112,10 @@ def meet(student: StudentState, teacher: TeacherPort, spec: EncounterSpec,
     (`prior-rr`, `prior-entropy`, the paper's "additional samples") — and is distilled as
     Replay on the student's side; every other strategy is a declarative program the
     teacher runs. `fit` lets a budget-aware student shrink N and the encoding once it knows
-    the teacher's classes. Raises TeacherMismatch or BadAnswer (both ValueError) when the
-    teacher's answers cannot be used; transport errors pass through.
+    the teacher's classes; `teacher_hops` is how the teacher said it knows each class (a
+    living robot's provenance, read by a student with a memory). Raises TeacherMismatch or
+    BadAnswer (both ValueError) when the teacher's answers cannot be used; transport errors
+    pass through.
     """
     cls = teacher.classes()
     if cls.num_classes != student.num_classes:
@@ -152,5 +155,5 @@ def meet(student: StudentState, teacher: TeacherPort, spec: EncounterSpec,
         sent, qbytes, queries = sent + len(answer.cpms.p), len(block.x), queries + own.n
         req = replace(req, strategy=spec.strategy)
     res = ccl_stage(student, pseudo, tc, strategy_req=req, seed=spec.seed_of("distill"),
-                    config=cfg.distill_train)
+                    config=cfg.distill_train, teacher_hops=teacher_hops)
     return EncounterResult(res.student, pseudo.n, sent, qbytes, res.self_pseudo.n, queries)

@@ -6,6 +6,7 @@ the student's own reconstruction for classes only it knows (Sec. V-A (5)).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,6 +25,7 @@ from protocol.pseudo import (
 )
 
 from .base import PseudoSet, TeacherState
+from .memory import ClassMemory
 from .prior import answer_queries, assemble, make_queries
 from .registry import PRIOR_FAMILY, REPLAY_FAMILY, get_strategy, run_program
 from .wire import WireEncoding, pseudo_from_wire, pseudo_to_wire
@@ -42,6 +44,9 @@ class StudentState:
     # The first `own_rows` buffer rows are the student's own (first-hand); the rest were
     # received. None: every row given now is its own.
     own_rows: int | None = None
+    # A living robot's per-class memory (agents.learning.ccl.memory): when set, a stage
+    # distils from it instead of from I(M) U I*(teacher), and the buffer is its real rows.
+    memory: ClassMemory | None = None
 
     def __post_init__(self) -> None:
         self.known = np.unique(np.asarray(self.known, np.int64))
@@ -49,6 +54,13 @@ class StudentState:
             raise ValueError("buffer_X and buffer_y must be given together")
         if self.own_rows is None:
             self.own_rows = 0 if self.buffer_y is None else int(self.buffer_y.size)
+
+    def hops(self) -> dict[int, int]:
+        """How the student knows each class it knows (0: first-hand; without a memory every
+        class counts as first-hand: the paper's robots keep no provenance)."""
+        if self.memory is None:
+            return {int(c): 0 for c in self.known}
+        return self.memory.hops()
 
 
 @dataclass
@@ -180,12 +192,17 @@ def ccl_stage(
     strategy_req: ProgramRequest,
     seed: int,
     config: TrainConfig | None = None,
+    teacher_hops: Mapping[int, int] | None = None,
 ) -> StageResult:
     """Student side: L-bar( I(M) U I*(teacher) ) with soft targets -> the new student.
 
     I(M) covers the classes known to the student but not to the teacher; classes the teacher
-    knows are described by the teacher's pseudo-samples only (Sec. V-A (5)).
+    knows are described by the teacher's pseudo-samples only (Sec. V-A (5)). A student with
+    a memory distils from its memory after absorbing the answer instead (`memory_stage`).
     """
+    if student.memory is not None:
+        return memory_stage(student, teacher_pseudo, teacher_classes, strategy_req=strategy_req,
+                            seed=seed, config=config, teacher_hops=teacher_hops or {})
     tc = np.unique(np.asarray(teacher_classes, np.int64))
     only_student = np.setdiff1d(student.known, tc)
     mine = self_invert(student, only_student, strategy_req, tc, seed=seed)
@@ -207,6 +224,46 @@ def ccl_stage(
     new = StudentState(model, np.union1d(student.known, tc), student.num_classes, bx, by,
                        own_rows=student.own_rows)
     return StageResult(new, mine, union.n)
+
+
+def memory_stage(
+    student: StudentState,
+    teacher_pseudo: PseudoSet,
+    teacher_classes: np.ndarray,
+    *,
+    strategy_req: ProgramRequest,
+    seed: int,
+    config: TrainConfig | None,
+    teacher_hops: Mapping[int, int],
+) -> StageResult:
+    """A memory student's stage: absorb the answer into the memory and, if it changed,
+    distil a new model from the memory alone (agents.learning.ccl.memory); an answer that
+    brings nothing new leaves the student as it was."""
+    assert student.memory is not None
+    tc = np.unique(np.asarray(teacher_classes, np.int64))
+    real = strategy_req.strategy == "replay"  # Mixup's rows are mixes, not samples
+    mem = student.memory.absorb(teacher_pseudo, tc, teacher_hops, real=real)
+    mine = PseudoSet.empty(student.num_classes, strategy_req.k)
+    if mem is None:
+        return StageResult(student, mine, 0)
+    X, P = mem.training_set()
+    if not mem.rule.anchor:  # the ablation: own classes rebuilt from the model, as I(M) is
+        own = np.asarray(sorted(mem.own), np.int64)
+        mine = self_invert(student, own, strategy_req, tc, seed=seed)
+        X, P = np.concatenate([X, mine.X()]), np.concatenate([P, mine.P])
+    model = distill(X, P, student.num_classes, seed=seed, config=config)
+    known = np.asarray(list(mem.hops()), np.int64)  # the classes it holds samples of
+    new = StudentState(model, known, student.num_classes, memory=mem,
+                       **_buffer_of(mem, student.buffer_X is not None))
+    return StageResult(new, mine, int(X.shape[0]))
+
+
+def _buffer_of(mem: ClassMemory, keeps_buffer: bool) -> dict[str, Any]:
+    """An oracle student's buffer when it has a memory: the real rows the memory holds."""
+    if not keeps_buffer:
+        return {}
+    X, y, own = mem.real_rows()
+    return {"buffer_X": X, "buffer_y": y, "own_rows": own}
 
 
 def ccl_stage_model(

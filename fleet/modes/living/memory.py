@@ -31,7 +31,8 @@ class PssSampler:
 
     def __init__(self, pids: Callable[[], dict[str, int]], every_s: float = 2.0) -> None:
         self.pids, self.every_s = pids, every_s
-        self.samples: list[tuple[float, int, int]] = []  # (seconds, processes, total kB)
+        # (seconds, processes, total kB, supervisor kB)
+        self.samples: list[tuple[float, int, int, int]] = []
         self.peak_kb = 0
         self.peak_at: dict[str, int] = {}  # name -> kB at the peak
         self._stop = threading.Event()
@@ -45,7 +46,8 @@ class PssSampler:
     def sample(self) -> None:
         now = {n: kb for n, pid in self.pids().items() if (kb := pss_kb(pid)) is not None}
         total = sum(now.values())
-        self.samples.append((round(time.monotonic() - self._t0, 1), len(now), total))
+        self.samples.append((round(time.monotonic() - self._t0, 1), len(now), total,
+                             now.get("supervisor", 0)))
         if total > self.peak_kb:
             self.peak_kb, self.peak_at = total, now
 
@@ -73,4 +75,29 @@ class PssSampler:
             "supervisor_pss_mb_at_peak": round(self.peak_at.get("supervisor", 0) / 1024, 1),
             "zygote_pss_mb_at_peak": round(self.peak_at.get("zygote", 0) / 1024, 1),
             "samples": [list(s) for s in self.samples[:: max(1, len(self.samples) // 200)]],
+            "samples_are": ["seconds", "processes", "total kB", "supervisor kB"],
+            "growth": growth(self.samples),
             "every_s": self.every_s, "pid": os.getpid()}
+
+
+def growth(samples: list[tuple[float, int, int, int]]) -> dict[str, float | None]:
+    """How much the total PSS grew over the last three quarters of the run (in %, from the
+    mean of the samples just after the quarter mark to the mean of the last twentieth),
+    counting only the samples taken while all of the run's processes were up: a fleet that
+    keeps a bounded memory stays flat after its warm-up."""
+    most = max((s[1] for s in samples), default=0)
+    samples = [s for s in samples if s[1] == most]  # while every process runs (not start-up
+    # or shut-down, when some are not there yet or any more)
+    if len(samples) < 8:
+        return {"last_three_quarters_pct": None, "supervisor_pct": None}
+    q = len(samples) // 4
+    w = max(1, len(samples) // 20)
+    at_q = samples[q: q + w]
+    end = samples[-w:]
+
+    def pct(i: int) -> float | None:
+        a = sum(s[i] for s in at_q) / len(at_q)
+        b = sum(s[i] for s in end) / len(end)
+        return round(100 * (b - a) / a, 2) if a else None
+
+    return {"last_three_quarters_pct": pct(2), "supervisor_pct": pct(3)}

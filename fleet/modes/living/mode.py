@@ -14,6 +14,7 @@ from fleet.modes.living.clock import Clock
 from fleet.modes.living.drive import drive
 from fleet.modes.living.memory import PssSampler
 from fleet.modes.living.plan import LivingPlan, plan_group
+from fleet.modes.living.references import references
 from fleet.modes.living.report import Book
 from fleet.run.context import Group, PlanContext, RunContext
 from protocol import live as lv
@@ -29,6 +30,7 @@ class LivingMode:
     ready_s: float = 0.0
     memory: dict[str, Any] = field(default_factory=dict)
     read_back: dict[int, dict[str, lv.StatusReport]] = field(default_factory=dict)
+    refs: dict[str, Any] | None = None  # floor and ceilings, trained once per run
 
     def groups(self, plan: PlanContext) -> list[Group]:
         self.started = time.monotonic()
@@ -93,7 +95,8 @@ class LivingMode:
             "policy": f.policy, "strategy": f.strategy, "n": f.n, "robots_planned": f.robots,
             "range_m": f.range_m, "tick_s": f.tick_s, "duration_s": f.duration_s,
             "ticks": f.ticks, "hidden": run.sc.learning.hidden, "zygote": f.zygote,
-            "memory": self.memory}
+            "learner": f.learner, "memory_per_class": f.memory_per_class, "anchor": f.anchor,
+            "provenance": f.provenance, "reask_s": f.reask_s, "memory": self.memory}
         c = self.clock
         if c is None and self.read_back:  # `fleet merge`: the book again, from the logs
             book = Book(f.tick_s)
@@ -109,6 +112,10 @@ class LivingMode:
                            "per_virtual_hour_s": round(c.wall_s * 3600 / f.duration_s, 1)
                            if c.wall_s else None,
                            "load_average": list(os.getloadavg())}
+        if out.get("robots") and self.plan is not None:
+            if self.refs is None:
+                self.refs = references(self.plan.configs, out)
+            out["references"] = self.refs
         return {"living": out}
 
     def report(self, run: RunContext) -> None:
@@ -128,4 +135,11 @@ class LivingMode:
                   f"{last['top1_mean']:.3f} ± {last['top1_sd']:.3f}, "
                   f"{last['kt_bytes']:,} KT bytes; simulated {run.sc.living.duration_s:g} s "
                   f"in {c.wall_s:.1f} s")
+        r = self.refs
+        if r:
+            con.print(f"references: floor {r['floor_top1']:.3f}, contact ceiling "
+                      f"{r['contact_top1_mean']:.3f}, pooled ceiling {r['pooled_top1']:.3f}; "
+                      f"the fleet ends at {r['fractions']['of_pooled']:.0%} of pooled, "
+                      f"{r['fractions']['of_contact']:.0%} of contact, "
+                      f"{r['peak_to_end_drop']:.3f} below its peak")
 

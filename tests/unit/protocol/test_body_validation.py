@@ -75,7 +75,7 @@ EXAMPLES: dict[str, m.Body] = {
                                 endpoints=["classes"]),
     lv.TICK: lv.Tick(t=3, t_s=15.0, roster=["r00", "r01"], last=False),
     lv.POSE: lv.PoseReport(t=3, x=1.0, y=-2.0, heading=0.5, vx=0.1, vy=0.0, classes=[1, 2],
-                           num_classes=4),
+                           hops=[0, 1], num_classes=4),
     lv.STATUS: lv.StatusReport(
         t=3, accuracy=0.5, macro_accuracy=0.4, classes=[1, 2], num_classes=4, kt_bytes=10,
         sent_bytes=20,

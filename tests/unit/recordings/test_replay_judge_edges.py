@@ -200,7 +200,7 @@ def _eval(accuracy: float = 0.5, digest: str = "ab" * 16) -> Body:
 
 def _pose(**f: float) -> Body:
     v = {"x": 100.0, "y": -50.0, "heading": 1.5, "vx": 2.0, "vy": -1.0, **f}
-    return live.PoseReport(t=4, classes=[0, 1], num_classes=C, **v)
+    return live.PoseReport(t=4, classes=[0, 1], hops=[0, 2], num_classes=C, **v)
 
 
 def _status(**f: float) -> Body:
@@ -263,7 +263,8 @@ def test_floats_without_a_tolerance_and_every_discrete_field_are_exact() -> None
     assert _verdict(_report(), stage_report(1, "teacher1", 0.5, 0.5, [0, 2], retention=0.5,
                                             pseudo_samples=20)) == DIVERGED
     assert _verdict(_pose(), live.PoseReport(t=5, x=100.0, y=-50.0, heading=1.5, vx=2.0, vy=-1.0,
-                                             classes=[0, 1], num_classes=C)) == DIVERGED
+                                             classes=[0, 1], hops=[0, 2],
+                                             num_classes=C)) == DIVERGED
     def cpms(p: bytes) -> Body:
         return CpmReply(classes=[0, 1], cpms=pseudo.CpmBlock(n=1, C=C, p_enc="f16", p_k=2, p=p))
 
