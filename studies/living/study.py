@@ -1,12 +1,14 @@
 """The living-fleet study: every encounter policy x strategy x seed as its own `fleet up` run,
 then one comparison (docs/fleet.md, results in docs/results/fleet/).
 
-    python -m studies.living.study scenarios/fleet_study.toml --out docs/results/fleet
-        [--policies traveller gossip novelty] [--strategies rr boundary] [--seeds 0 1 2]
-        [--runs runs/fleet_study] [--report-only]
+    python -m studies.living.study scenarios/fleet8.toml [scenarios/fleet64.toml ...]
+        --out docs/results/fleet [--policies traveller gossip novelty]
+        [--strategies rr boundary] [--learners memory paper] [--seeds 0 1 2]
+        [--only POLICY:STRATEGY:LEARNER ...] [--runs runs/fleet_study] [--report-only]
 
-The base scenario must be a living fleet (mode "living") with top-level `name` and `seed` and
-[living] `policy` and `strategy` lines; each run replaces those four. Runs go one at a time
+Each base scenario must be a living fleet (mode "living") with top-level `name` and `seed` and
+[living] `policy` and `strategy` lines; each run replaces those four (and `learner`, given
+`--learners`). Runs go one at a time
 (each a fresh `fleet up` process) into `--runs`; a run folder that already holds an `ok`
 results.json of the same scenario text is reused (so an interrupted study goes on where it
 stopped). `--out` receives the plots, results.csv, summary.md and study.json.
@@ -76,7 +78,7 @@ def run_one(text: str, run_dir: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m studies.living.study",
                                  description=__doc__.splitlines()[0])
-    ap.add_argument("scenario")
+    ap.add_argument("scenario", nargs="+", help="base scenarios (one grid each)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--runs", default="runs/fleet_study")
     ap.add_argument("--policies", nargs="+", default=DEFAULTS["policies"])
@@ -89,25 +91,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report-only", action="store_true", help="only aggregate finished runs")
     args = ap.parse_args(argv)
     try:
-        sc, text = scenario_mod.load(args.scenario)
-        if sc.mode != "living":
-            raise scenario_mod.ScenarioError(f"{args.scenario}: not a living fleet "
-                                             "(mode = 'living')")
+        bases = []
+        for path in args.scenario:
+            sc, text = scenario_mod.load(path)
+            if sc.mode != "living":
+                raise scenario_mod.ScenarioError(f"{path}: not a living fleet "
+                                                 "(mode = 'living')")
+            bases.append((sc, text))
         variants = []
         learners = args.learners or [None]
         only = set(args.only) if args.only else None
-        for seed in args.seeds:  # every condition of seed 0 first: a study cut short has them
-            for learner in learners:
-                for policy in args.policies:
-                    for strategy in args.strategies:
-                        if only is not None and f"{policy}:{strategy}:{learner}" not in only:
-                            continue
-                        tag = f"-{learner}" if learner else ""
-                        name = f"{sc.name}-{policy}-{strategy}{tag}-s{seed}"
-                        t = variant(text, name=name, seed=seed, policy=policy,
-                                    strategy=strategy, learner=learner)
-                        scenario_mod.parse(t, name)  # every variant valid before anything runs
-                        variants.append((name, t))
+        for seed, (sc, text), learner in ((s, b, lr) for s in args.seeds for b in bases
+                                          for lr in learners):
+            # seed by seed, every base and condition of a seed before the next: a study cut
+            # short has whole seeds
+            for policy in args.policies:
+                for strategy in args.strategies:
+                    if only is not None and f"{policy}:{strategy}:{learner}" not in only:
+                        continue
+                    tag = f"-{learner}" if learner else ""
+                    name = f"{sc.name}-{policy}-{strategy}{tag}-s{seed}"
+                    t = variant(text, name=name, seed=seed, policy=policy,
+                                strategy=strategy, learner=learner)
+                    scenario_mod.parse(t, name)  # every variant valid before anything runs
+                    variants.append((name, t))
     except (scenario_mod.ScenarioError, ValueError) as e:
         print(f"fleet study: {e}", file=sys.stderr)
         return 2
