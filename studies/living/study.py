@@ -1,12 +1,15 @@
 """The living-fleet study: every encounter policy x strategy x seed as its own `fleet up` run,
 then one comparison (docs/fleet.md, results in docs/results/fleet/).
 
-    python -m studies.living.study scenarios/fleet_study.toml --out docs/results/fleet
-        [--policies traveller gossip novelty] [--strategies rr boundary] [--seeds 0 1 2]
-        [--runs runs/fleet_study] [--report-only] [--jobs N | --scheduler tcp://HOST:PORT]
+    python -m studies.living.study scenarios/fleet8.toml [scenarios/fleet64.toml ...]
+        --out docs/results/fleet [--policies traveller gossip novelty]
+        [--strategies rr boundary] [--learners memory paper] [--seeds 0 1 2]
+        [--only POLICY:STRATEGY:LEARNER ...] [--runs runs/fleet_study] [--report-only]
+        [--jobs N | --scheduler tcp://HOST:PORT]
 
-The base scenario must be a living fleet (mode "living") with top-level `name` and `seed` and
-[living] `policy` and `strategy` lines; each run replaces those four. Each run is one task of
+Each base scenario must be a living fleet (mode "living") with top-level `name` and `seed` and
+[living] `policy` and `strategy` lines; each run replaces those four (and `learner`, given
+`--learners`). Each run is one task of
 the studies' engine (studies.engine: a fresh `fleet up` process on a worker of an embedded local
 cluster, `--jobs` at a time, default one, since a living fleet uses the cores; or
 `--scheduler tcp://HOST:PORT`); its results.json and scenario.toml come back into `--runs`/<run>/
@@ -35,9 +38,17 @@ DEFAULTS = {"policies": ["traveller", "gossip", "novelty"], "strategies": ["rr",
             "seeds": [0, 1, 2]}
 
 
-def variant(text: str, *, name: str, seed: int, policy: str, strategy: str) -> str:
-    """The base scenario's text with these four values (ValueError if a line is missing)."""
+def variant(text: str, *, name: str, seed: int, policy: str, strategy: str,
+            learner: str | None = None) -> str:
+    """The base scenario's text with these four values (ValueError if a line is missing) and,
+    if given, its [living] `learner` (set after the `strategy` line when the base has none)."""
     out = text
+    if learner is not None:
+        line = re.compile(r"(?m)^learner\s*=.*$")
+        if line.search(out):
+            out = line.sub(f'learner = "{learner}"', out, count=1)
+        else:
+            out = re.sub(r"(?m)^(strategy\s*=.*)$", rf'\1\nlearner = "{learner}"', out, count=1)
     for key, value, table in (("name", f'"{name}"', None), ("seed", str(seed), None),
                               ("policy", f'"{policy}"', "living"),
                               ("strategy", f'"{strategy}"', "living")):
@@ -89,27 +100,43 @@ def _said(task: engine.Task, outcome: engine.Outcome) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m studies.living.study",
                                  description=__doc__.splitlines()[0])
-    ap.add_argument("scenario")
+    ap.add_argument("scenario", nargs="+", help="base scenarios (one grid each)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--runs", default="runs/fleet_study")
     ap.add_argument("--policies", nargs="+", default=DEFAULTS["policies"])
     ap.add_argument("--strategies", nargs="+", default=DEFAULTS["strategies"])
     ap.add_argument("--seeds", type=int, nargs="+", default=DEFAULTS["seeds"])
+    ap.add_argument("--learners", nargs="+", default=None,
+                    help="[living] learner values (memory, paper); default: the base's")
+    ap.add_argument("--only", nargs="+", default=None, metavar="POLICY:STRATEGY:LEARNER",
+                    help="run only these combinations of the grid")
     ap.add_argument("--report-only", action="store_true", help="only aggregate finished runs")
     engine.add_arguments(ap, jobs_help="worker processes of the embedded local cluster, one "
                          "run each at a time (default 1: a living fleet uses the cores)")
     args = ap.parse_args(argv)
     try:
-        sc, text = scenario_mod.load(args.scenario)
-        if sc.mode != "living":
-            raise scenario_mod.ScenarioError(f"{args.scenario}: not a living fleet "
-                                             "(mode = 'living')")
+        bases = []
+        for path in args.scenario:
+            sc, text = scenario_mod.load(path)
+            if sc.mode != "living":
+                raise scenario_mod.ScenarioError(f"{path}: not a living fleet "
+                                                 "(mode = 'living')")
+            bases.append((sc, text))
         variants = []
-        for policy in args.policies:
-            for strategy in args.strategies:
-                for seed in args.seeds:
-                    name = f"{sc.name}-{policy}-{strategy}-s{seed}"
-                    t = variant(text, name=name, seed=seed, policy=policy, strategy=strategy)
+        learners = args.learners or [None]
+        only = set(args.only) if args.only else None
+        for seed, (sc, text), learner in ((s, b, lr) for s in args.seeds for b in bases
+                                          for lr in learners):
+            # seed by seed, every base and condition of a seed before the next: a study cut
+            # short has whole seeds
+            for policy in args.policies:
+                for strategy in args.strategies:
+                    if only is not None and f"{policy}:{strategy}:{learner}" not in only:
+                        continue
+                    tag = f"-{learner}" if learner else ""
+                    name = f"{sc.name}-{policy}-{strategy}{tag}-s{seed}"
+                    t = variant(text, name=name, seed=seed, policy=policy,
+                                strategy=strategy, learner=learner)
                     scenario_mod.parse(t, name)  # every variant valid before anything runs
                     variants.append((name, t))
     except (scenario_mod.ScenarioError, ValueError) as e:

@@ -8,7 +8,8 @@ from the last one's outputs, round after round, and the fleet collapses (docs/fl
 "Why gossip collapsed"). A `ClassMemory` keeps instead, per class, a bounded set of samples
 with their targets and their provenance:
 
-- first-hand classes: the robot's own rows with their labels (`anchor`), never replaced;
+- first-hand classes: the robot's own rows with their labels (`anchor`), never replaced
+  (without `anchor` they are rebuilt from the current model at every stage, as I(M) is);
 - received samples, `hops` = the teacher's hops + 1: with `provenance`, a class's received
   samples are replaced only by an answer that knows it through fewer hops, topped up to the
   budget by one through as many, and never taken from one that knows it through more;
@@ -35,7 +36,8 @@ class MemoryRule:
     """How a robot keeps what it learns (the scenario's `[living]` keys of the same names)."""
 
     per_class: int = 40  # samples kept per class (own rows, and received ones, each)
-    anchor: bool = True  # own labelled rows are in every distillation
+    anchor: bool = True  # own labelled rows are in every distillation (off: own classes are
+    # rebuilt from the current model by the strategy, the paper's I(M); the ablation)
     provenance: bool = True  # take a class only from who knows it through fewer hops
 
 

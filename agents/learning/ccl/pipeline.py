@@ -243,15 +243,19 @@ def memory_stage(
     tc = np.unique(np.asarray(teacher_classes, np.int64))
     real = strategy_req.strategy == "replay"  # Mixup's rows are mixes, not samples
     mem = student.memory.absorb(teacher_pseudo, tc, teacher_hops, real=real)
-    empty = PseudoSet.empty(student.num_classes, strategy_req.k)
+    mine = PseudoSet.empty(student.num_classes, strategy_req.k)
     if mem is None:
-        return StageResult(student, empty, 0)
+        return StageResult(student, mine, 0)
     X, P = mem.training_set()
+    if not mem.rule.anchor:  # the ablation: own classes rebuilt from the model, as I(M) is
+        own = np.asarray(sorted(mem.own), np.int64)
+        mine = self_invert(student, own, strategy_req, tc, seed=seed)
+        X, P = np.concatenate([X, mine.X()]), np.concatenate([P, mine.P])
     model = distill(X, P, student.num_classes, seed=seed, config=config)
     known = np.asarray(list(mem.hops()), np.int64)  # the classes it holds samples of
     new = StudentState(model, known, student.num_classes, memory=mem,
                        **_buffer_of(mem, student.buffer_X is not None))
-    return StageResult(new, empty, int(X.shape[0]))
+    return StageResult(new, mine, int(X.shape[0]))
 
 
 def _buffer_of(mem: ClassMemory, keeps_buffer: bool) -> dict[str, Any]:
