@@ -81,7 +81,8 @@ def up(sc: Scenario, text: str, out_dir: Path, *, run_id: str | None = None,
             from fleet.view.live import open_view
 
             progress.view = open_view(run.run_id, rerun, rerun_file, progress.warn,
-                                      dsi=sc.mode == "dsi")
+                                      dsi=sc.mode == "dsi",
+                                      run_mode="sweep" if sc.sweep is not None else sc.mode)
 
         run.on_start = view
     return run.execute()

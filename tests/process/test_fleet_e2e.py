@@ -178,7 +178,8 @@ def test_rerun_live_save_and_view_conversion_verify(finished_run, tmp_path):
     rrd = tmp_path / "view.rrd"
     proc = run_fleet("view", str(out / "fleet.mcap"), "-o", str(rrd))
     assert proc.returncode == 0, proc.stderr
-    assert "4 stage reports" in proc.stderr and "5 robots" in proc.stderr
+    # the student and its three teachers (the supervisor is not a robot of the view)
+    assert "4 stage reports" in proc.stderr and "4 robots" in proc.stderr
     ok, text = _rrd_ok(rrd)
     assert ok, text
 
