@@ -171,6 +171,9 @@ def test_a_live_view_of_a_living_fleet_takes_its_layout_and_virtual_time(tmp_pat
     ents, timelines, blueprints = rows(tmp_path / "live.rrd")
     assert L.VIRTUAL_TIME in timelines and blueprints == 2  # CCL's default, then living's
     assert {f"/accuracy/r0{k}" for k in range(4)} <= set(ents)
-    assert all(r.get(L.VIRTUAL_TIME) is not None for r in ents["/fleet/robots"][1:])
+    # only the graph's first state (logged at start, before any traffic) has no virtual time;
+    # rows are compared as a set: the file's row order is not the order they were logged in
+    untimed = [r for r in ents["/fleet/robots"] if r.get(L.VIRTUAL_TIME) is None]
+    assert len(untimed) <= 1 and len(ents["/fleet/robots"]) > 1
     assert "/fleet/robots" in ents and not [p for p in ents if p.endswith("/everyone")
                                             and p.startswith("/fleet/")]
