@@ -248,10 +248,28 @@ def _tabs(timeline: str, span: Span | None, extra: list | None = None):
         rrb.BarChartView(name="bytes per stage", origin=BY_STAGE), active_tab=0)
 
 
+def _events(timeline: str):
+    """The events log: what happened, failures as ERROR and WARN."""
+    import rerun.blueprint as rrb
+
+    return rrb.TextLogView(name="events (failures: ERROR, WARN)", origin=EVENTS,
+                           columns=_log_columns(timeline))
+
+
+def _stage_layout(left: list, middle: list, tabs) -> rrb.Blueprint:
+    """The three columns of a mode on the stage timeline (CCL, sweep, DSI): graph and campus,
+    the plots, then the events over `tabs`."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Vertical(*left), rrb.Vertical(*middle),
+                       rrb.Vertical(_events(STAGE), tabs), column_shares=[1.0, 1.0, 1.35]),
+        *_panels(STAGE), auto_views=False)
+
+
 def ccl_blueprint(*, span: Span | None = None, campus: Bounds | None = None,
                   graph: Bounds | None = None, has_campus: bool = True) -> rrb.Blueprint:
     """CCL: the graph and the campus; accuracy and bytes per stage; events and tabs."""
-    import rerun.blueprint as rrb
 
     left = [_graph(GRAPH_NAME, graph)]
     if has_campus:
@@ -262,19 +280,12 @@ def ccl_blueprint(*, span: Span | None = None, campus: Bounds | None = None,
                 also=FAILURES),
         _series("knowledge-transfer bytes per link, cumulative",
                 KT, STAGE, span)]
-    right = [rrb.TextLogView(name="events (failures: ERROR, WARN)",
-                             origin=EVENTS, columns=_log_columns(STAGE)),
-             _tabs(STAGE, span)]
-    return rrb.Blueprint(
-        rrb.Horizontal(rrb.Vertical(*left), rrb.Vertical(*middle), rrb.Vertical(*right),
-                       column_shares=[1.0, 1.0, 1.35]),
-        *_panels(STAGE), auto_views=False)
+    return _stage_layout(left, middle, _tabs(STAGE, span))
 
 
 def sweep_blueprint(*, span: Span | None = None, campus: Bounds | None = None,
                     graph: Bounds | None = None, has_campus: bool = True) -> rrb.Blueprint:
     """A sweep: one colour per condition (strategy, N) in the accuracy plots."""
-    import rerun.blueprint as rrb
 
     left = [_graph(GRAPH_NAME, graph)]
     if has_campus:
@@ -284,21 +295,14 @@ def sweep_blueprint(*, span: Span | None = None, campus: Bounds | None = None,
                 span, unit_range=True, legend=True, also=FAILURES),
         _series("macro accuracy per stage, a colour per condition", MACRO, STAGE,
                 span, unit_range=True, legend=True)]
-    right = [rrb.TextLogView(name="events (failures: ERROR, WARN)",
-                             origin=EVENTS, columns=_log_columns(STAGE)),
-             _tabs(STAGE, span, [_series("knowledge-transfer bytes per link, cumulative",
-                                         KT, STAGE, span)])]
-    return rrb.Blueprint(
-        rrb.Horizontal(rrb.Vertical(*left), rrb.Vertical(*middle), rrb.Vertical(*right),
-                       column_shares=[1.0, 1.0, 1.35]),
-        *_panels(STAGE), auto_views=False)
+    return _stage_layout(left, middle, _tabs(STAGE, span, [
+        _series("knowledge-transfer bytes per link, cumulative", KT, STAGE, span)]))
 
 
 def dsi_blueprint(*, span: Span | None = None, campus: Bounds | None = None,
                   graph: Bounds | None = None, has_campus: bool = True) -> rrb.Blueprint:
     """DSI (Appendix A): nodes' statistics to the aggregator, node accuracy once W is adopted,
     the samples in the aggregator's total."""
-    import rerun.blueprint as rrb
 
     left = [_graph("who talked to whom (arrow width: bytes; ring: to all)", graph)]
     if has_campus:
@@ -308,13 +312,7 @@ def dsi_blueprint(*, span: Span | None = None, campus: Bounds | None = None,
                 unit_range=True, also=FAILURES),
         _series("samples in the aggregator's total", DSI_SAMPLES, STAGE, span),
         _series("statistics bytes per link, cumulative", KT, STAGE, span)]
-    right = [rrb.TextLogView(name="events (failures: ERROR, WARN)",
-                             origin=EVENTS, columns=_log_columns(STAGE)),
-             _tabs(STAGE, span)]
-    return rrb.Blueprint(
-        rrb.Horizontal(rrb.Vertical(*left), rrb.Vertical(*middle), rrb.Vertical(*right),
-                       column_shares=[1.0, 1.0, 1.35]),
-        *_panels(STAGE), auto_views=False)
+    return _stage_layout(left, middle, _tabs(STAGE, span))
 
 
 def living_blueprint(*, span: Span | None = None, campus: Bounds | None = None,
@@ -333,8 +331,7 @@ def living_blueprint(*, span: Span | None = None, campus: Bounds | None = None,
                 VIRTUAL_TIME, span)]
     right = [_graph("who talked to whom (colours as on the map)", graph),
              rrb.Tabs(
-                 rrb.TextLogView(name="events (failures: ERROR, WARN)", origin=EVENTS,
-                                 columns=_log_columns(VIRTUAL_TIME)),
+                 _events(VIRTUAL_TIME),
                  rrb.TextLogView(name="encounters (one line each, at its end)",
                                  origin=ENCOUNTERS, columns=_log_columns(VIRTUAL_TIME)),
                  rrb.TextDocumentView(name="totals per stage, kind and link", origin=TOTALS),
