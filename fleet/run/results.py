@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from agents.plugins import package_version
 from fleet.deploy.launcher import exit_text
 from fleet.scenario.plugins import used as plugins_used
 from fleet.view.records import records as view_records
@@ -31,11 +32,21 @@ class ResultsNotWritten(OSError):
         self.results = results
 
 
-def package_version() -> str:
-    try:
-        return version("ccl-fleet")
-    except PackageNotFoundError:
-        return "0+unknown"
+def code_commit() -> str:
+    """The git commit of the code that runs (a checkout's HEAD, " (with uncommitted changes)"
+    when its tracked files differ; "unknown" outside a checkout): every result states it."""
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", "-C", str(root), *args], capture_output=True,
+                                  text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    head = git("rev-parse", "HEAD") or "unknown"
+    dirty = head != "unknown" and git("status", "--porcelain", "--untracked-files=no")
+    return head + (" (with uncommitted changes)" if dirty else "")
 
 
 def write_results(sc: Scenario, text: str, state: RunState,
@@ -87,6 +98,7 @@ def write_results(sc: Scenario, text: str, state: RunState,
         "run_id": state.run_id,
         "seed": sc.seed,
         "version": package_version(),
+        "commit": code_commit(),
         "protocol_version": PROTOCOL_VERSION,
         "fingerprint": fp,
         "fingerprint_id": fingerprint_id(fp),

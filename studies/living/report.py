@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet.modes.living.plots import _plt, learned_graph
+from fleet.run.results import code_commit
 
 Key = tuple[int, str, str, str]  # (robots, policy, strategy, learner)
 
@@ -131,24 +132,6 @@ def _plots(groups: dict[Key, list[dict[str, Any]]], out: Path) -> list[Path]:
     return [p1, p2]
 
 
-def code_commit() -> str:
-    """The commit of the code the report is written with, and whether the tree differs."""
-    import subprocess
-
-    root = Path(__file__).resolve().parents[2]
-
-    def git(*args: str) -> str:
-        try:
-            return subprocess.run(["git", "-C", str(root), *args], capture_output=True,
-                                  text=True, timeout=10).stdout.strip()
-        except (OSError, subprocess.SubprocessError):
-            return ""
-
-    head = git("rev-parse", "HEAD") or "unknown"
-    dirty = git("status", "--porcelain", "--untracked-files=no")
-    return head + (" (with uncommitted changes)" if dirty else "")
-
-
 def write_report(results: list[dict[str, Any]], out: Path, *, command: str) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     if not results:
@@ -181,7 +164,10 @@ def write_report(results: list[dict[str, Any]], out: Path, *, command: str) -> l
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+    # the runs may be older than the report (a study reuses finished runs): both are stated
+    made_on = sorted({str(r.get("commit") or "not recorded") for r in results})
     summary: dict[str, Any] = {"command": command, "commit": code_commit(),
+                               "runs_commits": made_on,
                                "budgets_bytes": levels, "conditions": []}
     for (robots, policy, strategy, lrn), runs in groups.items():
         cond: dict[str, Any] = {"robots": robots, "policy": policy, "strategy": strategy,
@@ -233,7 +219,10 @@ def _markdown(summary: dict[str, Any], results: list[dict[str, Any]]) -> str:
             "KT bytes at the end", "KT / raw rows", "exchanges", "wall (s)"]
     lines = [f"# Living fleet: encounter policies, strategies and learners ({len(results)} "
              "runs)", "",
-             f"Produced by `{summary['command']}` on commit {summary['commit']}.", "",
+             f"Produced by `{summary['command']}`; report written on commit "
+             f"{summary['commit']}, its runs made on commit"
+             f"{'s' if len(summary['runs_commits']) > 1 else ''} "
+             f"{', '.join(summary['runs_commits'])}.", "",
              f"Each run: robots on the simulated NCLT campus (real campus geometry, simulated "
              f"appearance and embeddings), {f0['duration_s']:g} s of virtual time (ticks of "
              f"{f0['tick_s']:g} s), radio range {f0['range_m']:g} m, MLP hidden {f0['hidden']}, "
