@@ -14,6 +14,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from bus_sim.bus import Bus
 from fleet.modes.living.report import Book
@@ -32,13 +33,14 @@ class Clock:
     def __init__(self, bus: Bus, f: LivingConfig, robots: list[str], *, timeout_s: float,
                  admissible: set[str] | None = None, before: Hook | None = None,
                  after: Hook | None = None, on_tick: Callable[[], None] | None = None,
-                 why: Callable[[str], str] | None = None) -> None:
+                 why: Callable[[str], str] | None = None,
+                 book_dir: Path | None = None) -> None:
         self.bus, self.f, self.timeout_s = bus, f, timeout_s
         self.why = why or (lambda robot: "")  # what became of a silent robot, for the error
         self.roster = sorted(robots)
         self.admissible = set(admissible) if admissible is not None else set(robots)
         self.before, self.after, self.on_tick = before, after, on_tick
-        self.book = Book(f.tick_s)
+        self.book = Book(f.tick_s, book_dir)  # book_dir: its rows go to disk as it goes
         self._lock = threading.Lock()
         self._alive: set[str] = set()
         self.gone: set[str] = set()

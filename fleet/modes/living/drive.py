@@ -100,8 +100,7 @@ def tick_counts(mode: ClockHolder) -> dict[str, int]:
     book = mode.clock.book if mode.clock is not None else None
     if book is None:
         return {}
-    ended = {(frozenset((s["robot"], s["peer"])), s["start_t"]) for s in book.sides}
-    return {"encounters": len(ended), "exchanges": len(book.exchanges)}
+    return {"encounters": book.ended, "exchanges": len(book.exchanges)}
 
 
 def drive(run: RunContext, bus: ZenohBus, group: Group, mode: ClockHolder) -> None:
@@ -115,7 +114,7 @@ def drive(run: RunContext, bus: ZenohBus, group: Group, mode: ClockHolder) -> No
     mode.clock = Clock(bus, f, [c.robot for c in group.robots],
                        timeout_s=run.sc.timeouts.stage_s,
                        admissible=set(group.plan.configs), before=events.before,
-                       after=events.after, why=why,
+                       after=events.after, why=why, book_dir=run.robots_dir,
                        on_tick=lambda: run.progress.advance(**tick_counts(mode)))
     mode.clock.run()
     bus.stage = f.ticks

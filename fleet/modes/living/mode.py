@@ -163,7 +163,7 @@ class LivingMode:
                       f"{mem['robot_pss_mb_at_peak']['median']:.0f} MB)")
         if c is None or not c.book.timeline:
             return
-        first, last = c.book.timeline[0], c.book.timeline[-1]
+        first, last = c.book.timeline.first(), c.book.timeline.last()
         n = c.book.section()["counts"]
         con.print(f"living fleet ({run.sc.living.policy}, {run.sc.living.strategy}): "
                   f"{n['encounters']} encounters, {n['exchanges']} exchanges ("

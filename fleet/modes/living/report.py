@@ -3,10 +3,69 @@ encounter (both robots' views merged) and every exchange."""
 
 from __future__ import annotations
 
+import json
 import statistics
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 from protocol import live as lv
+from recordings.mcap_io import SPILL_ROWS
+
+# Encounter keys the progress count remembers: both robots' reports of one encounter arrive
+# within a tick or two of each other, so older keys cannot recur.
+_RECENT_TICKS = 4
+
+
+class Rows:
+    """Rows the supervisor records as the run goes: at most `limit` in memory, the rest
+    appended to `path` as JSON lines (None: all in memory), so the book of a run of days is
+    bounded and a supervisor that dies leaves what it had recorded readable on disk."""
+
+    def __init__(self, path: Path | None, limit: int = SPILL_ROWS) -> None:
+        self.path, self.limit = path, limit
+        self._held: list[dict[str, Any]] = []
+        self._n = 0
+        self._first: dict[str, Any] | None = None
+        self._last: dict[str, Any] | None = None
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text("")  # a run folder holds one run (run_folder.claim)
+
+    def append(self, row: dict[str, Any]) -> None:
+        if self._first is None:
+            self._first = row
+        self._last = row
+        self._held.append(row)
+        self._n += 1
+        if self.path is not None and len(self._held) >= self.limit:
+            with open(self.path, "a") as fh:
+                fh.writelines(json.dumps(r, separators=(",", ":")) + "\n" for r in self._held)
+            self._held = []
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __bool__(self) -> bool:
+        return self._n > 0
+
+    def first(self) -> dict[str, Any]:
+        assert self._first is not None, "no rows"
+        return self._first
+
+    def last(self) -> dict[str, Any]:
+        assert self._last is not None, "no rows"
+        return self._last
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        if self.path is not None:
+            with open(self.path) as fh:
+                for k, line in enumerate(fh, 1):
+                    try:
+                        yield json.loads(line)
+                    except ValueError as e:  # our own file: a torn line is a broken run
+                        raise ValueError(f"{self.path}:{k}: not a recorded row: {e}") from None
+        yield from self._held
 
 
 def _mean_sd(v: list[float]) -> tuple[float, float]:
@@ -18,13 +77,23 @@ def _mean_sd(v: list[float]) -> tuple[float, float]:
 class Book:
     """Filled tick by tick from the robots' status reports (the clock's inputs)."""
 
-    def __init__(self, tick_s: float) -> None:
+    def __init__(self, tick_s: float, spill_dir: Path | None = None,
+                 limit: int = SPILL_ROWS) -> None:
+        """`spill_dir`: where the rows beyond `limit` held go (None: all kept in memory)."""
         self.tick_s = tick_s
-        self.timeline: list[dict[str, Any]] = []
-        self.exchanges: list[dict[str, Any]] = []
-        self.sides: list[dict[str, Any]] = []  # one robot's view of one encounter
+
+        def rows(name: str) -> Rows:
+            return Rows(spill_dir / f"supervisor.book.{name}.jsonl" if spill_dir else None,
+                        limit)
+
+        self.timeline = rows("timeline")
+        self.exchanges = rows("exchanges")
+        self.sides = rows("sides")  # one robot's view of one encounter
         self.latest: dict[str, lv.StatusReport] = {}
         self.first: dict[str, lv.StatusReport] = {}
+        # for the progress bar: encounters ended so far, counted once from either side
+        self.ended = 0
+        self._recent: dict[tuple[frozenset[str], int], int] = {}
 
     def tick(self, t: int, t_s: float, statuses: dict[str, lv.StatusReport],
              roster: list[str]) -> None:
@@ -44,6 +113,11 @@ class Book:
                 self.sides.append({"robot": robot, "peer": e.peer, "start_t": e.start_t,
                                    "end_t": e.end_t, "start_s": e.start_s, "end_s": e.end_s,
                                    "outcome": e.outcome})
+                key = (frozenset((robot, e.peer)), e.start_t)
+                if key not in self._recent:
+                    self.ended += 1
+                self._recent[key] = t
+        self._recent = {k: seen for k, seen in self._recent.items() if seen > t - _RECENT_TICKS}
         top1, t1_sd = _mean_sd([s.accuracy for s in statuses.values()])
         macro, m_sd = _mean_sd([s.macro_accuracy for s in statuses.values()])
         self.timeline.append({
@@ -109,7 +183,8 @@ class Book:
         for e in self.exchanges:
             key = e["outcome"].split(":")[0].split(" (")[0]
             outcomes[key] = outcomes.get(key, 0) + 1
-        return {"timeline": self.timeline, "encounters": enc, "exchanges": self.exchanges,
+        return {"timeline": list(self.timeline), "encounters": enc,
+                "exchanges": list(self.exchanges),
                 "learned_from": self.learned_from(), "robots": self.robots(),
                 "counts": {"encounters": len(enc), "exchanges": len(self.exchanges),
                            "exchange_outcomes": dict(sorted(outcomes.items()))}}
