@@ -463,6 +463,25 @@ def run_plan(tasks: Iterable[Task], *, scheduler: str | None = None, jobs: int =
     return [outcomes.get(n, Outcome(n, "cancelled")) for n in names]
 
 
+def run_plan_cli(tasks: Iterable[Task], *, prog: str, scheduler: str | None, jobs: int,
+                 title: str, on_outcome: Callable[[Task, Outcome], None] | None = None
+                 ) -> list[Outcome] | int:
+    """`run_plan` for a study's command line: the outcomes, or the exit status when the plan
+    did not run to its end, said on stderr under the command's name `prog`: 2 when it could
+    not run (EngineError: no scheduler, no worker, a worker with other software), 130 on
+    Ctrl-C (its runs stopped on every worker; the finished ones are kept)."""
+    try:
+        return run_plan(tasks, scheduler=scheduler, jobs=jobs, title=title,
+                        on_outcome=on_outcome)
+    except EngineError as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; the finished runs are kept (run the same command again "
+              "to go on)", file=sys.stderr)
+        return 130
+
+
 def _cancel(client: Client, plan_id: str, futures: list[Future]) -> None:
     try:
         client.cancel(futures, force=True)

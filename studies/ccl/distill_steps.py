@@ -108,12 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     tasks = [engine.Task(f"steps{st}", budget_task, (st, args.strategies, args.n,
                                                      args.scenarios, args.seed), dest[st])
              for st in args.steps]
-    try:
-        outcomes = engine.run_plan(tasks, scheduler=args.scheduler, jobs=args.jobs or 2,
-                                   title="distill-steps")
-    except engine.EngineError as e:
-        print(f"distill_steps: {e}", file=sys.stderr)
-        return 2
+    outcomes = engine.run_plan_cli(tasks, prog="distill_steps", scheduler=args.scheduler,
+                                   jobs=args.jobs or 2, title="distill-steps")
+    if isinstance(outcomes, int):
+        return outcomes
     failed = [o for o in outcomes if o.status not in ("ok", "skipped")]
     if failed:
         print("\n".join(engine.summary_lines(failed)), file=sys.stderr)

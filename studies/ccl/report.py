@@ -6,9 +6,17 @@ import csv
 import json
 from collections import defaultdict
 from pathlib import Path
+from statistics import mean
 from typing import Any
 
-from fleet.modes.ccl.claims import claims, mean_bytes, stats
+from fleet.modes.ccl.claims import (
+    PAPER_READINGS,
+    claims,
+    mean_bytes,
+    paired,
+    per_student,
+    stats,
+)
 from fleet.modes.ccl.report import (
     BYTES_TITLE,
     CSV_COLUMNS,
@@ -23,6 +31,8 @@ from fleet.modes.ccl.report import (
 from studies.ccl.plots import plot_stages
 
 MAIN = ("default", "rrf-100")
+SIGN = {1: "above", -1: "below", 0: "tie"}
+GLANCE = {"supported": "yes", "not supported": "no", "tie": "tie", "not run": "not run"}
 WORLD_NOTE = ("The world is simulated (the real NCLT campus geometry, simulated appearance and "
               "embedding; docs/world.md): these are numbers about that world, not the paper's.")
 
@@ -220,24 +230,73 @@ def _write_summary(out: Path, specs, meta, rows, levels, main_refs) -> None:
 
 
 def _ours(main: list[dict]) -> list[str]:
-    st = stats(main)
-    ns = sorted({n for _, n in st})
+    ps = per_student(main)
+    ns = sorted({n for _, n in ps})
     body = []
     for a, b in (("boundary", "entropy"), ("boundary", "ccrr"), ("ccrr", "entropy")):
-        if all((s, n) in st for s in (a, b) for n in ns):
-            body.append([f"{a} − {b}"] + [f"{st[(a, n)][0] - st[(b, n)][0]:+.3f}" for n in ns])
+        if all((s, n) in ps for s in (a, b) for n in ns):
+            cells = [paired(a, b, ps[(a, n)], ps[(b, n)]) for n in ns]
+            body.append([f"{a} − {b}"] + [f"{c.mean:+.3f} [{c.lo:+.3f}, {c.hi:+.3f}] "
+                                          f"{c.wins}/{c.n} {SIGN[c.sign]}" for c in cells])
     if not body:
         return []
     return ["", "## Ours: the student's prior (boundary) against ccrr and Entropy", "",
             "boundary − ccrr isolates the student information; ccrr − entropy the "
-            "class-conditional rank 1 (equal N, equal bytes).", "",
-            *markdown_table(["difference of mean top-1"] + [f"N={n}" for n in ns], body)]
+            "class-conditional rank 1 (equal N, equal bytes). Per cell: the mean paired "
+            "difference of top-1 after the third teacher [its 95 % t-interval], wins of n "
+            "students, and the verdict of the tie rule (claims table).", "",
+            *markdown_table(["paired difference of top-1"] + [f"N={n}" for n in ns], body)]
+
+
+HEADROOM_N = 20  # the criterion's N (docs/world.md "A level with headroom")
+HEADROOM_SHARE = 0.9  # the best paper strategy at HEADROOM_N stays below this share of joint
+
+
+def level_knobs(tables: dict[str, dict[str, Any]]) -> str:
+    """`[world] a = 1, b = 2; [learning] c = 3` ("today's world" for none)."""
+    return "; ".join(f"[{t}] " + ", ".join(f"{k} = {v}" for k, v in kv.items())
+                     for t, kv in tables.items() if kv) or "today's world"
+
+
+def headroom_of(rows: list[dict], refs: list[dict]) -> dict[str, Any]:
+    """What the headroom criterion reads of one level, after the last stage: mean joint
+    supervised and coverage ceiling over its students, the best paper strategy (every
+    reading) at HEADROOM_N and the best strategy at any N (means over students)."""
+    if not rows or not refs:
+        return {}
+    last = max(x["stage"] for x in refs)
+    st = stats(rows)
+    paper = {k: v[0] for k, v in st.items() if k[0] in PAPER_READINGS and k[1] == HEADROOM_N}
+    best_paper = max(paper.items(), key=lambda kv: kv[1]) if paper else None
+    best = max(((k, v[0]) for k, v in st.items()), key=lambda kv: kv[1])
+    return {"joint": mean(x["joint_accuracy"] for x in refs if x["stage"] == last),
+            "coverage": mean(x["coverage"] for x in refs if x["stage"] == last),
+            "best_paper": best_paper, "best": best}
+
+
+def headroom_row(level: str, h: dict[str, Any], default_joint: dict[str, Any]) -> list[str]:
+    """One level's row of the headroom table: the numbers, each criterion, the verdict."""
+    if not h:
+        return [level] + ["-"] * 8
+    bp = h["best_paper"]
+    c1 = None if bp is None else bp[1] < HEADROOM_SHARE * h["joint"]
+    c2 = h["best"][1] < h["coverage"]
+    c3 = None if not default_joint else h["joint"] >= default_joint["joint"]
+    yes = {True: "yes", False: "no", None: "not run"}
+    ok = [c1, c2, c3]
+    return [level, f"{h['joint']:.3f}", f"{h['coverage']:.3f}",
+            "not run" if bp is None else f"{bp[0][0]} {bp[1]:.3f} ({bp[1] / h['joint']:.2f})",
+            f"{h['best'][0][0]} N={h['best'][0][1]} {h['best'][1]:.3f}",
+            *(yes[c] for c in ok),
+            "**yes**" if all(c is True for c in ok) else "not run" if None in ok else "no"]
 
 
 def _write_difficulty(out: Path, specs, meta, rows, refs, LEVELS) -> None:  # noqa: N803
     lines = ["# CCL claims per world difficulty level", "", WORLD_NOTE, "",
              f"Made by `{meta['command']}`. Levels (docs/world.md \"Difficulty\"), chosen from "
-             "their physical reading and stage-0 accuracy before any claim was judged; every "
+             "their physical reading and stage-0 accuracy before any claim was judged, and for "
+             "headroom (issue 32) by the criterion of docs/world.md \"A level with headroom\", "
+             "written before that level ran (the table below checks it on every level); every "
              "level is reported. The non-default levels run a reduced grid (7 strategies: the "
              "paper's six with Mixup on RR, and boundary; fewer N) — docs/ccl.md.", ""]
     levels = [lv for lv in LEVELS if select(rows, lv, "rrf-100")]
@@ -250,19 +309,34 @@ def _write_difficulty(out: Path, specs, meta, rows, refs, LEVELS) -> None:  # no
     common_n = set.intersection(*[g[1] for g in grids]) if grids else set()
     lines += [f"Common grid judged at every level: strategies {sorted(common_s)}, N ∈ "
               f"{sorted(common_n)}.", ""]
+    default_joint = headroom_of(select(rows, *MAIN), ref_rows(specs, refs, *MAIN))
+    lines += ["## Headroom (the criterion of docs/world.md \"A level with headroom\")", "",
+              "After the third teacher, means over the students of each level (its own grid): "
+              f"(1) the best paper strategy at N = {HEADROOM_N} below "
+              f"{HEADROOM_SHARE * 100:.0f} % of the joint supervised accuracy; (2) no strategy "
+              "at any N at the coverage ceiling; (3) joint supervised at least the default "
+              "level's.", "",
+              *markdown_table(
+                  ["level", "joint supervised", "coverage ceiling",
+                   f"best paper strategy at N = {HEADROOM_N} (share of joint)",
+                   "best strategy, any N", "(1)", "(2)", "(3)", "headroom"],
+                  [headroom_row(lv, headroom_of(select(rows, lv, "rrf-100"),
+                                                ref_rows(specs, refs, lv, "rrf-100")),
+                                default_joint)
+                   for lv in levels]), ""]
     matrix: dict[str, dict[str, str]] = defaultdict(dict)
     for lv in levels:
         rs = [r for r in select(rows, lv, "rrf-100")
               if r["strategy"] in common_s and r["n"] in common_n]
-        knobs = ", ".join(f"{k} = {v}" for k, v in LEVELS[lv].items()) or "today's world"
+        knobs = level_knobs(LEVELS[lv])
         rf = ref_rows(specs, refs, lv, "rrf-100")
         top = max(r["n"] for r in rs)
         lines += [f"## Level `{lv}` ({knobs})", "", f"What ran: {_what_ran(rs)}.", "",
                   *stage_table([r for r in rs if r["strategy"] in ("rr", "entropy", "replay",
                                                                    "boundary")], rf, top),
                   "", *claims_table(rs), ""]
-        for t, _, ok, _ in claims(rs):
-            matrix[t][lv] = "not run" if ok is None else ("yes" if ok else "no")
+        for t, _, v, _ in claims(rs):
+            matrix[t][lv] = GLANCE[v]
     lines += ["## Verdicts at a glance (supported?)", "",
               *markdown_table(["claim"] + levels,
                               [[t] + [m.get(lv, "-") for lv in levels]

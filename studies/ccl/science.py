@@ -9,7 +9,7 @@ processes: studies.ccl.refs): one task of the studies' engine (studies.engine: a
 local cluster of `--jobs` workers, or `--scheduler`). The files the reports read come back
 through the engine into OUT/sweep-runs/<name>/ (KEPT; the robots' logs and MCAPs stay in the
 worker's scratch directory, removed after the run); a run whose folder is complete is kept
-(resume). Plan `seeds` (the default) runs one `fleet up` per level, variant and seed (11 runs,
+(resume). Plan `seeds` (the default) runs one `fleet up` per level, variant and seed (14 runs,
 each keeps both cores of a worker busy with two scenario fleets); `full` and `reduced` are the
 42 smaller runs of the results of 2026-12-15; `smoke` is 4 small runs (a 64-unit MLP, one
 scenario) for the tests and for trying a cluster. Then the reports (studies.ccl.report):
@@ -44,12 +44,20 @@ SEEDS = [0, 1, 2]
 RUNS = "sweep-runs"  # OUT/<RUNS>/<run name>/: one fleet up each (not `runs/`, git-ignored)
 
 # Difficulty levels (docs/world.md "Difficulty"): chosen from their physical reading and the
-# stage-0 accuracy they give, before any claim was looked at; every level is reported.
-LEVELS: dict[str, dict[str, float]] = {
+# stage-0 accuracy they give, before any claim was looked at; every level is reported. Each
+# level is scenario tables -> the knobs it sets ([world], [learning]).
+LEVELS: dict[str, dict[str, dict[str, Any]]] = {
     "default": {},  # today's world
-    "medium": {"nuisance_scale": 1.5, "embed_label_noise": 0.3, "route_region": 0.6},
-    "hard": {"nuisance_scale": 2.0, "embed_label_noise": 0.5, "route_region": 0.4},
+    "medium": {"world": {"nuisance_scale": 1.5, "embed_label_noise": 0.3,
+                         "route_region": 0.6}},
+    "hard": {"world": {"nuisance_scale": 2.0, "embed_label_noise": 0.5, "route_region": 0.4}},
+    # Headroom (issue 32, docs/world.md "A level with headroom": its criterion, written first,
+    # and the checks): each robot knows 30 of the 54-61 classes its session drives through
+    # instead of the paper's 10, with a weaker embedding (40 % of the embedding session's
+    # frames given a random place label); appearance and routes are today's.
+    "headroom": {"learning": {"classes_per_robot": 30}, "world": {"embed_label_noise": 0.4}},
 }
+SEEDS_LEVELS = ("medium", "hard", "headroom")  # plan seeds: on the levels' grid, beside default
 # Ablations on the default level: the model input (CPM instead of the k-hot RRF) and today's
 # 64 populated grid cells instead of the full 10 x 10 = 100-class grid.
 VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
@@ -134,16 +142,18 @@ def plan(kind: str) -> list[RunSpec]:
 
 def plan_seeds() -> list[RunSpec]:
     """The full plan's 2,538 conditions as one `fleet up` per (level, variant, seed), each on
-    its whole grid: the default level of a seed is then the extended sweep of the science
-    issue (scenarios/paper_ccl.toml with that seed) and its wall time the time per seed; every
-    scenario's stage-0 models are trained once, every robot process started once."""
+    its whole grid, and the `headroom` level (issue 32) on the levels' grid: 3,042
+    conditions in 14 runs. The default level of a seed is then the extended sweep of the
+    science issue (scenarios/paper_ccl.toml with that seed) and its wall time the time per
+    seed; every scenario's stage-0 models are trained once, every robot process started
+    once."""
     every = list(range(6))
     runs: list[RunSpec] = []
     for seed in SEEDS:
         runs.append(RunSpec("default", "rrf-100", seed, ALL, FULL_N, every,
                             upper_bound=seed == 0, part="-all"))
         runs += [RunSpec(lv, "rrf-100", seed, PAPERS, [1, 5, 20, 100], every, part="-all")
-                 for lv in ("medium", "hard")]
+                 for lv in SEEDS_LEVELS]
     runs += [RunSpec("default", v, 0, ABLATION, [5, 20, 100], every, part="-all")
              for v in ("cpm-100", "rrf-64")]
     return runs
@@ -178,8 +188,7 @@ def scenario_text(spec: RunSpec) -> str:
     base["sweep"].update(strategies=spec.strategies, n=spec.n, scenarios=spec.scenarios,
                          upper_bound=spec.upper_bound,
                          parallel=min(2, len(spec.scenarios)))
-    base.setdefault("world", {}).update(LEVELS[spec.level])
-    for table, values in VARIANTS[spec.variant].items():
+    for table, values in [*LEVELS[spec.level].items(), *VARIANTS[spec.variant].items()]:
         base.setdefault(table, {}).update(values)
     if spec.hidden is not None:
         base["learning"]["hidden"] = spec.hidden
@@ -323,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m studies.ccl.science", description=__doc__)
     ap.add_argument("--out", default="docs/results/ccl")
     ap.add_argument("--plan", choices=PLANS, default="seeds",
-                    help="seeds (default): 11 runs, one per level, variant and seed; full and "
+                    help="seeds (default): 14 runs, one per level, variant and seed; full and "
                     "reduced: the 42 smaller runs of the results of 2026-12-15; smoke: 4 small "
                     "runs")
     engine.add_arguments(ap, jobs_help="worker processes of the embedded local cluster, one "
@@ -347,17 +356,11 @@ def main(argv: list[str] | None = None) -> int:
     t0, started = time.monotonic(), time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     failed: list[engine.Outcome] = []
     if not args.report_only:
-        try:
-            outcomes = engine.run_plan([task(s, runs_dir) for s in specs],
-                                       scheduler=args.scheduler, jobs=args.jobs,
-                                       title=f"ccl-{args.plan}")
-        except engine.EngineError as e:
-            print(f"studies.ccl.science: {e}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt:
-            print("studies.ccl.science: interrupted; the finished runs are kept (run the same "
-                  "command again to go on)", file=sys.stderr)
-            return 130
+        outcomes = engine.run_plan_cli([task(s, runs_dir) for s in specs],
+                                       prog="studies.ccl.science", scheduler=args.scheduler,
+                                       jobs=args.jobs, title=f"ccl-{args.plan}")
+        if isinstance(outcomes, int):
+            return outcomes
         failed = [o for o in outcomes if o.status != "ok" and o.status != "skipped"]
         sessions = runs_dir / "driver.json"  # every invocation that ran runs, appended
         past = json.loads(sessions.read_text()) if sessions.exists() else []

@@ -147,16 +147,11 @@ def main(argv: list[str] | None = None) -> int:
         tasks = [engine.Task(name, run_task, (name, t), runs / name,
                              done=functools.partial(finished, text=t)) for name, t in variants]
         runs.mkdir(parents=True, exist_ok=True)
-        try:
-            outcomes = engine.run_plan(tasks, scheduler=args.scheduler, jobs=args.jobs or 1,
-                                       title="living-study", on_outcome=_said)
-        except engine.EngineError as e:
-            print(f"fleet study: {e}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt:
-            print("fleet study: interrupted; the finished runs are kept (run the same "
-                  "command again to go on)", file=sys.stderr)
-            return 130
+        outcomes = engine.run_plan_cli(tasks, prog="fleet study", scheduler=args.scheduler,
+                                       jobs=args.jobs or 1, title="living-study",
+                                       on_outcome=_said)
+        if isinstance(outcomes, int):
+            return outcomes
         failed = [o for o in outcomes if o.status not in ("ok", "skipped")]
         if failed:
             print("fleet study: " + "\n".join(engine.summary_lines(failed)), file=sys.stderr)

@@ -14,7 +14,15 @@ from statistics import mean
 import numpy as np
 
 from agents.learning.ccl.registry import PAPER_STRATEGIES
-from fleet.modes.ccl.claims import PAPER_READINGS, claims, mean_bytes, sd, stats
+from fleet.modes.ccl.claims import (
+    CONFIDENCE,
+    MARGIN,
+    PAPER_READINGS,
+    claims,
+    mean_bytes,
+    sd,
+    stats,
+)
 from fleet.scenario import Scenario
 
 CSV_COLUMNS = ("strategy", "n", "scenario", "seed", "stage", "accuracy", "macro_accuracy",
@@ -167,12 +175,20 @@ def strategy_n_table(cells: dict[tuple[str, int], str], strategies: list[str],
                           [[s] + [cells.get((s, n), "-") for n in ns] for s in strategies])
 
 
+TIE_RULE = ("Verdicts on paired differences (one per student: seed × scenario j; every "
+            "strategy meets the same teachers from the same stage-0 student): a difference a − b "
+            f"is decided when the {CONFIDENCE * 100:.0f} % t-interval of its mean excludes 0 and "
+            f"|mean| ≥ {MARGIN}, else it is a tie; a claim is supported when each comparison it "
+            "needs is decided its way, not supported when one is decided against it, tie "
+            "otherwise. Shown: mean difference [interval], wins (students with a > b) of n, t.")
+
+
 def claims_table(rows: list[dict]) -> list[str]:
-    """The paper's claims (fleet.modes.ccl.claims) judged on these rows, as a table."""
-    body = [[t, rule, "**" + ("not run" if ok is None else
-                               "supported" if ok else "not supported") + "**", d]
-            for t, rule, ok, d in claims(rows)]
-    return markdown_table(["claim", "our test", "verdict", "numbers"], body)
+    """The paper's claims (fleet.modes.ccl.claims) judged on these rows, as a table after the
+    tie rule."""
+    body = [[t, rule, f"**{v}**", d] for t, rule, v, d in claims(rows)]
+    return [TIE_RULE, "", *markdown_table(["claim", "our test", "verdict",
+                                           "means; paired differences"], body)]
 
 
 def paper_first(strategies: set[str]) -> list[str]:

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from fleet.modes.ccl.claims import claims
+from fleet.modes.ccl.claims import MARGIN, claims, paired
 from fleet.modes.ccl.report import CSV_COLUMNS
 from fleet.scenario import parse
 from studies.ccl import report as ccl_science_report
@@ -46,10 +46,19 @@ def test_plans_validate_and_cover_the_issue() -> None:
     assert hard.world.embed_label_noise == 0.5 and hard.world.route_region == 0.4
     # Plan seeds: the same conditions, one run per (level, variant, seed) on its whole grid,
     # under names no run of the other plans has (the two can share an output folder).
+    # Beside them the headroom level (issue 32) on the levels' grid: 3 x 7 x 4 x 6 more.
     seeds = ccl_science.plan("seeds")
-    assert len(seeds) == 11 and sum(s.conditions for s in seeds) == 2538
+    assert len(seeds) == 14 and sum(s.conditions for s in seeds) == 2538 + 504
     for level, variant in {(s.level, s.variant) for s in full}:
         assert sorted(cells(seeds, level, variant)) == sorted(cells(full, level, variant))
+    room = cells(seeds, "headroom")
+    assert len(room) == len(set(room)) == 3 * 7 * 4 * 6 and sorted(room) == sorted(
+        cells(seeds, "hard"))
+    room_sc = parse(ccl_science.scenario_text(next(s for s in seeds if s.level == "headroom")))
+    default0 = parse(ccl_science.scenario_text(seeds[0]))  # K and the embedding differ, only
+    assert room_sc.learning.classes_per_robot == 30 and room_sc.world.embed_label_noise == 0.4
+    assert room_sc.learning.model_copy(update={"classes_per_robot": 10}) == default0.learning
+    assert room_sc.world.model_copy(update={"embed_label_noise": 0.0}) == default0.world
     assert not {s.name for s in seeds} & {s.name for s in full}
     assert [s.name for s in seeds if s.upper_bound] == ["default-rrf-100-s0-all"]
     ext = parse(ccl_science.scenario_text(seeds[0]))  # the extended sweep, seed 0
@@ -80,16 +89,70 @@ def test_claims_follow_their_rules() -> None:
     order = {"us": 0.1, "prior": 0.2, "rr": 0.3, "entropy": 0.4, "boundary": 0.45,
              "mixup-rr": 0.48, "replay": 0.5}
     good = claims(_rows(lambda s, n, st: 0.05 if st == 0 else order[s] + 0.01 * n))
-    verdict = {t: ok for t, _, ok, _ in good}
-    assert all(verdict.values()), good
-    # Flat in N and below the stage-0 student: both new claims fail, and say where.
+    verdict = {t: v for t, _, v, _ in good}
+    assert set(verdict.values()) == {"supported"}, good
+    # Flat in N (a tie: no student improves) and below the stage-0 student (decided against
+    # in every cell): each says so with its paired numbers.
     flat = claims(_rows(lambda s, n, st: 0.6 if st == 0 else order[s]))
-    by = {t: (ok, d) for t, _, ok, d in flat}
-    assert by["Accuracy improves with N for all strategies"][0] is False
-    assert by["CCL beats the stage-0 student"][0] is False
-    assert "14 of 14 cells" in by["CCL beats the stage-0 student"][1]
+    by = {t: (v, d) for t, _, v, d in flat}
+    assert by["Accuracy improves with N for all strategies"][0] == "tie"
+    assert by["CCL beats the stage-0 student"][0] == "not supported"
+    assert "14 paired comparisons, n = 2 students: 0 decided its way, 0 ties, 14 against" in by[
+        "CCL beats the stage-0 student"][1]
     missing = claims([r for r in _rows(lambda s, n, st: 0.3) if r["strategy"] != "replay"])
-    assert {t: ok for t, _, ok, _ in missing}["Replay performs best"] is None
+    assert {t: v for t, _, v, _ in missing}["Replay performs best"] == "not run"
+
+
+def test_paired_difference_and_the_tie_rule() -> None:
+    import numpy as np
+    from scipy import stats as sps
+
+    rng = np.random.default_rng(0)
+    students = [(seed, j) for seed in range(3) for j in range(6)]
+    base = dict(zip(students, rng.uniform(0.2, 0.6, len(students)), strict=True))
+    noise = dict(zip(students, rng.normal(0.03, 0.02, len(students)), strict=True))
+    a = {k: base[k] + noise[k] for k in students}
+    d = paired("a", "b", a, base)
+    ref = sps.ttest_rel(list(a.values()), list(base.values()))
+    lo, hi = ref.confidence_interval(0.95)
+    assert d.n == 18 and abs(d.t - ref.statistic) < 1e-9
+    assert abs(d.lo - lo) < 1e-12 and abs(d.hi - hi) < 1e-12
+    assert d.wins == sum(noise[k] > 0 for k in students) and d.sign == 1
+    # The students differ by far more than a and b (sd of b ~0.12): a comparison of means
+    # with their sd would call this a tie; the paired one decides it.
+    assert float(np.std(list(base.values()))) > 4 * abs(d.mean)
+    # Decided only when the interval excludes 0 AND |mean| >= MARGIN.
+    tiny = paired("a", "b", {k: base[k] + 0.5 * MARGIN for k in students}, base)
+    assert tiny.lo > 0 and tiny.sign == 0
+    wide = paired("a", "b", {k: base[k] + (0.05 if k[1] % 2 else -0.04) for k in students},
+                  base)
+    assert wide.lo < 0 < wide.hi and wide.sign == 0
+    below = paired("b", "a", base, a)
+    assert below.sign == -1 and below.wins == 18 - d.wins
+    one = paired("a", "b", {(0, 0): 0.5}, {(0, 0): 0.1})
+    assert one.n == 1 and one.sign == 0  # one student: no interval, never decided
+    # Only the students both ran are paired.
+    assert paired("a", "b", a, {k: base[k] for k in students[:5]}).n == 5
+
+
+def test_claims_are_judged_on_pairs_not_means() -> None:
+    """Replay a consistent 0.02 above mixup-rr in every student, the students spread widely:
+    supported; a consistent 0.005 (below MARGIN) is a tie, however small its interval."""
+    spread = {(seed, j): 0.1 * j + 0.03 * seed for seed in range(3) for j in range(6)}
+
+    def rows(gap):
+        order = {"us": 0.0, "prior": 0.1, "rr": 0.2, "entropy": 0.3, "boundary": 0.35,
+                 "mixup-rr": 0.4, "replay": 0.4 + gap}
+        return [{"strategy": s, "n": n, "scenario": j, "seed": seed, "stage": st,
+                 "accuracy": 0.01 if st == 0 else v + order[s] + 0.001 * n,
+                 "retention": 0.5, "bytes": 100, "query_bytes": 0}
+                for (seed, j), v in spread.items() for s in order for n in (1, 20)
+                for st in (0, 3)]
+
+    best = {t: (v, d) for t, _, v, d in claims(rows(0.02))}["Replay performs best"]
+    assert best[0] == "supported" and "replay@20 − mixup-rr@20 +0.020" in best[1]
+    assert "18/18 wins" in best[1]
+    assert {t: v for t, _, v, _ in claims(rows(0.005))}["Replay performs best"] == "tie"
 
 
 def test_reports_from_runs(tmp_path) -> None:
@@ -123,6 +186,10 @@ def test_reports_from_runs(tmp_path) -> None:
     diff = (tmp_path / "difficulty.md").read_text()
     assert "Level `default`" in diff and "Level `hard`" in diff and "medium" not in diff.split(
         "at a glance")[1]
+    # The headroom criterion on every level: Replay 0.5 at N = 20 is 0.83 of joint supervised
+    # 0.6, below the coverage ceiling 0.8, and joint equals the default level's.
+    assert "| hard | 0.600 | 0.800 | replay 0.500 (0.83) | replay N=1 0.500 | yes | yes | yes | " \
+        "**yes** |" in diff
     res = json.loads((tmp_path / "results.json").read_text())
     assert res["seeds"] == [0, 1] and res["wall_seconds"] == 180.0
     for seed in ("0", "1"):  # each seed's runs: their conditions and summed wall times

@@ -154,3 +154,24 @@ def test_two_runs_of_one_plan_cannot_share_a_name(tmp_path) -> None:
     t = engine.Task("a", crash, ("x",), tmp_path / "a")
     with pytest.raises(engine.EngineError, match="share a name"):
         engine.run_plan([t, t])
+
+
+def test_the_command_line_call_says_why_a_plan_did_not_run(scheduler, tmp_path,
+                                                           capsys) -> None:
+    """run_plan_cli: a plan that cannot run is exit 2 with the reason under the command's
+    name; Ctrl-C (here raised where the client handles an outcome) is exit 130 after the
+    engine cancelled the plan, the finished run kept."""
+    t = engine.Task("a", crash, (str(tmp_path / "n"),), tmp_path / "a")
+    assert engine.run_plan_cli([t, t], prog="my-study", scheduler=None, jobs=1,
+                               title="t") == 2
+    assert "my-study: t: two runs of one plan share a name" in capsys.readouterr().err
+
+    def interrupt(task: engine.Task, outcome: engine.Outcome) -> None:
+        raise KeyboardInterrupt
+
+    tasks = [engine.Task("fast", echo, ("one", 0.0, str(tmp_path / "c")), tmp_path / "fast")]
+    assert engine.run_plan_cli(tasks, prog="my-study", scheduler=scheduler, jobs=1,
+                               title="t", on_outcome=interrupt) == 130
+    err = capsys.readouterr().err
+    assert "my-study: interrupted; the finished runs are kept" in err
+    assert (tmp_path / "fast" / "out.txt").read_text() == "one"
