@@ -11,7 +11,8 @@ one is refused (`invalid_body`) and changes nothing. Accepted messages are summe
 `accepted = False` and changes nothing — and the total is written durably (tmp file, fsync,
 os.replace, fsync of the folder) *before* the acknowledgement leaves, so an acknowledged
 message survives a crash of the aggregator. W = (R + lam I)^-1 Q (lam added once,
-docs/dsi.md) is served on the `model` endpoint.
+docs/dsi.md), or the scenario's [dsi] learner (acil, acil-reg, a plugin), is served on the
+`model` endpoint.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from agents.durable import write_atomic
 from agents.learning.analytic import Aggregator
 from agents.learning.analytic.aggregator import message_digest
 from agents.learning.analytic.dsi_learner import LearnerFailed, solve
-from agents.learning.analytic.teachers import num_classes
+from agents.learning.analytic.fleet_data import feature_dim, num_classes
 from agents.robot import Robot
 from bus_sim.world import World, WorldConfig
 from protocol import chunks, dsi, keys
@@ -73,7 +74,7 @@ class AggregatorRobot(Robot):
         self.dsi = DsiConfig.model_validate(c.params["dsi"])
         self.peers = set(c.params.get("peers", []))
         world = World(WorldConfig.model_validate(c.world), seed=c.seed)
-        self.dim = world.cfg.descriptor_dim
+        self.dim = feature_dim(world, self.dsi)  # the descriptors' or the buffer's
         self.classes = num_classes(world, self.dsi)
         self.agg = Aggregator(self.dim, self.classes, mode="delta",
                                    check_psd=self.dsi.check_psd)

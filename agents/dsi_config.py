@@ -37,8 +37,9 @@ class DsiConfig(BaseModel):
                          "ridge (Appendix A), or an installed learner plugin")
     train_per_session: int = Field(200, ge=1, le=100_000, description="train frames drawn")
     test_per_session: int = Field(80, ge=1, le=100_000, description="test frames drawn")
-    labels: Literal["truth", "teacher", "ccl_teacher"] = Field(
-        "truth", description="truth: one-hot labels; teacher: a ridge teacher's soft labels; "
+    labels: Literal["truth", "grid_truth", "teacher", "ccl_teacher"] = Field(
+        "truth", description="truth: one-hot labels; grid_truth: one-hot labels of the grid "
+        "classes (the CCL teachers' class space); teacher: a ridge teacher's soft labels; "
         "ccl_teacher: the CCL teachers' class probability maps (grid classes)")
     tau: float | None = Field(None, gt=0, le=1e3,
                               description="entropy filter H(P) < tau (teachers)")
@@ -52,6 +53,18 @@ class DsiConfig(BaseModel):
     min_class_count: int = Field(
         2, ge=1, le=10_000, description="allow_raw = false: a class enters an update only "
         "with this many pending samples (Q's column of a lone sample is that sample)")
+    districts: int = Field(
+        0, ge=0, le=25, description="class-incremental: the campus cut into this many "
+        "districts, sessions dealt to them in date order, a session keeps its district's "
+        "frames (experiment.class_incremental_tasks); 0: domain-incremental")
+    buffer: int = Field(
+        0, ge=0, le=16384, description="ACIL-REG's feature enhancement: statistics of "
+        "ReLU(x B), B [D, buffer] from buffer_seed (acil_reg.RandomBuffer); 0: of x itself")
+    buffer_seed: int = Field(0, ge=0, le=2**32 - 1, description="seed of the buffer layer B, "
+                             "shared by the whole fleet")
+    keep_models: bool = Field(
+        False, description="star: the supervisor fetches the aggregator's W at every "
+        "evaluation and writes them to models.npz (studies evaluate them)")
     eval_every: int = Field(
         0, ge=0, le=25, description="also adopt W and evaluate after every k-th session")
     check_psd: bool = Field(True, description="aggregator: PSD test of every dense message")
@@ -75,9 +88,17 @@ class DsiConfig(BaseModel):
             if set(self.assignment().values()) != set(range(self.nodes)):
                 raise ValueError(f"with late_join_after = {self.late_join_after} some node "
                                  "gets no unit of work: lower nodes or raise sessions/shards")
-        if self.tau is not None and self.labels == "truth":
+        if self.tau is not None and self.labels in ("truth", "grid_truth"):
             raise ValueError("tau filters teacher labels: set labels = 'teacher' or "
                              "'ccl_teacher'")
+        if self.districts > self.sessions:
+            raise ValueError(f"districts ({self.districts}) must not exceed sessions "
+                             f"({self.sessions}): every district needs a session")
+        if self.learner == "acil-reg" and not self.buffer:
+            raise ValueError("learner 'acil-reg' learns on its buffer layer: set [dsi] buffer "
+                             "(its width E, e.g. 2 x descriptor_dim)")
+        if self.keep_models and self.topology != "star":
+            raise ValueError("keep_models fetches the aggregator's W: topology = 'star'")
         if len(set(self.table_backbones)) != len(self.table_backbones):
             raise ValueError("table_backbones repeat")
         return self

@@ -28,6 +28,7 @@ from agents.learning.analytic.dsi_learner import LearnerFailed, solve
 from agents.learning.analytic.fleet_data import (  # no torch in robots (but CCL teachers)
     SessionData,
     evaluate,
+    feature_dim,
     min_class_count,
     num_classes,
     session_data,
@@ -61,8 +62,8 @@ def observe(node: DsiNode, data: SessionData, teacher: Labeller | None) -> int:
     """Accumulate one unit's training frames; return how many were admitted."""
     if teacher is None:
         return node.observe_labels(data.X_train, data.y_train)
-    assert data.train_frames is not None
-    P = teacher.probs(data.date, data.train_frames, data.X_train)
+    assert data.train_frames is not None and data.descriptors_train is not None
+    P = teacher.probs(data.date, data.train_frames, data.descriptors_train)
     return node.observe_teacher(data.X_train, P)  # H(P) < tau
 
 
@@ -86,7 +87,7 @@ class DsiNodeRobot(Robot):
         self.peers: list[str] = list(c.params["peers"])
         self.aggregator: str | None = c.params.get("aggregator")
         self.world = World(WorldConfig.model_validate(c.world), seed=c.seed)
-        self.dim = self.world.cfg.descriptor_dim
+        self.dim = feature_dim(self.world, self.dsi)  # the descriptors' or the buffer's
         self.classes = num_classes(self.world, self.dsi)
         self.node = DsiNode(c.robot, self.dim, self.classes, tau=self.dsi.tau,
                             allow_raw=self.dsi.allow_raw,

@@ -17,6 +17,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from bus_sim.world.threads import single_thread
+
 from .learner import StatisticsLearner, check_classes, heads_argmax, squeeze_heads
 from .statistics import Statistics
 
@@ -33,7 +35,11 @@ class RandomBuffer:
         self.B = (rng.standard_normal((dim, expansion)) / np.sqrt(dim)).astype(np.float32)
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
-        return np.maximum(np.asarray(X, dtype=np.float32) @ self.B, 0.0)
+        # One BLAS thread: a float32 product's rounding depends on how many threads split it
+        # (4 % of the features differ by an ulp between 1 and 2 threads, measured), and every
+        # DSI node, the fleet's reference and the in-process learner must map x alike.
+        with single_thread():
+            return np.maximum(np.asarray(X, dtype=np.float32) @ self.B, 0.0)
 
 
 def gcv_solve(

@@ -22,7 +22,7 @@ import numpy as np
 from agents.learning.analytic.splits import (
     cut_region_session,
     cut_session,
-    group_classes_along_axis,
+    district_frames,
 )
 from agents.learning.metrics import macro_accuracy
 
@@ -84,6 +84,19 @@ def default_methods(
     }
 
 
+def evaluate_at(predict: Callable[[np.ndarray], np.ndarray], tasks: Sequence[Task], t: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """After session t: accuracy per (session <= t, head) [t+1, H], average accuracy [H] (mean
+    over those sessions) and macro accuracy [H] (per-class recall over the union of their test
+    sets) of `predict` (class ids [n, H] or [n]) on the test sets of sessions 0..t."""
+    seen = tasks[: t + 1]
+    preds = [np.asarray(predict(s.X_test)).reshape(len(s.y_test), -1) for s in seen]
+    acc = np.array([np.mean(p == s.y_test, axis=0) for p, s in zip(preds, seen, strict=True)])
+    allp, ally = np.concatenate(preds), np.concatenate([s.y_test for s in seen])
+    macro = np.array([macro_accuracy(allp[:, h], ally[:, h]) for h in range(ally.shape[1])])
+    return acc, acc.mean(axis=0), macro
+
+
 def run_protocol(
     tasks: Sequence[Task],
     classes: int | Sequence[int],
@@ -113,18 +126,8 @@ def run_protocol(
             if t not in steps:
                 continue
             t0 = time.perf_counter()
-            preds = [
-                np.asarray(learner.predict(s.X_test)).reshape(len(s.y_test), -1)
-                for s in tasks[: t + 1]
-            ]
-            acc = np.array(
-                [np.mean(p == s.y_test, axis=0) for p, s in zip(preds, tasks, strict=False)]
-            )
-            allp, ally = np.concatenate(preds), np.concatenate([s.y_test for s in tasks[: t + 1]])
-            res.per_session[t] = acc
-            res.avg_acc[t] = acc.mean(axis=0)
-            res.macro_acc[t] = np.array([macro_accuracy(allp[:, h], ally[:, h])
-                                       for h in range(len(cl))])
+            res.per_session[t], res.avg_acc[t], res.macro_acc[t] = evaluate_at(
+                learner.predict, tasks, t)
             res.eval_seconds += time.perf_counter() - t0
             if log:
                 log(
@@ -170,7 +173,7 @@ def world_tasks(
         raise ValueError(f"districts must be in 1..{len(dates)} (the sessions), got {districts}")
     classes = tuple(int(world.s2_num_classes(p)) for p in patterns)
     region = (None if districts is None
-              else _district_frames(world, dates, districts, district_pattern))
+              else district_frames(world, dates, districts, district_pattern))
     cut: dict[str, Any] = dict(seed=seed, train_per_session=train_per_session,
                                test_per_session=test_per_session, test_frac=test_frac,
                                block=block)
@@ -189,23 +192,6 @@ def world_tasks(
                                  f"{district}")
         tasks.append(Task(date, X[tr].copy(), y[tr], X[te].copy(), y[te], task_id=district))
     return tasks, classes
-
-
-def _district_frames(world: Any, dates: list[str], districts: int,
-                     district_pattern: int) -> list[tuple[int, np.ndarray]]:
-    """Per session: its district and the mask of its frames inside that district."""
-    coarse = [world.s2_labels(d, district_pattern) for d in dates]
-    xy = np.concatenate([np.c_[world.session(d).x, world.session(d).y] for d in dates])
-    group = group_classes_along_axis(xy, np.concatenate(coarse),
-                                     int(world.s2_num_classes(district_pattern)), districts)
-    if np.unique(group).size != districts:
-        raise ValueError(f"Pattern {district_pattern} cannot be cut into {districts} districts "
-                         "of frames (one class holds too many); use fewer districts")
-    out = []
-    for i in range(len(dates)):
-        district = i * districts // len(dates)
-        out.append((district, group[coarse[i]] == district))
-    return out
 
 
 def class_incremental_tasks(world: Any, backbone: str, *, districts: int = 5,

@@ -7,6 +7,7 @@ batch with the same ones, so "the fleet's W equals the centralised W" compares l
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from dataclasses import dataclass
 from typing import Any
@@ -16,21 +17,24 @@ import numpy as np
 from agents.dsi_config import DsiConfig
 from bus_sim.world import World
 
+from .acil_reg import RandomBuffer
 from .holdback import HoldBack
 from .labels import entropy_filter
-from .splits import cut_session
+from .splits import cut_region_session, cut_session, district_frames
 from .statistics import Statistics
 from .teachers import Labeller, RidgeTeacher, class_labels, labeller, num_classes
 
 __all__ = ["Reference", "RidgeTeacher", "SessionData", "centralised", "evaluate",
-           "min_class_count", "num_classes", "reference", "rel_diff", "session_data",
-           "w_bytes", "w_digest"]
+           "feature_dim", "min_class_count", "num_classes", "reference", "rel_diff",
+           "session_data", "w_bytes", "w_digest"]
 
 
 @dataclass(frozen=True)
 class SessionData:
-    """One session's train and test frames (descriptors float32, labels int64), and which
-    frames of session `date` the training ones are (a CCL teacher reads their embeddings)."""
+    """One session's train and test frames (the learner's features float32: the descriptors,
+    or their buffer layer ReLU(x B) with [dsi] buffer; labels int64), which frames of session
+    `date` the training ones are (a CCL teacher reads their embeddings) and their descriptors
+    (a ridge teacher reads those)."""
 
     X_train: np.ndarray
     y_train: np.ndarray
@@ -38,23 +42,52 @@ class SessionData:
     y_test: np.ndarray
     date: str = ""
     train_frames: np.ndarray | None = None
+    descriptors_train: np.ndarray | None = None
+
+
+def feature_dim(world: World, d: DsiConfig) -> int:
+    """D of the statistics: the descriptors', or the buffer layer's width E."""
+    return d.buffer or world.cfg.descriptor_dim
+
+
+@functools.lru_cache(maxsize=4)
+def _buffer(dim: int, width: int, seed: int) -> RandomBuffer:
+    return RandomBuffer(dim, width, seed)
+
+
+@functools.lru_cache(maxsize=4)
+def _districts(world: World, sessions: int, districts: int) -> list[tuple[int, np.ndarray]]:
+    return district_frames(world, list(world.training_dates)[:sessions], districts, 1)
 
 
 def session_data(world: World, index: int, date: str, dsi_cfg: DsiConfig, seed: int,
                  shard: int = 0) -> SessionData:
-    """Session `index` cut exactly as `experiment.world_tasks` cuts it (splits.cut_session),
-    for one S2 Pattern; with `shards` > 1, every shards-th train and test frame from `shard`
-    on (the shards of a session are disjoint and together the whole cut)."""
+    """Session `index` cut exactly as `experiment.world_tasks` cuts it (splits.cut_session;
+    with [dsi] districts, only the frames of the session's district, cut_region_session: the
+    class-incremental protocol), for one S2 Pattern; with `shards` > 1, every shards-th train
+    and test frame from `shard` on (the shards of a session are disjoint and together the
+    whole cut). With [dsi] buffer the features are ACIL-REG's ReLU(x B)."""
     if not 0 <= shard < dsi_cfg.shards:
         raise ValueError(f"shard {shard} outside 0..{dsi_cfg.shards - 1}")
     X = world.descriptors(date, dsi_cfg.backbone)
     y = class_labels(world, date, dsi_cfg)
-    tr, te = cut_session(X.shape[0], index, seed=seed,
-                         train_per_session=dsi_cfg.train_per_session,
-                         test_per_session=dsi_cfg.test_per_session)
+    cut = dict(seed=seed, train_per_session=dsi_cfg.train_per_session,
+               test_per_session=dsi_cfg.test_per_session)
+    if dsi_cfg.districts:
+        district, keep = _districts(world, dsi_cfg.sessions, dsi_cfg.districts)[index]
+        tr, te = cut_region_session(X.shape[0], index, keep, **cut)
+        if tr.size == 0 or te.size == 0:
+            raise ValueError(f"session {date} has no train or test frames in district "
+                             f"{district}")
+    else:
+        tr, te = cut_session(X.shape[0], index, **cut)
     k = dsi_cfg.shards
     tr, te = tr[shard::k], te[shard::k]
-    return SessionData(X[tr].copy(), y[tr], X[te].copy(), y[te], date, tr)
+    X_tr, X_te = X[tr].copy(), X[te].copy()
+    if dsi_cfg.buffer:
+        phi = _buffer(X.shape[1], dsi_cfg.buffer, dsi_cfg.buffer_seed)
+        return SessionData(phi(X_tr), y[tr], phi(X_te), y[te], date, tr, X_tr)
+    return SessionData(X_tr, y[tr], X_te, y[te], date, tr, X_tr)
 
 
 def targets(data: SessionData, teacher: Labeller | None,
@@ -63,8 +96,8 @@ def targets(data: SessionData, teacher: Labeller | None,
     H(P) < tau (Appendix A, D_filtered)."""
     if teacher is None:
         return data.X_train, data.y_train, data.y_train.size
-    assert data.train_frames is not None
-    P = teacher.probs(data.date, data.train_frames, data.X_train)
+    assert data.train_frames is not None and data.descriptors_train is not None
+    P = teacher.probs(data.date, data.train_frames, data.descriptors_train)
     keep = np.ones(len(P), bool) if tau is None else entropy_filter(P, tau)
     return data.X_train[keep], P[keep], int(keep.sum())
 
@@ -128,7 +161,7 @@ def reference(world: World, d: DsiConfig, seed: int, units: list[int], *,
         X, Y, _ = targets(data, teachers[assignment[u]], d.tau)
         admitted.append((X, Y))
         released.append(holds[assignment[u]].step(X, Y))
-    dim = world.cfg.descriptor_dim
+    dim = feature_dim(world, d)
     return Reference(_pool(dim, C, released), _pool(dim, C, admitted), tests,
                      {k: h.held for k, h in holds.items()})
 

@@ -3,6 +3,8 @@ class-incremental protocol (no torch: robots import it)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 SESSION_CUT_TAG = 0xD51  # the cut of session i is seeded by [seed, i, SESSION_CUT_TAG]
@@ -78,3 +80,22 @@ def group_classes_along_axis(xy: np.ndarray, labels: np.ndarray, classes: int,
     group = np.empty(classes, dtype=np.int64)
     group[order] = np.minimum((mid * groups).astype(np.int64), groups - 1)
     return group
+
+
+def district_frames(world: Any, dates: list[str], districts: int,
+                    district_pattern: int) -> list[tuple[int, np.ndarray]]:
+    """Per session of `dates` (date order): its district (sessions dealt to the districts in
+    consecutive runs) and the mask of its frames inside that district (districts: groups of
+    Pattern `district_pattern`'s classes along the campus's long axis)."""
+    coarse = [world.s2_labels(d, district_pattern) for d in dates]
+    xy = np.concatenate([np.c_[world.session(d).x, world.session(d).y] for d in dates])
+    group = group_classes_along_axis(xy, np.concatenate(coarse),
+                                     int(world.s2_num_classes(district_pattern)), districts)
+    if np.unique(group).size != districts:
+        raise ValueError(f"Pattern {district_pattern} cannot be cut into {districts} districts "
+                         "of frames (one class holds too many); use fewer districts")
+    out = []
+    for i in range(len(dates)):
+        district = i * districts // len(dates)
+        out.append((district, group[coarse[i]] == district))
+    return out

@@ -43,7 +43,8 @@ def teacher_quality(world: World, d: DsiConfig, seed: int, cfg: object) -> dict[
         data = session_data(world, i, world.training_dates[i], d, seed, shard)
         t = labeller(world, d, seed, k, cfg)
         assert t is not None and data.train_frames is not None
-        P = t.probs(data.date, data.train_frames, data.X_train)
+        assert data.descriptors_train is not None
+        P = t.probs(data.date, data.train_frames, data.descriptors_train)
         H.append(entropy(P))
         right.append(P.argmax(axis=1) == data.y_train)
         known.append(np.isin(data.y_train, t.state.classes))  # type: ignore[attr-defined]

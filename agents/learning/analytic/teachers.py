@@ -31,13 +31,19 @@ class Labeller(Protocol):
 
 
 def num_classes(world: World, d: DsiConfig) -> int:
-    """C of the statistics: the grid's classes when CCL teachers label, else the S2 Pattern's."""
-    return world.num_classes if d.labels == "ccl_teacher" else world.s2_num_classes(d.pattern)
+    """C of the statistics: the grid's classes when CCL teachers label (or grid_truth), else the
+    S2 Pattern's."""
+    return world.num_classes if grid_classes(d) else world.s2_num_classes(d.pattern)
+
+
+def grid_classes(d: DsiConfig) -> bool:
+    """The statistics live in the grid's class space (the CCL teachers')."""
+    return d.labels in ("ccl_teacher", "grid_truth")
 
 
 def class_labels(world: World, date: str, d: DsiConfig) -> np.ndarray:
     """Ground-truth class of every frame of a session, in the statistics' class space."""
-    if d.labels == "ccl_teacher":
+    if grid_classes(d):
         return world.session(date).label.astype(np.int64)
     return world.s2_labels(date, d.pattern).astype(np.int64)
 
@@ -103,7 +109,7 @@ def labeller(world: World, d: DsiConfig, seed: int, node_index: int,
     """The teacher of node `node_index` (None: ground-truth labels). `ccl_cfg`: the run's
     [learning] as an ExperimentConfig (CCL teachers only). CCL teachers are trained once per
     process and shared (the supervisor's reference uses all three)."""
-    if d.labels == "truth":
+    if d.labels in ("truth", "grid_truth"):
         return None
     if d.labels == "teacher":
         return RidgeTeacher(world, d, seed)

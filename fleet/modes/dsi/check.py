@@ -11,6 +11,7 @@ import numpy as np
 from agents.learning.analytic.dsi_learner import solve
 from agents.learning.analytic.fleet_data import (
     evaluate,
+    feature_dim,
     num_classes,
     reference,
     rel_diff,
@@ -66,7 +67,7 @@ def summary(sc: Scenario, out: DsiPlan, check: dict[str, Any], mcap: Path,
             fleet_seconds: float) -> dict[str, Any]:
     """results.json's `dsi` section: the check, per-message encodings and bytes, accuracy."""
     world = World(sc.world, seed=sc.seed)
-    D, C = world.cfg.descriptor_dim, num_classes(world, sc.dsi)
+    D, C = feature_dim(world, sc.dsi), num_classes(world, sc.dsi)
     correct: dict[int, int] = {}
     total: dict[int, int] = {}
     for e in out.evals.values():

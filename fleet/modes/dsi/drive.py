@@ -40,8 +40,10 @@ def drive(run: RunContext, bus: ZenohBus, group: Group) -> None:
         k = sc.dsi.eval_every
         if k and (u + 1) % (k * p.shards) == 0 and u + 1 < len(units):  # accuracy curve
             evaluate_all(run, bus, p, live(group))
+            keep_model(run, bus, p, u + 1)
     bus.stage = len(units) + 1
     evaluate_all(run, bus, p, p.nodes)
+    keep_model(run, bus, p, len(units))
     for robot in [p.aggregator] if p.aggregator else p.nodes:
         record(p, robot, run.request(bus, robot, keys.MODEL, dsi.ModelQuery(), t.query_s),
                run.progress)
@@ -62,6 +64,18 @@ def evaluate_all(run: RunContext, bus: ZenohBus, p: DsiPlan, nodes: list[str]) -
     for n in nodes:
         record(p, n, run.request(bus, n, keys.CONTROL, body, run.sc.timeouts.stage_s),
                run.progress)
+
+
+def keep_model(run: RunContext, bus: ZenohBus, p: DsiPlan, units_done: int) -> None:
+    """[dsi] keep_models: the aggregator's W as served now (after `units_done` units), for
+    the run's models.npz (a study evaluates every one; docs/dsi.md)."""
+    if not run.sc.dsi.keep_models or p.aggregator is None:
+        return
+    reply = run.request(bus, p.aggregator, keys.MODEL, dsi.ModelQuery(), run.sc.timeouts.query_s)
+    if not isinstance(reply, dsi.ModelReply):
+        raise RunFailed(f"{p.aggregator} answered {type(reply).__name__} to model.query")
+    W = np.frombuffer(reply.W, "<f8").reshape(reply.dim, reply.classes)
+    p.kept.append((units_done, reply.count, W))
 
 
 def record(p: DsiPlan, robot: str, reply: m.Body, progress: Progress) -> None:

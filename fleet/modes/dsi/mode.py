@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from bus_sim.zenoh_bus import ZenohBus
 from fleet.modes.dsi.check import exactness, macro_accuracy, summary
@@ -14,6 +17,8 @@ from fleet.modes.dsi.table import write_table
 from fleet.run.context import Group, PlanContext, RunContext, RunFailed
 from fleet.view.terminal import Progress, Row
 from protocol import messages as m
+
+MODELS = "models.npz"  # [dsi] keep_models: the aggregator's W at every evaluation
 
 
 @dataclass
@@ -60,6 +65,8 @@ class DsiMode:
                             f"{self.check_['w_max_rel_diff']:.3g}")
 
     def outputs(self, run: RunContext) -> None:
+        if self.plan is not None and self.plan.kept:
+            write_models(run.out_dir / MODELS, self.plan)
         if run.sc.dsi.table:
             write_table(run.sc, run.out_dir, run.progress)
 
@@ -92,6 +99,14 @@ class DsiMode:
     def report(self, run: RunContext) -> None:
         if self.summary_:
             print_summary(run.progress, self.summary_)
+
+
+def write_models(path: Path, p: DsiPlan) -> None:
+    """models.npz ([dsi] keep_models): `units` [n] (units done), `count` [n] (samples in W)
+    and `W` [n, D, C], the aggregator's W at each evaluation, in order."""
+    np.savez_compressed(path, units=np.array([u for u, _, _ in p.kept], np.int64),
+                        count=np.array([c for _, c, _ in p.kept], np.int64),
+                        W=np.stack([W for _, _, W in p.kept]))
 
 
 def print_summary(progress: Progress, s: dict[str, Any]) -> None:

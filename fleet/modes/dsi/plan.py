@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from agents.learning.analytic.teachers import num_classes
+from agents.learning.analytic.fleet_data import feature_dim, num_classes
 from bus_sim.world import World
 from fleet.run.context import SUPERVISOR, Group
 from fleet.scenario import Scenario
@@ -37,6 +37,8 @@ class DsiPlan:
     rounds: list[tuple[str, dict[str, Any]]] = field(default_factory=list)  # every evaluation
     last_seq: dict[str, int] = field(default_factory=dict)  # node -> newest statistics seq
     joined: dict[str, int] = field(default_factory=dict)  # late node -> units done before it
+    kept: list[tuple[int, int, np.ndarray]] = field(default_factory=list)  # keep_models:
+    # (units done, samples in W, the aggregator's W) at every evaluation
 
     @property
     def units(self) -> list[tuple[int, str, int]]:
@@ -72,8 +74,8 @@ def size_check(sc: Scenario) -> list[str]:
     not. Statistics of any size travel (in 1 MiB chunks when larger); W is one reply."""
     d = sc.dsi
     world = World(sc.world, seed=sc.seed)
-    D, C = world.cfg.descriptor_dim, num_classes(world, d)
+    D, C = feature_dim(world, d), num_classes(world, d)
     if 8 * D * C + ENVELOPE_MARGIN > DEFAULT_MAX_BYTES:
         return [f"W would be {8 * D * C} B > the receivers' {DEFAULT_MAX_BYTES} B limit; "
-                "lower [world] descriptor_dim"]
+                "lower [world] descriptor_dim (or [dsi] buffer)"]
     return []

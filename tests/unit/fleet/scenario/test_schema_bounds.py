@@ -118,6 +118,9 @@ dsi.ccl_scenario ge=0 le=5
 dsi.teacher_session ge=0 le=24
 dsi.temperature gt=0 le=100
 dsi.min_class_count ge=1 le=10000
+dsi.districts ge=0 le=25
+dsi.buffer ge=0 le=16384
+dsi.buffer_seed ge=0 le=4294967295
 dsi.eval_every ge=0 le=25
 dsi.w_rtol gt=0 le=0.001
 dsi.table_backbones min_length=1
