@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import queue
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -39,7 +40,7 @@ from agents.peer_exchange import (
 from agents.peer_policy import Candidate, choose
 from agents.peer_world import features, shared_world
 from agents.robot import Robot
-from agents.teacher_endpoints import TeacherEndpoints, advertised
+from agents.teacher_endpoints import PROGRAM_SHARE, TeacherEndpoints, advertised
 from bus_sim.bus import AskResult
 from bus_sim.link import LinkSession
 from bus_sim.motion import Pose, Track, offset_s, predicted_window
@@ -127,7 +128,9 @@ class PeerRobot(Robot):
     def endpoints(self) -> None:
         # A teacher from its current model. Not inline: queries are handled in arrival order
         # with the ticks and poses, so an answer comes from the model of the tick it was asked.
-        TeacherEndpoints(lambda: teacher_view(self.student)).serve(self.bus, inline=False)
+        TeacherEndpoints(lambda: teacher_view(self.student),
+                         deadline_s=self.cfg.timeouts.query_s * PROGRAM_SHARE,
+                         ).serve(self.bus, inline=False)
         self.bus.subscribe(keys.CLOCK, self.on_tick, {lv.TICK}, robot=lv.CLOCK_ROBOT)
         self._discovery_start()
         self.bus.watch_alive(lambda robot, alive: self._presence.put((robot, alive)))
@@ -149,6 +152,9 @@ class PeerRobot(Robot):
     def on_tick(self, env: Envelope, tick: lv.Tick) -> None:
         if self.me not in tick.roster or tick.t <= self.t:
             return  # not (yet) in the simulation, or an old tick
+        self._settle_vanished(tick)
+        if self.t >= 0 and tick.t > self.t + 1:
+            self._rejoin(tick)
         self.t, self.t_s, self.last = tick.t, tick.t_s, tick.last
         self.bus.stage = tick.t
         self.expect = self._neighbours(tick)
@@ -167,9 +173,9 @@ class PeerRobot(Robot):
         self._maybe_meet()
 
     def on_pose(self, env: Envelope, body: lv.PoseReport) -> None:
-        self.pose_counts[body.t] = self.pose_counts.get(body.t, 0) + 1
-        if env.src in self.gone or body.t < self.t:
-            return
+        self._count_pose(body.t)
+        if body.t < self.t or (env.src in self.gone and body.t == self.t):
+            return  # (a pose of a tick ahead is kept: a robot that left may come back then)
         self.poses.setdefault(body.t, {})[env.src] = body
         if len(self.poses) > 4:  # waiting to join: keep only the newest ticks
             self.poses = {k: self.poses[k] for k in sorted(self.poses)[-2:]}
@@ -209,15 +215,27 @@ class PeerRobot(Robot):
         self.spatial = self.p.discovery == "spatial"
         self.side = self.p.range_m / self.p.cells_per_range  # of a grid cell, m
         self.roster_now: set[str] | None = None  # this tick's roster (spatial)
+        self.last_roster: set[str] | None = None  # the last tick's roster
         self.first_t = -1  # the first tick this robot took part in
+        self.fresh_t = -1  # ... or took part in again after missing ticks (_rejoin)
+        self.missed = 0  # ticks of the fleet it missed, cut off from the clock's host
+        # peers that vanished while this robot was between ticks: their encounters end when
+        # the next tick says whether it was they who left or this robot (_settle_vanished)
+        self.vanished: set[str] = set()
         # tick -> robot -> the cell it said it drives into next (the tail of its pose key)
         self.bound: dict[int, dict[str, cells.Cell]] = {}
         self.my_next: cells.Cell | None = None
         self.following: set[str] = set()  # the key expressions of our pose subscription
         self._reached: dict[float, set[cells.Cell]] = {}  # virtual time -> _reach
         self.coming: set[str] = set()  # ... that the next tick's poses need
+        # Pose messages handled per tick, bounded: the ticks still open (this one, the last,
+        # those ahead) by tick; every older one folded into a histogram (messages -> ticks),
+        # which is all results.json needs (median, mean, max, total: discovery.summarize).
         self.pose_counts: dict[int, int] = {}  # tick -> pose messages handled of that tick
-        self.near_counts: list[int] = []  # per tick: the robots that could be in range
+        self.pose_hist: Counter[int] = Counter()
+        self._fold_next = 0  # the first tick not folded yet
+        self.stale_poses = 0  # of a tick folded already (none while the clock orders ticks)
+        self.near_sum = self.near_ticks = 0  # the robots that could be in range, per tick
         self.refused_poses = self.late_poses = 0
         self.learning_s, self._timing = 0.0, 0
         # Learning time, measured around the two steps that learn (distil, plan a query).
@@ -239,6 +257,24 @@ class PeerRobot(Robot):
                 if not self._timing:  # the outermost only: an ask can end in an apply
                     self.learning_s += time.perf_counter() - t0
         return timed
+
+    def _count_pose(self, t: int) -> None:
+        if t < self._fold_next:
+            self.stale_poses += 1
+            return
+        self.pose_counts[t] = self.pose_counts.get(t, 0) + 1
+        if self.first_t < 0 and len(self.pose_counts) > 4:  # waiting to join: the newest
+            self.pose_counts = {k: self.pose_counts[k] for k in sorted(self.pose_counts)[-2:]}
+
+    def _fold(self, t: int) -> None:
+        """At tick t: the ticks before t - 1 are done (the clock started t once every robot
+        had reported t - 1, each after publishing its pose of t - 1): into the histogram."""
+        if self._fold_next < self.first_t:  # ticks before its first are not its own
+            self.pose_counts = {k: v for k, v in self.pose_counts.items() if k >= self.first_t}
+            self._fold_next = self.first_t
+        while self._fold_next < t - 1:
+            self.pose_hist[self.pose_counts.pop(self._fold_next, 0)] += 1
+            self._fold_next += 1
 
     def _cell(self, t_s: float) -> cells.Cell:
         pose = self.track.pose(t_s)
@@ -262,7 +298,11 @@ class PeerRobot(Robot):
         first pose goes to everyone). On its own first tick a robot hears everyone."""
         roster = set(tick.roster)
         if self.first_t < 0:
-            self.first_t = tick.t
+            self.first_t = self.fresh_t = tick.t
+        if self.last_roster is not None:  # back in the roster after it left: alive again
+            self.gone -= roster - self.last_roster
+        self.last_roster = roster
+        self._fold(tick.t)
         if not self.spatial:
             return roster - {self.me} - self.gone
         before, self.roster_now = self.roster_now, roster
@@ -296,7 +336,7 @@ class PeerRobot(Robot):
             raise RuntimeError(f"{self.me}: tick {body.t} in cell {now}, not {self.my_next} as "
                                "said last tick (the clock's tick_s is not the scenario's?)")
         self.my_next = self._cell((body.t + 1) * self.p.tick_s)
-        here = cells.NEW if body.t == self.first_t else cells.chunk(now)
+        here = cells.NEW if body.t == self.fresh_t else cells.chunk(now)
         self.bus.publish(keys.POSE, body,
                          key=keys.pose_key(self.cfg.run, self.me, here,
                                            cells.chunk(self.my_next)))
@@ -334,7 +374,8 @@ class PeerRobot(Robot):
         start the next: none of them is missed). What only this tick needed goes when the
         next begins (_neighbours): poses of this tick the robot did not wait for (where
         robots drive next) may still be on their way until then."""
-        self.near_counts.append(len(self.expect))
+        self.near_sum += len(self.expect)
+        self.near_ticks += 1
         if not self.spatial or self.last:
             return
         run, step = self.cfg.run, self.p.tick_s
@@ -358,22 +399,28 @@ class PeerRobot(Robot):
         first = max(self.first_t, 0)
         w = self.bus.work
         learning = w["query_s"] + self.learning_s  # answering as a teacher, distilling, asking
+        hist = self.pose_hist + Counter(self.pose_counts.get(t, 0)  # the ticks still open
+                                        for t in range(max(first, self._fold_next), self.t + 1))
         return {"mode": self.p.discovery, "first_t": first, "last_t": self.t,
-                "poses": [self.pose_counts.get(t, 0) for t in range(first, self.t + 1)],
-                "neighbours": self.near_counts, "refused": self.refused_poses,
+                "poses": sorted([n, k] for n, k in hist.items() if k),
+                "stale": self.stale_poses, "missed": self.missed,
+                "neighbours": [self.near_sum, self.near_ticks], "refused": self.refused_poses,
                 "late": self.late_poses, "tick_s": self.p.tick_s,
                 "wall_s": {"learning": round(learning, 4), "waiting": round(w["idle_s"], 4),
                            "bus": round(max(0.0, w["sample_s"] + w["reply_s"]
                                             - self.learning_s), 4)}}
 
-    def _end(self, peer: str, why: str) -> None:
+    def _end(self, peer: str, why: str, end_t: int | None = None,
+             end_s: float | None = None) -> None:
         o = self.open.pop(peer)
-        self.ended_enc.append(lv.EncounterRecord(peer=peer, start_t=o.start_t, end_t=self.t,
-                                                 start_s=o.start_s, end_s=self.t_s,
+        end_t = self.t if end_t is None else end_t
+        end_s = self.t_s if end_s is None else end_s
+        self.ended_enc.append(lv.EncounterRecord(peer=peer, start_t=o.start_t, end_t=end_t,
+                                                 start_s=o.start_s, end_s=end_s,
                                                  outcome=why))
         ex = self.exchange
         if ex is not None and ex.teacher == peer and ex.state != "matured":
-            ex.window_end_s, ex.end_why = self.t_s, why
+            ex.window_end_s, ex.end_why = end_s, why
             self._judge(ex)
 
     def _judge(self, ex: _Exchange) -> None:
@@ -507,10 +554,47 @@ class PeerRobot(Robot):
             return
         self.gone.add(robot)
         self.expect.discard(robot)
+        between = self.status_t == self.t >= 0  # reported this tick, the next not yet here
+        if between and self.spatial:
+            # It cannot tell whether the peer left or it is itself cut off from the clock's
+            # host (docs/fleet.md, "Across hosts"): until the next tick it hears every pose,
+            # so that if the clock takes it back after a cut it hears everyone then.
+            self._follow(self.following | {keys.pose_pattern(self.cfg.run)})
         if robot in self.open:
-            self._end(robot, "peer left")
+            if between:  # the next tick says how it ends (_settle_vanished)
+                self.vanished.add(robot)
+            else:
+                self._end(robot, "peer left")
         self._maybe_meet()
         self._maybe_status()
+
+    def _settle_vanished(self, tick: lv.Tick) -> None:
+        """The encounters whose peer vanished between ticks end `peer left` at the tick after
+        the one this robot had reported: both were in it, in range (else it would have
+        ended), so that is the first tick the encounter misses — whether the peer left or
+        this robot was cut off from the clock's host (_rejoin); the robots on either side of
+        a cut say the same tick, whenever each learns of it."""
+        for peer in sorted(self.vanished):
+            if peer in self.open:
+                self._end(peer, "peer left", self.t + 1, (self.t + 1) * self.p.tick_s)
+        self.vanished.clear()
+
+    def _rejoin(self, tick: lv.Tick) -> None:
+        """Back in the fleet after missing ticks (its host was cut off from the clock's): it
+        resumes at its pose of this tick with what it knew, heard by everyone as a robot new
+        in the roster (its pose goes to `.../pose/new/...`), hearing everyone itself as on a
+        first tick; the ticks it missed count in no figure of its own."""
+        self.gone -= set(tick.roster)
+        self.missed += tick.t - self.t - 1
+        self.log(f"back at tick {tick.t} after missing {tick.t - self.t - 1} ticks")
+        self._fold(self.t + 2)  # every tick it took part in
+        self.pose_counts = {k: v for k, v in self.pose_counts.items() if k >= tick.t}
+        self._fold_next = tick.t
+        self.fresh_t, self.my_next = tick.t, None
+        self.roster_now, self.coming = None, set()
+        # (a pose of this tick may be in already: the clock's subscription and the poses'
+        # hand in their samples independently)
+        self.bound = {k: v for k, v in self.bound.items() if k >= tick.t}
 
 
 def _pose(p: lv.PoseReport) -> Pose:

@@ -20,7 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from agents.plugins import Registry
+from agents.plugins import Registry, adopter
 
 
 @dataclass(frozen=True)
@@ -57,14 +57,8 @@ def novelty(me: str, traveller: str, known: frozenset[int],
                                       c.distance, c.peer)).peer
 
 
-def _adopt(obj: object, name: str) -> Policy:
-    if not callable(obj):
-        raise TypeError(f"an encounter policy is a function (me, traveller, known, "
-                        f"candidates) -> peer or None, got {obj!r}")
-    return obj  # type: ignore[return-value]
-
-
-POLICIES: Registry[Policy] = Registry("policy", _adopt, [
+POLICIES: Registry[Policy] = Registry("policy", adopter(
+    "encounter policy", what="a function (me, traveller, known, candidates) -> peer or None"), [
     ("traveller", traveller), ("gossip", gossip), ("novelty", novelty)])
 
 

@@ -42,6 +42,35 @@ def package_version(dist: str = BUILTIN) -> str:
         return "0+unknown"
 
 
+def adopter(kind: str, interface: type[T] | None = None, *, what: str = "",
+            rules: Callable[[T], None] | None = None) -> Callable[[object, str], T]:
+    """A Registry's `adopt`: what an entry point loaded, as an object of the kind, or
+    TypeError/ValueError saying why it does not fit (the Registry keeps the plugin out).
+
+    With an `interface` class, a subclass is instantiated and the object must be an instance
+    whose `name` is its entry point's; without one, the object must be callable (`what` says
+    its signature). `rules` adds the kind's own checks (ValueError).
+    """
+    def adopt(obj: object, name: str) -> T:
+        if interface is None:
+            if not callable(obj):
+                raise TypeError(f"a {kind} is {what or 'a callable'}, got {obj!r}")
+        else:
+            if isinstance(obj, type) and issubclass(obj, interface):
+                obj = obj()
+            if not isinstance(obj, interface):
+                raise TypeError(f"not a {interface.__module__}.{interface.__qualname__}: "
+                                f"{obj!r}")
+            own = getattr(obj, "name", None)
+            if own != name:
+                raise ValueError(f"the {kind} calls itself {own!r}, its entry point {name!r}")
+        if rules is not None:
+            rules(obj)  # type: ignore[arg-type]
+        return obj  # type: ignore[return-value]
+
+    return adopt
+
+
 class UnknownPlugin(ValueError):
     """No usable plugin of that kind and name here; the message lists what there is."""
 
@@ -170,6 +199,8 @@ class Registry(Generic[T]):
         installed = [p.label() for p in ps.values() if not p.builtin]
         text = (f"unknown {self.kind} {name!r}; built-in: {', '.join(builtin)}; installed "
                 f"plugins ({self.group}): {', '.join(installed) or 'none'}")
+        if os.environ.get(DISABLE_ENV, "") not in ("", "0"):  # not a failed install: said so
+            text += f" ({DISABLE_ENV} is set: no installed plugin is loaded)"
         if name in self._broken:
             text += f"; {name!r} is installed but kept out: {self._broken[name]}"
         return text

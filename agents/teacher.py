@@ -8,7 +8,7 @@ import signal
 from agents.experience import LazySessions
 from agents.learning.ccl.experiment import build_teacher
 from agents.robot import Robot
-from agents.teacher_endpoints import TeacherEndpoints, advertised
+from agents.teacher_endpoints import PROGRAM_SHARE, TeacherEndpoints, advertised
 from bus_sim.world import World, WorldConfig
 from protocol.envelope import Envelope
 from protocol.status import StrategyInfo
@@ -29,7 +29,8 @@ class TeacherRobot(Robot):
         # strategy="replay": keep the buffer, so one teacher serves every strategy of a sweep.
         self.state = build_teacher(LazySessions(world), c.index, c.scenario, world.num_classes,
                                    seed=c.seed, strategy="replay", cfg=self.exp_cfg)
-        self.teaching = TeacherEndpoints(lambda: self.state, before_program=self._fault)
+        self.teaching = TeacherEndpoints(lambda: self.state, before_program=self._fault,
+                                         deadline_s=c.timeouts.query_s * PROGRAM_SHARE)
         self.log(f"trained on {len(self.state.replay_y)} frames of {c.session}, "
                  f"classes {self.state.classes.tolist()}")
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import TypeVar
@@ -30,6 +32,12 @@ from protocol.pseudo import QueryBlock
 from protocol.status import StrategyInfo
 
 B = TypeVar("B", bound=m.Body)
+
+# A plugin program's deadline on the teacher, as a share of timeouts.query_s: the student's
+# wait for the whole answer, so past the deadline the typed error still reaches it in time.
+PROGRAM_SHARE = 0.5
+MAX_STUCK = 4  # plugin programs left running past their deadline before plugins are refused
+_RUNS = itertools.count(1)
 
 
 def program_query(request: ProgramRequest, enc: WireEncoding) -> ProgramQuery:
@@ -87,6 +95,54 @@ def advertised() -> list[StrategyInfo]:
     return [StrategyInfo(name=p.name, version=p.version) for p in STRATEGIES.plugins().values()]
 
 
+class PluginRunner:
+    """Runs a plugin strategy's program with a deadline: on a daemon thread of its own, waited
+    for at most `deadline_s`; past it, ProgramFailed (answered `program_failed`, "timed out")
+    and the teacher serves on. Python cannot stop a thread: a program that never returns keeps
+    its thread (and what it computes, on a core) until the process ends, so at most
+    `max_stuck` may be left behind; while that many are, the plugins' programs are refused
+    without being started (the built-ins still run)."""
+
+    def __init__(self, deadline_s: float, max_stuck: int = MAX_STUCK) -> None:
+        if not deadline_s > 0:
+            raise ValueError(f"deadline_s must be > 0, got {deadline_s!r}")
+        self.deadline_s, self.max_stuck = deadline_s, max_stuck
+        self._lock = threading.Lock()
+        self.stuck: set[str] = set()  # names of the threads still running past their deadline
+
+    def run(self, label: str, program: Callable[[], PseudoReply]) -> PseudoReply:
+        with self._lock:
+            if len(self.stuck) >= self.max_stuck:
+                raise ProgramFailed(f"strategy {label} not started: {len(self.stuck)} plugin "
+                                    "programs of this teacher are still running past their "
+                                    f"deadline of {self.deadline_s:g} s")
+        out: dict[str, object] = {}
+        done = threading.Event()
+
+        def work() -> None:
+            try:
+                out["reply"] = program()
+            except BaseException as e:  # noqa: BLE001 - handed to the waiting handler
+                out["error"] = e
+            finally:
+                with self._lock:
+                    done.set()
+                    self.stuck.discard(threading.current_thread().name)
+
+        worker = threading.Thread(target=work, name=f"program-{next(_RUNS)}-{label}"[:60],
+                                  daemon=True)
+        worker.start()
+        if not done.wait(self.deadline_s):
+            with self._lock:
+                if not done.is_set():
+                    self.stuck.add(worker.name)
+                    raise ProgramFailed(f"strategy {label} timed out: no answer within "
+                                        f"{self.deadline_s:g} s (its thread runs on)")
+        if "error" in out:
+            raise out["error"]  # type: ignore[misc]
+        return out["reply"]  # type: ignore[return-value]
+
+
 def answer_cpm(teacher: TeacherState, body: CpmQuery) -> CpmReply:
     """Teacher side of an explicit query (ValueError: the queries are unusable)."""
     return LocalTeacher(teacher).cpm(body.queries, WireEncoding(p=body.p_enc, p_k=body.p_k))
@@ -101,9 +157,13 @@ class TeacherEndpoints:
     """
 
     def __init__(self, state: Callable[[], TeacherState], *,
-                 before_program: Callable[[Envelope], None] | None = None) -> None:
+                 before_program: Callable[[Envelope], None] | None = None,
+                 deadline_s: float | None = None) -> None:
         self.state = state
         self.before_program = before_program
+        # A plugin's program runs on a thread of its own for at most this long (None: on the
+        # handler's thread, unbounded; the built-ins always run there).
+        self.plugins = PluginRunner(deadline_s) if deadline_s is not None else None
 
     def serve(self, bus: Bus, *, inline: bool) -> None:
         """Register the three endpoints; `inline` (Bus.serve) only if the robot's own code
@@ -129,7 +189,11 @@ class TeacherEndpoints:
         if self.before_program is not None:
             self.before_program(env)
         try:
-            return answer_program(self.state(), body)
+            state = self.state()
+            plugin = STRATEGIES.info(body.request.strategy)
+            if plugin.builtin or self.plugins is None:
+                return answer_program(state, body)
+            return self.plugins.run(plugin.label(), lambda: answer_program(state, body))
         except UnknownPlugin as e:  # a teacher answers only the programs it has
             raise ProtocolError("unknown_program", str(e)) from None
         except ProgramFailed as e:  # contained: this teacher stays up and keeps serving

@@ -75,7 +75,8 @@ def connect_problems(endpoint: str, tls_ca: str) -> list[str]:
 
 class RemoteHandle:
     """Stands in for the Popen of an adopted robot: it has exited once its liveliness token
-    is gone; `wait` then collects its logs. It can never be signalled (it may be elsewhere)."""
+    is gone — until `wait` collects its logs, a token that comes back (its host was cut off
+    and the link healed) says it had not. It can never be signalled (it may be elsewhere)."""
 
     def __init__(self, run: RunContext, robot: str, status: StatusReply) -> None:
         self.run, self.robot, self.status = run, robot, status
@@ -86,10 +87,12 @@ class RemoteHandle:
         self.logs = "not collected (the robot did not leave during the run)"
 
     def poll(self) -> int | None:
-        if self.returncode is None:
+        if self.logs.startswith("not collected"):  # not waited for yet
             alive = self.robot in self.run.ready.snapshot()
             self._seen = self._seen or alive
-            if self._seen and not alive:
+            if alive:
+                self.returncode = None  # (back, if it had gone: it was out of reach)
+            elif self._seen and self.returncode is None:
                 self.returncode = 0  # it left (its token is gone) ...
                 hub = self.run.hub
                 # ... unless its token went with the hub: how it ended is then not known.
@@ -154,6 +157,7 @@ class Attach:
     def __init__(self, endpoint: str, tls_ca: str = "") -> None:
         self.endpoint = endpoint
         self.tls_ca = str(Path(tls_ca).resolve()) if tls_ca else ""
+        self._checked: dict[str, StatusReply] = {}  # by check_all, before anything started
 
     def hub(self, run: RunContext) -> Hub:
         secret = FleetSecret.from_env()
@@ -170,23 +174,54 @@ class Attach:
         bus = ZenohBus(run.run_id, SUPERVISOR, ledger, config=cfg)
         return AttachedHub(bus, self.endpoint, secret, tls_ca=self.tls_ca)
 
+    def check_all(self, run: RunContext, cfgs: list[RobotConfig]) -> None:
+        """Before any robot starts: each robot of the plan that is already on the hub (serving,
+        or preparing: waited for) must run this plan and answer every strategy it needs;
+        RunFailed naming every robot that does not, and why. The robots not on the hub are
+        spawned here later, in this environment, which `fleet up` checked already."""
+        assert run.hub is not None
+        planned = {c.robot: c for c in cfgs}
+        on_hub = tokens(run, keys.STARTING) | tokens(run, keys.ALIVE)
+        problems = []
+        for robot in sorted(on_hub & set(planned)):
+            try:
+                self._wait_serving(run, robot)
+                status = self._status(run, robot)
+                check_plan(run, planned[robot], status)
+            except RunFailed as e:
+                problems.append(str(e))
+                continue
+            self._checked[robot] = status
+        if problems:
+            raise RunFailed(f"--connect: {len(problems)} robot(s) on the hub cannot take part "
+                            f"(nothing was started): {'; '.join(problems)}")
+
+    def _wait_serving(self, run: RunContext, robot: str) -> None:
+        """A robot started elsewhere that is still preparing (training): wait until it serves."""
+        assert run.hub is not None
+        if not self._preparing(run, robot):
+            return
+        run.progress.console.log(f"{robot} is preparing on the hub: waiting for it")
+        deadline = time.monotonic() + run.sc.timeouts.ready_s
+        while not run.hub.bus.peer_alive(robot):
+            if time.monotonic() > deadline:
+                raise RunFailed(f"{robot} was preparing on the hub but did not serve "
+                                f"within {run.sc.timeouts.ready_s:g} s")
+            time.sleep(0.2)
+
     def start(self, run: RunContext, cfg: RobotConfig) -> RobotProcess:
         """Adopt the robot if it is alive on the hub, else spawn it (joining that hub)."""
         assert run.hub is not None
         cfg.tls_ca = self.tls_ca
-        if self._preparing(run, cfg.robot):  # started elsewhere, still training: wait for it
-            run.progress.console.log(f"{cfg.robot} is preparing on the hub: waiting for it")
-            deadline = time.monotonic() + run.sc.timeouts.ready_s
-            while not run.hub.bus.peer_alive(cfg.robot):
-                if time.monotonic() > deadline:
-                    raise RunFailed(f"{cfg.robot} was preparing on the hub but did not serve "
-                                    f"within {run.sc.timeouts.ready_s:g} s")
-                time.sleep(0.2)
-        elif not self._alive(run, cfg.robot):
-            run.progress.console.log(f"{cfg.robot} is not serving on the hub: spawned here")
-            return run.spawn(cfg)
-        status = self._status(run, cfg.robot)
-        check_plan(run, cfg, status)
+        status = self._checked.pop(cfg.robot, None)
+        if status is None:  # not on the hub when check_all looked: it may be by now
+            if self._preparing(run, cfg.robot):
+                self._wait_serving(run, cfg.robot)
+            elif not self._alive(run, cfg.robot):
+                run.progress.console.log(f"{cfg.robot} is not serving on the hub: spawned here")
+                return run.spawn(cfg)
+            status = self._status(run, cfg.robot)
+            check_plan(run, cfg, status)
         for f in run.sc.faults:
             default = "aggregator" if f.kind == "restart" else f"teacher{f.stage}"
             target = f.robot == cfg.robot or (f.robot is None and cfg.robot.endswith(default))
@@ -248,6 +283,20 @@ def adopt(run: RunContext, cfg: RobotConfig, status: StatusReply) -> AdoptedRobo
     run.progress.console.log(f"{cfg.robot} adopted: serving on {status.host} "
                              f"(pid {status.pid})")
     return robot
+
+
+def tokens(run: RunContext, endpoint: str = keys.ALIVE) -> set[str]:
+    """The robots of the run whose liveliness token (ALIVE, or STARTING) the hub knows now."""
+    assert run.hub is not None
+    out = set()
+    for reply in run.hub.bus.session.liveliness().get(keys.alive_pattern(run.run_id, endpoint),
+                                                      timeout=5.0):
+        if reply.ok is not None:
+            try:
+                out.add(keys.parse(str(reply.ok.key_expr))[1])
+            except ValueError:
+                continue  # not a robot's key: nobody of ours
+    return out
 
 
 def status_reply(run: RunContext, robot: str, tries: int = 3,

@@ -128,6 +128,8 @@ class FleetRun:
             # The supervisor's own identities hear only the run's members too (bus_sim.bus).
             self._members = frozenset(members(self.groups))
             self.hub.bus.members = self._members
+            if self.attach is not None:  # every robot already on the hub, before one starts
+                self.attach.check_all(self, [c for g in self.groups for c in g.robots])
             self.mode.prepare(self)
             self.progress.plan(self.sc, [r for g in self.groups for r in g.robots])
             self.progress.start(self.run_id, [r.robot for g in self.groups for r in g.robots],

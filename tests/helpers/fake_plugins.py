@@ -16,6 +16,8 @@ from agents.peer_policy import POLICIES
 from agents.plugins import DISABLE_ENV
 
 MODULE = '''
+import threading
+
 import numpy as np
 from agents.learning.ccl.base import PseudoSet, Strategy
 from agents.learning.ccl.rr import RRStrategy
@@ -55,6 +57,17 @@ class WrongShape(Strategy):
         return np.zeros((3, 3))
 
 
+class Hangs(RRStrategy):
+    """Waits until the test releases it (or a minute), then answers as RR."""
+
+    name = "hangs"
+    release = threading.Event()
+
+    def run(self, req, teacher):
+        self.release.wait(60)
+        return super().run(req, teacher)
+
+
 class Misnamed(RRStrategy):
     name = "something-else"
 
@@ -86,6 +99,7 @@ margin = fake_plugins_mod:Margin
 raises = fake_plugins_mod:Raises
 too-many = fake_plugins_mod:TooMany
 wrong-shape = fake_plugins_mod:WrongShape
+hangs = fake_plugins_mod:Hangs
 misnamed = fake_plugins_mod:Misnamed
 rr = fake_plugins_mod:Margin
 Bad_Name = fake_plugins_mod:Margin

@@ -119,6 +119,38 @@ hidden = 64
 """
 
 
+def _hub(env: dict[str, str]) -> tuple[subprocess.Popen, str]:
+    """`fleet hub` on a free loopback port, once it listens; the process and its endpoint."""
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(["fleet", "hub", "--listen", hub], env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert hub in proc.stdout.readline()
+    return proc, hub
+
+
+# `fleet` in the tutorial's venv (the plugins installed), and in the project's environment.
+VENV_FLEET, OWN_FLEET = ["fleet"], [sys.executable, "-m", "fleet.cli.main"]
+
+
+def _robot(fleet: list[str], sc: Path, robot: str, run: str, hub: str, out: Path,
+           env: dict[str, str], err: Path) -> subprocess.Popen:
+    """`fleet robot SCENARIO --id ROBOT ... --connect HUB`, as an operator starts one."""
+    return subprocess.Popen([*fleet, "robot", str(sc), "--id", robot, "--run", run,
+                             "--connect", hub, "--out", str(out)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=err.open("w"))
+
+
+def _token(s, run: str, robot: str, proc: subprocess.Popen, err: Path,
+           endpoint: str = "alive") -> None:
+    """Until `robot`'s liveliness token (`alive`, or `starting` while it prepares) is up."""
+    deadline = time.monotonic() + 240
+    while not [r for r in s.liveliness().get(f"fleet/{run}/{robot}/{endpoint}", timeout=2)
+               if r.ok is not None]:
+        assert proc.poll() is None, err.read_text()[-2000:]
+        assert time.monotonic() < deadline, f"{robot} never declared its {endpoint} token"
+        time.sleep(0.1)
+
+
 def _program(s, run: str, strategy: str) -> list:
     """A program.query to teacher1 as an outsider (docs/protocol.md's envelope)."""
     body = {"request": {"strategy": strategy, "n": 2, "seed": 1}, "x_dense": "f16",
@@ -136,29 +168,18 @@ def test_a_teacher_without_the_plugin_refuses_it_and_connect_refuses_the_plan(
     env = {**venv, "FLEET_SECRET": secret}
     mine = {**os.environ, "FLEET_SECRET": secret}  # the project's env: no tutorial package
     run = "svc-" + secrets.token_hex(4)
-    hub = f"tcp/127.0.0.1:{free_port()}"
     sc = tmp_path / "svc.toml"
     sc.write_text(SERVICE)
     procs: list[subprocess.Popen] = []
     try:
-        hub_proc = subprocess.Popen(["fleet", "hub", "--listen", hub], env=env, text=True,
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        hub_proc, hub = _hub(env)
         procs.append(hub_proc)
-        assert hub in hub_proc.stdout.readline()
         err = tmp_path / "t1.err"
-        teacher = subprocess.Popen(
-            [sys.executable, "-m", "fleet.cli.main", "robot", str(sc), "--id", "teacher1",
-             "--run", run, "--connect", hub, "--out", str(tmp_path / "t1")],
-            env=mine, stdout=subprocess.DEVNULL, stderr=err.open("w"))
+        teacher = _robot(OWN_FLEET, sc, "teacher1", run, hub, tmp_path / "t1", mine, err)
         procs.append(teacher)
         s = client(hub, credential("outsider", mine))
         try:
-            deadline = time.monotonic() + 240
-            while not [r for r in s.liveliness().get(f"fleet/{run}/teacher1/alive", timeout=2)
-                       if r.ok is not None]:
-                assert teacher.poll() is None, err.read_text()[-2000:]
-                assert time.monotonic() < deadline, "teacher1 never declared its token"
-                time.sleep(0.3)
+            _token(s, run, "teacher1", teacher, err)
             assert "no plugin here for strategy margin" in err.read_text()
             refused = _program(s, run, "margin")
             assert refused[1] == "error" and refused[8]["code"] == "unknown_program"
@@ -178,6 +199,11 @@ def test_a_teacher_without_the_plugin_refuses_it_and_connect_refuses_the_plan(
         said = up.stdout + up.stderr
         assert up.returncode == 1, said[-3000:]
         assert "teacher1" in said and "cannot answer strategy 'margin'" in said, said[-3000:]
+        # Refused before anything started: the student (first of the plan) was not spawned.
+        res = json.loads((tmp_path / "up/results.json").read_text())
+        assert res["robots"] == [] and res["stages"] == [], res
+        assert "nothing was started" in res["failures"][0]["error"]
+        assert not list((tmp_path / "up/robots").glob("student.*"))
         down = subprocess.run(["fleet", "down", "--connect", hub, "--run", run], env=env,
                               capture_output=True, text=True, timeout=120)
         assert down.returncode == 0, down.stderr
@@ -188,32 +214,117 @@ def test_a_teacher_without_the_plugin_refuses_it_and_connect_refuses_the_plan(
         kill_leftovers(procs)
 
 
+def test_a_teacher_replaced_without_the_plugin_refuses_and_the_run_reports_it(
+        tutorial, venv, tmp_path) -> None:
+    """`fleet up --connect` checks every robot on the hub before it starts one; a teacher
+    replaced after that check (here while the check waits for teacher2, which is preparing)
+    by one without the plugin answers `unknown_program`: the encounter fails cleanly, the run
+    goes on to teacher2, files the refusal naming strategy and teacher, and exits 1."""
+    secret = "plugins-" + secrets.token_hex(8)
+    env = {**venv, "FLEET_SECRET": secret}  # the tutorial's venv: margin installed
+    mine = {**os.environ, "FLEET_SECRET": secret}  # the project's env: no tutorial package
+    run = "swap-" + secrets.token_hex(4)
+    sc = tmp_path / "swap.toml"
+    sc.write_text(SERVICE.replace("teachers = 1", "teachers = 2"))
+    procs: list[subprocess.Popen] = []
+    try:
+        hub_proc, hub = _hub(env)
+        procs.append(hub_proc)
+        errs = {r: tmp_path / f"{r}.err" for r in ("teacher1", "teacher2", "teacher1-again")}
+        s = client(hub, credential("outsider", mine))
+        try:
+            first = _robot(VENV_FLEET, sc, "teacher1", run, hub, tmp_path / "t1", env,
+                           errs["teacher1"])
+            procs.append(first)
+            _token(s, run, "teacher1", first, errs["teacher1"])
+            second = _robot(VENV_FLEET, sc, "teacher2", run, hub, tmp_path / "t2", env,
+                            errs["teacher2"])
+            procs.append(second)
+            _token(s, run, "teacher2", second, errs["teacher2"], "starting")
+            second.send_signal(signal.SIGSTOP)  # held while it prepares: fleet up waits for it
+            up_err = tmp_path / "up.err"
+            up = subprocess.Popen(["fleet", "up", str(sc), "--connect", hub, "--run", run,
+                                   "--out", str(tmp_path / "up")], env=env, text=True,
+                                  stdout=subprocess.DEVNULL, stderr=up_err.open("w"))
+            procs.append(up)
+            deadline = time.monotonic() + 120
+            while "teacher2 is preparing on the hub" not in up_err.read_text():
+                assert up.poll() is None, up_err.read_text()[-3000:]
+                assert time.monotonic() < deadline, "fleet up never waited for teacher2"
+                time.sleep(0.1)
+            # teacher1 passed the check; its operator now restarts it where margin is missing.
+            first.send_signal(signal.SIGTERM)
+            assert first.wait(timeout=60) == 143  # terminated, its logs finished
+            again = _robot(OWN_FLEET, sc, "teacher1", run, hub, tmp_path / "t1b", mine,
+                           errs["teacher1-again"])
+            procs.append(again)
+            _token(s, run, "teacher1", again, errs["teacher1-again"])
+            assert "no plugin here for strategy margin" in errs["teacher1-again"].read_text()
+            second.send_signal(signal.SIGCONT)
+        finally:
+            s.close()
+        assert up.wait(timeout=600) == 1, up_err.read_text()[-3000:]
+        res = json.loads((tmp_path / "up/results.json").read_text())
+        met = {r["stage"]: r for r in res["stages"]}
+        assert met[1]["teacher"] == "teacher1" and met[1]["strategy"] == "margin"
+        assert met[1]["outcome"].startswith("unknown_program: teacher1/program: unknown "
+                                            "strategy 'margin'"), met[1]
+        assert met[1]["pseudo_samples"] == 0
+        assert met[2]["outcome"] == "ok" and met[2]["pseudo_samples"] > 0  # the run went on
+        assert res["status"] == "failed"
+        assert [(f["robot"], f["stage"]) for f in res["failures"]] == [("teacher1", 1)]
+        said = " ".join(up_err.read_text().split())  # the terminal's lines, unwrapped
+        assert "failure: teacher1: unknown_program: teacher1/program: unknown strategy " \
+               "'margin'" in said, said[-3000:]
+        assert again.wait(timeout=60) == 0 and second.wait(timeout=60) == 0  # shut down
+        hub_proc.send_signal(signal.SIGINT)
+        assert hub_proc.wait(timeout=30) == 0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+        kill_leftovers(procs)
+
+
+@pytest.fixture(scope="module")
+def broken(tutorial, venv) -> dict[str, str]:
+    """The tutorial's venv with tests/helpers/broken_plugins installed too; its environment."""
+    pip = subprocess.run(["python", "-m", "pip", "install", "-q",
+                          str(ROOT / "tests/helpers/broken_plugins")], env=venv,
+                         capture_output=True, text=True, timeout=600)
+    assert pip.returncode == 0, pip.stderr[-2000:]
+    return venv
+
+
+def _failed_run(env: dict[str, str], tmp_path: Path, scenario: str) -> tuple[dict, str]:
+    """`fleet up --quiet` of `scenario`, which must fail (exit 1): results.json, what it said."""
+    sc = tmp_path / "sc.toml"
+    sc.write_text(scenario)
+    up = subprocess.run(["fleet", "up", str(sc), "--out", str(tmp_path / "run"), "--quiet"],
+                        env=env, capture_output=True, text=True, timeout=600)
+    assert up.returncode == 1, up.stderr[-3000:]
+    return json.loads((tmp_path / "run/results.json").read_text()), up.stdout + up.stderr
+
+
 BROKEN = """
 name = "broken"
 seed = 0
 [ccl]
 teachers = 1
 [sweep]
-strategies = ["raises", "too-many", "wrong-shape", "rr"]
+strategies = ["raises", "too-many", "wrong-shape", "hangs", "rr"]
 n = [2]
 scenarios = [0]
 upper_bound = false
 [learning]
 hidden = 64
+[timeouts]
+query_s = 10
 """
 
 
-def test_strategies_failing_in_the_teacher_are_contained(tutorial, venv, tmp_path) -> None:
-    pip = subprocess.run(["python", "-m", "pip", "install", "-q",
-                          str(ROOT / "tests/helpers/broken_plugins")], env=venv,
-                         capture_output=True, text=True, timeout=600)
-    assert pip.returncode == 0, pip.stderr[-2000:]
-    sc = tmp_path / "broken.toml"
-    sc.write_text(BROKEN)
-    up = subprocess.run(["fleet", "up", str(sc), "--out", str(tmp_path / "run"), "--quiet"],
-                        env=venv, capture_output=True, text=True, timeout=600)
-    assert up.returncode == 1, up.stderr[-3000:]
-    res = json.loads((tmp_path / "run/results.json").read_text())
+def test_strategies_failing_in_the_teacher_are_contained(broken, tmp_path) -> None:
+    res, said = _failed_run(broken, tmp_path, BROKEN)
     met = {s["strategy"]: s for s in res["stages"] if s["stage"] == 1}
     label = "(fleet-broken-plugins 0.0.1)"
     assert met["raises"]["outcome"].startswith("program_failed: j0-teacher1/program: "
@@ -221,15 +332,19 @@ def test_strategies_failing_in_the_teacher_are_contained(tutorial, venv, tmp_pat
                                                "ZeroDivisionError")
     assert "answered 40 rows; at most" in met["too-many"]["outcome"]
     assert "answered a ndarray, not a PseudoSet" in met["wrong-shape"]["outcome"]
+    # The teacher's deadline (half of query_s), within the student's own wait for the answer.
+    assert met["hangs"]["outcome"].startswith("program_failed: j0-teacher1/program: strategy "
+                                              f"hangs {label} timed out: no answer within "
+                                              "5 s"), met["hangs"]["outcome"]
     assert met["rr"]["outcome"] == "ok" and met["rr"]["pseudo_samples"] > 0  # still serving
-    assert [f["robot"] for f in res["failures"]] == ["j0-teacher1"] * 3
+    assert [f["robot"] for f in res["failures"]] == ["j0-teacher1"] * 4
     assert all(label in f["error"] for f in res["failures"])
     robots = {r["id"]: r["exit_code"] for r in res["robots"]}
     assert robots["j0-teacher1"] == 0  # it served to the end and shut down in order
     led = res["ledger"]
     assert (res["mcap"]["messages"], res["mcap"]["bytes"]) == (led["total_messages"],
                                                               led["total_bytes"])
-    assert "strategy raises" in up.stderr + up.stdout
+    assert "strategy raises" in said and "strategy hangs" in said
 
 
 WANDER = """
@@ -247,18 +362,9 @@ hidden = 64
 """
 
 
-def test_a_policy_choosing_out_of_range_stops_its_robot_named(tutorial, venv, tmp_path) -> None:
+def test_a_policy_choosing_out_of_range_stops_its_robot_named(broken, tmp_path) -> None:
     """A policy decides for its own robot: what it gets wrong stops that robot, named."""
-    pip = subprocess.run(["python", "-m", "pip", "install", "-q",
-                          str(ROOT / "tests/helpers/broken_plugins")], env=venv,
-                         capture_output=True, text=True, timeout=600)
-    assert pip.returncode == 0, pip.stderr[-2000:]
-    sc = tmp_path / "wander.toml"
-    sc.write_text(WANDER)
-    up = subprocess.run(["fleet", "up", str(sc), "--out", str(tmp_path / "run"), "--quiet"],
-                        env=venv, capture_output=True, text=True, timeout=600)
-    assert up.returncode == 1, up.stderr[-3000:]
-    res = json.loads((tmp_path / "run/results.json").read_text())
+    res, _ = _failed_run(broken, tmp_path, WANDER)
     assert res["status"] == "failed" and res["failures"]
     why = ("policy wanders (fleet-broken-plugins 0.0.1) chose 'r99', not one of the robots "
            "in range it may ask")

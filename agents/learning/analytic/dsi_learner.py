@@ -2,7 +2,8 @@
 
 A learner turns the summed sufficient statistics (R = sum x x^T, Q = sum x y^T, count) into
 the weights W [dim, classes] the fleet serves and evaluates. The built-in `ridge` is Appendix
-A's closed form W = (R + lam I)^-1 Q; installed plugins (agents.plugins, group
+A's closed form W = (R + lam I)^-1 Q, `acil` the same with ACIL's fixed gamma, `acil-reg`
+ACIL-REG's GCV-chosen lambda (docs/dsi.md); installed plugins (agents.plugins, group
 `ccl_fleet.learners`) may compute another W from the same statistics, so the fleet's exactness
 check (W of the fleet = W of the pooled statistics) holds for them as well.
 """
@@ -14,8 +15,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from agents.plugins import Plugin, Registry
+from agents.plugins import Plugin, Registry, adopter
 
+from .acil import DEFAULT_GAMMA
+from .acil_reg import gcv_solve
 from .statistics import Statistics
 
 
@@ -38,21 +41,35 @@ class Ridge(DsiLearner):
         return stats.solve(lam)
 
 
+class Acil(DsiLearner):
+    """ACIL's closed form W = (R + gamma I)^-1 Q with ACIL's gamma (acil.DEFAULT_GAMMA, fixed a
+    priori): the in-process `acil.ACIL(form="closed")`; the scenario's lam is not read."""
+
+    name = "acil"
+
+    def solve(self, stats: Statistics, lam: float) -> np.ndarray:
+        return stats.solve(DEFAULT_GAMMA)
+
+
+class AcilReg(DsiLearner):
+    """ACIL-REG's adaptive regularisation: lambda by GCV from the statistics alone
+    (acil_reg.gcv_solve, one head). Its feature enhancement is on the nodes: the statistics
+    are of the buffer layer ReLU(x B) ([dsi] buffer, buffer_seed), so W is what the in-process
+    `acil_reg.ACILReg` computes on the same data; the scenario's lam is not read."""
+
+    name = "acil-reg"
+
+    def solve(self, stats: Statistics, lam: float) -> np.ndarray:
+        return gcv_solve(stats, (stats.classes,))[0]
+
+
 class LearnerFailed(ValueError):
     """A learner raised or answered weights of the wrong shape; the message names it."""
 
 
-def _adopt(obj: object, name: str) -> DsiLearner:
-    if isinstance(obj, type) and issubclass(obj, DsiLearner):
-        obj = obj()
-    if not isinstance(obj, DsiLearner):
-        raise TypeError(f"not a agents.learning.analytic.dsi_learner.DsiLearner: {obj!r}")
-    if obj.name != name:
-        raise ValueError(f"the learner calls itself {obj.name!r}, its entry point {name!r}")
-    return obj
-
-
-LEARNERS: Registry[DsiLearner] = Registry("learner", _adopt, [(Ridge.name, Ridge())])
+LEARNERS: Registry[DsiLearner] = Registry(
+    "learner", adopter("learner", DsiLearner),
+    [(Ridge.name, Ridge()), (Acil.name, Acil()), (AcilReg.name, AcilReg())])
 
 
 def solve(name: str, stats: Statistics, lam: float) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.plugins import Plugin, Registry
+from agents.plugins import Plugin, Registry, adopter
 
 from .base import ProgramRequest, PseudoSet, Strategy, TeacherState
 from .boundary import BoundaryStrategy, ClassConditionalRR
@@ -37,21 +37,14 @@ class ProgramFailed(ValueError):
     the request's: the teacher endpoint answers it as `program_failed`."""
 
 
-def _adopt(obj: object, name: str) -> Strategy:
-    """A plugin's entry point names a Strategy subclass (or instance) whose `name` is its own."""
-    if isinstance(obj, type) and issubclass(obj, Strategy):
-        obj = obj()
-    if not isinstance(obj, Strategy):
-        raise TypeError(f"not a agents.learning.ccl.base.Strategy: {obj!r}")
-    if obj.name != name:
-        raise ValueError(f"the strategy calls itself {obj.name!r}, its entry point {name!r}")
-    if obj.student_side or obj.oracle:
+def _black_box(s: Strategy) -> None:
+    if s.student_side or s.oracle:
         raise ValueError("a plugin strategy is a black-box program the teacher runs "
                          "(student_side and oracle are the built-ins')")
-    return obj
 
 
-STRATEGIES: Registry[Strategy] = Registry("strategy", _adopt, REGISTRY.items())
+STRATEGIES: Registry[Strategy] = Registry(
+    "strategy", adopter("strategy", Strategy, rules=_black_box), REGISTRY.items())
 
 
 def get_strategy(name: str) -> Strategy:

@@ -4,6 +4,8 @@ names and versions they carry, and a teacher containing a plugin that fails (the
 
 from __future__ import annotations
 
+import time
+
 import msgspec
 import numpy as np
 import pytest
@@ -70,13 +72,19 @@ def test_discovery_names_versions_and_what_is_kept_out(installed) -> None:
     assert "installed but kept out" in str(e.value)
     assert "margin (fake-plugins 1.2)" in str(e.value)
     assert POLICIES.names() == ["traveller", "gossip", "novelty", "far", "nobody-in-range"]
-    assert LEARNERS.names() == ["ridge", "flat", "half-ridge"]  # built-in, then by name
+    learners = LEARNERS.plugins()  # the built-ins, then the installed by name
+    assert [n for n, p in learners.items() if not p.builtin] == ["flat", "half-ridge"]
+    assert list(learners)[0] == "ridge" and list(learners)[-2:] == ["flat", "half-ridge"]
 
 
 def test_disabled_plugins_leave_the_built_ins(installed, monkeypatch) -> None:
     monkeypatch.setenv(DISABLE_ENV, "1")
     STRATEGIES.reload()
     assert len(STRATEGIES.names()) == 12 and not STRATEGIES.has("margin")
+    # the refusal says why there is nothing installed, so it does not read as a failed install
+    assert STRATEGIES.unknown("margin").endswith(
+        "installed plugins (ccl_fleet.strategies): none (FLEET_DISABLE_PLUGINS is set: no "
+        "installed plugin is loaded)")
 
 
 def test_a_plugin_strategy_runs_like_a_built_in(installed, teacher) -> None:
@@ -101,6 +109,37 @@ def test_a_failing_plugin_is_answered_as_a_typed_error_and_the_teacher_serves_on
     assert e.value.code == "program_failed"
     assert f"strategy {strategy} (fake-plugins 1.2)" in e.value.detail and why in e.value.detail
     assert isinstance(_ask(endpoints, "rr"), PseudoReply)  # the same endpoints keep serving
+
+
+def test_a_plugin_that_hangs_is_answered_timed_out_and_the_teacher_serves_on(
+        installed, teacher) -> None:
+    """The teacher's deadline: past it a typed error; the stuck thread is left behind (Python
+    cannot stop it) and counted; while too many are, plugins are refused without a start."""
+    endpoints = TeacherEndpoints(lambda: teacher, deadline_s=0.3)
+    assert endpoints.plugins is not None
+    endpoints.plugins.max_stuck = 2
+    hangs = type(STRATEGIES.get("hangs"))
+    try:
+        for left in (1, 2):
+            t0 = time.monotonic()
+            with pytest.raises(ProtocolError) as e:
+                _ask(endpoints, "hangs")
+            assert 0.3 <= time.monotonic() - t0 < 5
+            assert e.value.code == "program_failed"
+            assert "strategy hangs (fake-plugins 1.2) timed out: no answer within 0.3 s" \
+                in e.value.detail
+            assert len(endpoints.plugins.stuck) == left
+        assert isinstance(_ask(endpoints, "rr"), PseudoReply)  # built-ins: never refused
+        with pytest.raises(ProtocolError, match="not started: 2 plugin programs"):
+            _ask(endpoints, "margin")
+    finally:
+        hangs.release.set()  # the stuck threads end: their answers are dropped
+    deadline = time.monotonic() + 10
+    while endpoints.plugins.stuck and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not endpoints.plugins.stuck
+    assert isinstance(_ask(endpoints, "margin", 4), PseudoReply)  # plugins run again
+    hangs.release.clear()
 
 
 def test_a_teacher_without_the_strategy_refuses_it_as_unknown_program(teacher) -> None:

@@ -1,7 +1,9 @@
 """Plugins that fail on purpose: strategies that raise, answer too many rows or the wrong
-shape inside the teacher, and an encounter policy that names a robot out of range."""
+shape inside the teacher or hang there, and an encounter policy that names a robot out of range."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -31,6 +33,16 @@ class WrongShape(Strategy):
 
     def run(self, req: ProgramRequest, teacher: TeacherState) -> PseudoSet:
         return np.zeros((3, 3))  # type: ignore[return-value]
+
+
+class Hangs(Strategy):
+    """Never answers in time: the teacher's deadline must end the encounter, not this."""
+
+    name = "hangs"
+
+    def run(self, req: ProgramRequest, teacher: TeacherState) -> PseudoSet:
+        time.sleep(3600)
+        raise AssertionError("unreachable within a test")
 
 
 def wanders(me: str, traveller: str, known: frozenset[int], candidates: list) -> str | None:
