@@ -15,11 +15,9 @@ only, inside namespaces this module makes and always deletes (tests/helpers/netn
 from __future__ import annotations
 
 import json
-import os
 import re
 import secrets
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -28,79 +26,27 @@ import pytest
 from mcap.reader import make_reader
 
 from protocol.envelope import decode
-from tests.helpers.fleet_runs import replace_exactly, run_fleet, small_scenario
-from tests.helpers.netns import Hosts, cannot_make_namespaces
+from tests.helpers.fleet_runs import fleet_cmd, replace_exactly, run_fleet, small_scenario
+from tests.helpers.netns_fleet import open_mesh, serve_robots, three_hosts
 from tests.helpers.paths import ROOT
 
 SUPERVISOR = ROOT / "tests" / "helpers" / "netns_supervisor.py"  # run by path, as root
-pytestmark = [pytest.mark.process, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.process, pytest.mark.timeout(900)]  # a loaded box: 600 s was hit once
 
-MESH_PORT, LOCAL = 7448, "tcp/127.0.0.1:7447"  # hubs mesh over TLS; B's, C's robots use lo
 PLACEMENT = {"teacher1": "b", "teacher2": "c", "teacher3": "c"}  # student0: spawned on a
 WALL: dict[str, float] = {}
 
 
-def fleet(*args: str) -> list[str]:
-    return [sys.executable, "-m", "fleet.cli.main", *args]
-
-
 @pytest.fixture(scope="module")
 def hosts():
-    reason = cannot_make_namespaces()
-    if reason is not None:
-        pytest.skip(f"multi-host test needs network namespaces: {reason}")
-    try:
-        made = Hosts.star(["a", "b", "c"])
-    except OSError as e:
-        pytest.skip(f"multi-host test: cannot make network namespaces here: {e}")
-    try:
-        yield made
-    finally:
-        made.delete()
+    yield from three_hosts()
 
 
 @pytest.fixture(scope="module")
 def mesh(hosts, tmp_path_factory):
-    """A hub per host: A listens on its two links, B and C connect to A (TLS both ways)."""
+    """A hub per host, meshed (tests/helpers/netns_fleet.py), and the small CCL scenario."""
     tmp = tmp_path_factory.mktemp("multihost")
-    env = {**os.environ, "FLEET_SECRET": "multihost-" + secrets.token_hex(8)}
-    certs = tmp / "certs"
-    listen = {"a": [hosts.addr("a", "b"), hosts.addr("a", "c")],
-              "b": [hosts.addr("b", "a")], "c": [hosts.addr("c", "a")]}
-    for h in ("a", "b", "c"):  # one after the other: the first makes the fleet's CA
-        args = ["hub", "--listen", LOCAL, "--tls-dir", str(certs)]
-        args += [a for ip in listen[h] for a in ("--listen", f"tls/{ip}:{MESH_PORT}")]
-        if h != "a":
-            args += ["--connect", f"tls/{hosts.addr('a', h)}:{MESH_PORT}"]
-        hub = hosts.popen(h, fleet(*args), env=env, text=True, stdout=subprocess.PIPE,
-                          stderr=open(tmp / f"hub-{h}.err", "w"))
-        line = hub.stdout.readline()
-        assert "fleet hub: listening on" in line, (tmp / f"hub-{h}.err").read_text()
-    # The student and the supervisor on A reach their hub over TLS; teachers use their lo.
-    hub_a = f"tls/{hosts.addr('a', 'b')}:{MESH_PORT}"
-    return {"tmp": tmp, "env": env, "ca": str(certs / "ca.pem"), "hub_a": hub_a,
-            "scenario": small_scenario(tmp)}
-
-
-def _services(hosts, mesh, scenario: Path, run: str, folder: Path) -> None:
-    """teacher1 on B, teacher2 and teacher3 on C, as services; until A sees all three."""
-    for robot, h in PLACEMENT.items():
-        err = open(folder / f"{robot}.err", "w")
-        hosts.popen(h, fleet("robot", str(scenario), "--id", robot, "--run", run, "--connect",
-                             LOCAL, "--out", str(folder / f"host-{h}")),
-                    env=mesh["env"], stdout=err, stderr=err)
-    deadline = time.monotonic() + 240
-    while True:
-        st = hosts.run("a", fleet("status", "--connect", mesh["hub_a"], "--tls-ca", mesh["ca"],
-                                  "--run", run, "--json"), env=mesh["env"])
-        assert st.returncode == 0, st.stderr
-        seen = {r["id"]: r for r in json.loads(st.stdout)["robots"]}
-        if set(seen) == set(PLACEMENT) and all(r["answered"] for r in seen.values()):
-            assert {r["id"]: r["role"] for r in seen.values()} == dict.fromkeys(PLACEMENT,
-                                                                                "teacher")
-            return
-        assert time.monotonic() < deadline, f"services not all visible from A: {seen}"
-        time.sleep(0.5)
+    return {**open_mesh(hosts, tmp), "scenario": small_scenario(tmp)}
 
 
 def _messages(mcap: Path) -> list[tuple]:
@@ -124,10 +70,11 @@ def test_three_hosts_give_exactly_the_one_box_numbers(hosts, mesh):
     assert one.returncode == 0, one.stderr[-3000:]
     (tmp / "mh").mkdir()
     t0 = time.monotonic()
-    _services(hosts, mesh, sc, run, tmp / "mh")
+    serve_robots(hosts, mesh, sc, run, tmp / "mh", PLACEMENT, "teacher")
     WALL["services"] = time.monotonic() - t0
-    up = hosts.run("a", fleet("up", str(sc), "--connect", mesh["hub_a"], "--tls-ca", mesh["ca"],
-                              "--run-id", run, "--out", str(tmp / "mh" / "run"), "--quiet"),
+    up = hosts.run("a", fleet_cmd("up", str(sc), "--connect", mesh["hub_a"], "--tls-ca",
+                                  mesh["ca"], "--run-id", run, "--out", str(tmp / "mh" / "run"),
+                                  "--quiet"),
                    env=mesh["env"], timeout=400)
     WALL["three hosts"] = time.monotonic() - t0
     assert up.returncode == 0, up.stderr[-3000:]
@@ -176,7 +123,7 @@ def test_a_cut_link_fails_one_encounter_and_the_healed_link_serves_the_next(host
     folder = tmp / "cut"
     folder.mkdir()
     t0 = time.monotonic()
-    _services(hosts, mesh, sc, run, folder)
+    serve_robots(hosts, mesh, sc, run, folder, PLACEMENT, "teacher")
     iface = hosts.links[frozenset(("a", "c"))].ends["a"]
     sup = hosts.run("a", [sys.executable, str(SUPERVISOR),
                           str(sc), str(folder / "run"), run, mesh["hub_a"], mesh["ca"], iface,

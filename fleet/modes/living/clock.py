@@ -6,7 +6,9 @@ waits until each of them has published its status for t (its pose published, its
 exchange answered) — so virtual time runs as fast as the robots compute, or at most
 `real_time_factor` virtual seconds per wall second. A robot whose liveliness token vanishes
 leaves the roster (the others drop it from their view on the same token); a robot that
-comes alive later (a joiner) enters the roster at the next tick.
+comes alive later (a joiner) enters the roster at the next tick, and so does one that left
+and whose token comes back (its host was cut off from the clock's and the link healed:
+docs/fleet.md, "Across hosts"), where it resumes.
 """
 
 from __future__ import annotations
@@ -34,16 +36,22 @@ class Clock:
                  admissible: set[str] | None = None, before: Hook | None = None,
                  after: Hook | None = None, on_tick: Callable[[], None] | None = None,
                  why: Callable[[str], str] | None = None,
-                 book_dir: Path | None = None) -> None:
+                 book_dir: Path | None = None,
+                 on_roster: Callable[[str, str, int], None] | None = None) -> None:
         self.bus, self.f, self.timeout_s = bus, f, timeout_s
         self.why = why or (lambda robot: "")  # what became of a silent robot, for the error
         self.roster = sorted(robots)
         self.admissible = set(admissible) if admissible is not None else set(robots)
         self.before, self.after, self.on_tick = before, after, on_tick
+        self.on_roster = on_roster  # ("left" | "back", robot, tick): who left, who came back
         self.book = Book(f.tick_s, book_dir)  # book_dir: its rows go to disk as it goes
         self._lock = threading.Lock()
         self._alive: set[str] = set()
         self.gone: set[str] = set()
+        self._back: set[str] = set()  # gone, and its token is up again
+        self._noted: set[str] = set()  # gone, and said so (on_roster)
+        self._left_at: dict[str, int] = {}  # robot -> the first tick it missed
+        self._done_t = -1  # the last tick every robot of its roster reported (or left)
         self._status: dict[int, dict[str, lv.StatusReport]] = {}
         self.t = -1
         self.wall_s = 0.0
@@ -52,9 +60,14 @@ class Clock:
         with self._lock:
             if alive:
                 self._alive.add(robot)
+                if robot in self.gone:
+                    self._back.add(robot)
             elif robot in self._alive:
+                self._back.discard(robot)
                 self._alive.discard(robot)
                 self.gone.add(robot)
+                # the first tick it is missing from: this one, or the next if this one is done
+                self._left_at[robot] = self.t + (self._done_t == self.t)
 
     def _on_status(self, env: Envelope, body: lv.StatusReport) -> None:
         if body.t >= self.t:
@@ -81,8 +94,19 @@ class Clock:
             self.bus.stage = t
             if self.before is not None:
                 self.before(t, t_s)
+            with self._lock:  # back in the roster from this tick: left, token up again
+                back = {r for r in self._back if r in self._alive and r in self.admissible}
+                self.gone -= back
+                self._back -= back
             alive, gone = self.alive(), set(self.gone)
             joiners = {r for r in alive - gone if r in self.admissible}
+            left = set(self.roster) & gone - self._noted
+            if self.on_roster is not None:
+                for r in sorted(left):
+                    self.on_roster("left", r, self._left_at.get(r, t))
+                for r in sorted(back & self._noted):
+                    self.on_roster("back", r, t)
+            self._noted = (self._noted | left) - back
             self.roster = sorted((set(self.roster) | joiners) - gone)
             roster = list(self.roster)
             if not roster:  # nobody left to simulate: say why instead of ticking on
@@ -92,6 +116,7 @@ class Clock:
             if self.after is not None:
                 self.after(t, t_s)
             statuses = self._barrier(t, roster)
+            self._done_t = t
             self.book.tick(t, t_s, statuses, roster)
             self._status.pop(t, None)
             if self.on_tick is not None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import statistics
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -26,19 +27,30 @@ class Record(msgspec.Struct, forbid_unknown_fields=True):
     mode: str
     first_t: int
     last_t: int
-    poses: list[int]  # per tick first_t..last_t: pose messages handled of that tick
-    neighbours: list[int]  # per tick: the robots it waited for
+    # The ticks first_t..last_t as a histogram: [pose messages handled of a tick, ticks]
+    # (a robot keeps no per-tick list: its record is bounded however long it runs).
+    poses: list[tuple[int, int]]
+    stale: int  # poses of a tick it had closed already (counted in the total only)
+    missed: int  # ticks between first_t and last_t it was cut off from (in no histogram)
+    neighbours: tuple[int, int]  # the robots it waited for, summed over ticks; those ticks
     refused: int
     late: int
     tick_s: float
     wall_s: WallSplit
 
     def __post_init__(self) -> None:
+        flat = [v for pair in self.poses for v in pair]
         if self.mode not in ("spatial", "all") or self.last_t < self.first_t - 1 \
-                or len(self.poses) != max(0, self.last_t - self.first_t + 1) \
-                or min(self.poses + self.neighbours + [self.refused, self.late, 0]) < 0 \
+                or self.ticks != max(0, self.last_t - self.first_t + 1 - self.missed) \
+                or min(flat + list(self.neighbours) + [self.refused, self.late, self.stale,
+                                                       self.missed, 0]) < 0 \
+                or len({n for n, _ in self.poses}) != len(self.poses) \
                 or not self.tick_s > 0:
             raise ValueError("an inconsistent discovery record")
+
+    @property
+    def ticks(self) -> int:
+        return sum(k for _, k in self.poses)
 
 
 def read(robots_dir: Path) -> tuple[list[Record], list[str]]:
@@ -59,21 +71,40 @@ def summarize(records: list[Record]) -> dict[str, Any]:
     neighbourhood, and each part of the wall time per virtual hour (mean and max robot)."""
     if not records:
         return {}
-    poses = [p for r in records for p in r.poses]
-    near = [n for r in records for n in r.neighbours]
-    hours = [max(1, len(r.poses)) * r.tick_s / 3600 for r in records]
+    hist: Counter[int] = Counter()
+    for r in records:
+        for n, k in r.poses:
+            hist[n] += k
+    ticks = sum(hist.values())
+    near_sum, near_ticks = (sum(r.neighbours[i] for r in records) for i in (0, 1))
+    hours = [max(1, r.ticks) * r.tick_s / 3600 for r in records]
     wall = {}
     for part in ("learning", "waiting", "bus"):
         v = [getattr(r.wall_s, part) / h for r, h in zip(records, hours, strict=True)]
         wall[part] = {"mean": round(statistics.fmean(v), 1), "max": round(max(v), 1)}
+    total = sum(n * k for n, k in hist.items())
     return {
         "mode": sorted({r.mode for r in records}),
         "robots": len(records),
-        "poses_per_robot_tick": {"median": statistics.median(poses) if poses else 0,
-                                 "mean": round(statistics.fmean(poses), 2) if poses else 0,
-                                 "max": max(poses, default=0)},
-        "poses_total": sum(poses),
-        "neighbourhood_mean": round(statistics.fmean(near), 2) if near else 0,
+        "poses_per_robot_tick": {"median": _median(hist) if ticks else 0,
+                                 "mean": round(total / ticks, 2) if ticks else 0,
+                                 "max": max(hist, default=0)},
+        "poses_total": total + sum(r.stale for r in records),
+        "neighbourhood_mean": round(near_sum / near_ticks, 2) if near_ticks else 0,
         "refused_poses": sum(r.refused for r in records),
         "late_poses": sum(r.late for r in records),
         "wall_per_virtual_hour_s": wall}
+
+
+def _median(hist: Counter[int]) -> float:
+    """statistics.median of the multiset `hist` (value -> how often), without expanding it."""
+    n = sum(hist.values())
+    lo_i, hi_i = (n - 1) // 2, n // 2  # the middle element(s), 0-based
+    seen, lo = 0, None
+    for v in sorted(hist):
+        seen += hist[v]
+        if lo is None and seen > lo_i:
+            lo = v
+        if seen > hi_i:
+            return v if lo == v else (lo + v) / 2
+    raise ValueError("an empty histogram")

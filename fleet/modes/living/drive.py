@@ -37,6 +37,7 @@ class Events:
         plan: LivingPlan = group.plan
         self.joins = sorted((t, r) for r, t in plan.joins.items())
         self.kills = sorted((t, r) for r, t in plan.kills.items())
+        self.killed: set[str] = set()
 
     def before(self, t: int, t_s: float) -> None:
         while self.joins and self.joins[0][0] <= t_s:
@@ -82,11 +83,22 @@ class Events:
                 self._note("kill", robot, t, t_s, pid=None, note="not running")
                 continue
             proc.stopped = True  # the scenario's doing, not a crash
+            self.killed.add(robot)
             try:
                 os.killpg(proc.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
             self._note("kill", robot, t, t_s, pid=proc.pid)
+
+    def roster(self, kind: str, robot: str, t: int) -> None:
+        """The clock's roster changed without an event of ours: a robot left (its token
+        vanished: it died, or its host was cut off from ours) or came back (the link healed:
+        docs/fleet.md, "Across hosts")."""
+        if kind == "left" and robot in self.killed:
+            return  # the scenario's kill, noted already
+        why = ("its liveliness token vanished" if kind == "left" else
+               "its liveliness token came back: in the roster again")
+        self._note(kind, robot, t, t * self.run.sc.living.tick_s, note=why)
 
     def _note(self, kind: str, robot: str, t: int, t_s: float, **extra: object) -> None:
         with self.run.state.lock:
@@ -115,7 +127,8 @@ def drive(run: RunContext, bus: ZenohBus, group: Group, mode: ClockHolder) -> No
                        timeout_s=run.sc.timeouts.stage_s,
                        admissible=set(group.plan.configs), before=events.before,
                        after=events.after, why=why, book_dir=run.robots_dir,
-                       on_tick=lambda: run.progress.advance(**tick_counts(mode)))
+                       on_tick=lambda: run.progress.advance(**tick_counts(mode)),
+                       on_roster=events.roster)
     mode.clock.run()
     bus.stage = f.ticks
     run.shutdown(bus, group)

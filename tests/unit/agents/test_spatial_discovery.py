@@ -5,8 +5,14 @@ robots that could be in range."""
 
 from __future__ import annotations
 
+import random
+import statistics
+from collections import Counter
+from types import SimpleNamespace
+
 import pytest
 
+from agents.peer import PeerRobot
 from fleet.modes.living import discovery
 from fleet.scenario.living import LivingConfig
 from tests.helpers.live import configs, expected_encounters, run_inprocess
@@ -50,12 +56,13 @@ def test_spatial_keys_handle_fewer_poses_and_wait_only_for_the_neighbourhood(bot
     f, _, recs = both["spatial"]
     _, _, all_recs = both["all"]
     for r in all_recs:  # all-to-all: every other robot's pose, every tick
-        assert r["poses"] == [5] * f.ticks and r["neighbours"] == [5] * f.ticks
+        assert r["poses"] == [[5, f.ticks]] and r["neighbours"] == [5 * f.ticks, f.ticks]
     for r, a in zip(recs, all_recs, strict=True):
-        assert r["refused"] == r["late"] == 0
-        assert r["poses"][0] == 5  # the first tick: everyone is new, everyone is heard
-        assert all(p <= 5 for p in r["poses"]) and all(n <= 5 for n in r["neighbours"])
-        assert sum(r["poses"]) < sum(a["poses"])
+        assert r["refused"] == r["late"] == r["stale"] == r["missed"] == 0
+        # the first tick: everyone is new, everyone is heard; none more than everyone
+        assert max(n for n, _ in r["poses"]) == 5 and sum(k for _, k in r["poses"]) == f.ticks
+        assert r["neighbours"][1] == f.ticks and r["neighbours"][0] <= 5 * f.ticks
+        assert sum(n * k for n, k in r["poses"]) < sum(n * k for n, k in a["poses"])
     s = discovery.summarize([discovery.Record(**{**r, "wall_s": discovery.WallSplit(
         **r["wall_s"])}) for r in recs])
     a = discovery.summarize([discovery.Record(**{**r, "wall_s": discovery.WallSplit(
@@ -64,6 +71,46 @@ def test_spatial_keys_handle_fewer_poses_and_wait_only_for_the_neighbourhood(bot
     assert s["neighbourhood_mean"] < a["neighbourhood_mean"] == 5
     assert s["mode"] == ["spatial"] and set(s["wall_per_virtual_hour_s"]) == {
         "learning", "waiting", "bus"}
+
+
+def test_a_robot_keeps_its_pose_counts_bounded_and_the_summary_is_the_per_tick_one():
+    """The per-tick counts fold into a histogram as ticks close: a long run keeps a few
+    entries, and the fleet's median, mean, max and total are those of the per-tick lists."""
+    rng = random.Random(3)
+    per_robot = []
+    records = []
+    for first in (0, 7):
+        robot = PeerRobot.__new__(PeerRobot)
+        robot.pose_counts, robot._fold_next, robot.stale_poses, robot.missed = {}, 0, 0, 0
+        robot.pose_hist = Counter()
+        robot.first_t = -1
+        counts = {}
+        for t in range(max(0, first - 3), 400):  # ticks before its first are not its own
+            for _ in range(rng.randrange(0, 9)):
+                robot._count_pose(t)
+                counts[t] = counts.get(t, 0) + 1
+            if t >= first:
+                robot.first_t = first
+                robot._fold(t + 1)
+            assert len(robot.pose_counts) <= 4
+        robot.t = 399
+        robot.near_sum, robot.near_ticks = 3 * 400, 400
+        robot.refused_poses = robot.late_poses = robot.learning_s = 0
+        robot.p = SimpleNamespace(discovery="spatial", tick_s=5.0)
+        robot.bus = SimpleNamespace(work={"query_s": 0.0, "idle_s": 0.0, "sample_s": 0.0,
+                                          "reply_s": 0.0})
+        rec = robot.discovery_record()
+        per_robot += [counts.get(t, 0) for t in range(first, 400)]
+        records.append(discovery.Record(**{**rec, "wall_s": discovery.WallSplit(
+            **rec["wall_s"])}))
+    s = discovery.summarize(records)
+    assert s["poses_per_robot_tick"] == {"median": statistics.median(per_robot),
+                                         "mean": round(statistics.fmean(per_robot), 2),
+                                         "max": max(per_robot)}
+    assert s["poses_total"] == sum(per_robot) and s["neighbourhood_mean"] == 3
+    for values in ([1, 2], [2, 2, 5], [0, 4, 4, 9], [7]):
+        assert discovery._median(Counter(values)) == \
+            statistics.median(values)
 
 
 def test_a_pose_whose_key_is_not_where_it_is_is_refused_and_changes_nothing(tmp_path):
