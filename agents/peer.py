@@ -157,6 +157,7 @@ class PeerRobot(Robot):
             self._rejoin(tick)
         self.t, self.t_s, self.last = tick.t, tick.t_s, tick.last
         self.bus.stage = tick.t
+        self.listed = dict(zip(tick.roster, tick.cells, strict=True))
         self.expect = self._neighbours(tick)
         self.poses = {k: v for k, v in self.poses.items() if k >= tick.t}
         ex = self.exchange
@@ -217,14 +218,11 @@ class PeerRobot(Robot):
         self.roster_now: set[str] | None = None  # this tick's roster (spatial)
         self.last_roster: set[str] | None = None  # the last tick's roster
         self.first_t = -1  # the first tick this robot took part in
-        self.fresh_t = -1  # ... or took part in again after missing ticks (_rejoin)
         self.missed = 0  # ticks of the fleet it missed, cut off from the clock's host
         # peers that vanished while this robot was between ticks: their encounters end when
         # the next tick says whether it was they who left or this robot (_settle_vanished)
         self.vanished: set[str] = set()
-        # tick -> robot -> the cell it said it drives into next (the tail of its pose key)
-        self.bound: dict[int, dict[str, cells.Cell]] = {}
-        self.my_next: cells.Cell | None = None
+        self.listed: dict[str, str] = {}  # robot -> its cell this tick, as the tick lists it
         self.following: set[str] = set()  # the key expressions of our pose subscription
         self._reached: dict[float, set[cells.Cell]] = {}  # virtual time -> _reach
         self.coming: set[str] = set()  # ... that the next tick's poses need
@@ -236,7 +234,7 @@ class PeerRobot(Robot):
         self._fold_next = 0  # the first tick not folded yet
         self.stale_poses = 0  # of a tick folded already (none while the clock orders ticks)
         self.near_sum = self.near_ticks = 0  # the robots that could be in range, per tick
-        self.refused_poses = self.late_poses = 0
+        self.refused_poses = 0
         self.learning_s, self._timing = 0.0, 0
         # Learning time, measured around the two steps that learn (distil, plan a query).
         self._apply = self._timed(self._apply)  # type: ignore[method-assign]
@@ -293,12 +291,13 @@ class PeerRobot(Robot):
 
     def _neighbours(self, tick: lv.Tick) -> set[str]:
         """The robots whose poses this tick waits for: the roster (discovery "all"); on
-        spatial keys, those that said last tick they drive into a cell this robot's radio
-        disc touches (the only ones that can be in range), and those new in the roster (their
-        first pose goes to everyone). On its own first tick a robot hears everyone."""
+        spatial keys, those the tick lists in a cell this robot's radio disc touches (each
+        said so in its status of the last tick: the only ones that can be in range), and
+        those it lists `new` (their pose goes to everyone). On its own first tick a robot
+        hears everyone."""
         roster = set(tick.roster)
         if self.first_t < 0:
-            self.first_t = self.fresh_t = tick.t
+            self.first_t = tick.t
         if self.last_roster is not None:  # back in the roster after it left: alive again
             self.gone -= roster - self.last_roster
         self.last_roster = roster
@@ -310,10 +309,8 @@ class PeerRobot(Robot):
             return roster - {self.me} - self.gone
         if self.coming:  # every pose of the last tick is in (the clock waited for it)
             self._follow(self.coming)
-        mine = self._reach(tick.t_s)
-        heard = {r for r, c in self.bound.get(tick.t - 1, {}).items() if c in mine}
-        self.bound = {k: v for k, v in self.bound.items() if k >= tick.t}
-        return (heard | (roster - before)) & roster - {self.me} - self.gone
+        mine = {cells.chunk(c) for c in self._reach(tick.t_s)} | {cells.NEW}
+        return {r for r, c in self.listed.items() if c in mine} - {self.me} - self.gone
 
     def _in_view(self) -> set[str]:
         """The robots to compare with this tick: those waited for, and on spatial keys the
@@ -324,26 +321,28 @@ class PeerRobot(Robot):
 
     def _in_roster(self, robot: str) -> bool:
         """On spatial keys a robot of the roster not waited for now may be next tick (it
-        said it drives near): its leaving counts too."""
+        drives near): its leaving counts too."""
         return self.spatial and self.roster_now is not None and robot in self.roster_now
 
     def _publish_pose(self, body: lv.PoseReport) -> None:
         if not self.spatial:
             self.bus.publish(keys.POSE, body)
             return
-        now = cells.cell_of(body.x, body.y, self.side)
-        if self.my_next is not None and now != self.my_next:
-            raise RuntimeError(f"{self.me}: tick {body.t} in cell {now}, not {self.my_next} as "
-                               "said last tick (the clock's tick_s is not the scenario's?)")
-        self.my_next = self._cell((body.t + 1) * self.p.tick_s)
-        here = cells.NEW if body.t == self.fresh_t else cells.chunk(now)
+        # On the key of the cell the tick lists for it (what its last status said), or on
+        # `new` where it lists none: the robots that wait for it listen exactly there.
+        here = self.listed.get(self.me, cells.NEW)
+        now = cells.chunk(cells.cell_of(body.x, body.y, self.side))
+        if here != cells.NEW and here != now:
+            raise RuntimeError(f"{self.me}: tick {body.t} in cell {now}, not {here} as said "
+                               "last tick (the clock's tick_s is not the scenario's?)")
         self.bus.publish(keys.POSE, body,
                          key=keys.pose_key(self.cfg.run, self.me, here,
-                                           cells.chunk(self.my_next)))
+                                           cells.chunk(self._cell((body.t + 1) *
+                                                                  self.p.tick_s))))
 
     def on_pose_at(self, env: Envelope, body: lv.PoseReport, key: str) -> None:
-        """A pose on spatial keys: its key's cells must be where the pose is (else it is
-        refused, changing nothing); the next cell is noted for the next tick's wait."""
+        """A pose on spatial keys: its key's cell must be where the pose is (else it is
+        refused, changing nothing). Whom to wait for comes with the tick, not the key."""
         try:
             _, _, _, _, here, nxt = key.split("/")
             keys.check_pose_tail(here, nxt)
@@ -355,17 +354,6 @@ class PeerRobot(Robot):
             if self.refused_poses == 1:
                 self.log(f"pose from {env.src} refused: {err}"[:300])
             return
-        nxt_cell = cells.parse_chunk(nxt)
-        if body.t >= self.t:
-            self.bound.setdefault(body.t, {})[env.src] = nxt_cell
-        elif body.t == self.t - 1 and env.src not in self.expect and self.roster_now and \
-                env.src in self.roster_now and nxt_cell in self._reach(self.t_s):
-            # Said where it drives only after this tick began (a mesh can reorder): in time
-            # if this robot still waits; else this tick's view may lack it (counted).
-            if self.met_t != self.t:
-                self.expect.add(env.src)
-            else:
-                self.late_poses += 1
         self.on_pose(env, body)
 
     def _moved(self) -> None:
@@ -378,13 +366,14 @@ class PeerRobot(Robot):
         self.near_ticks += 1
         if not self.spatial or self.last:
             return
-        run, step = self.cfg.run, self.p.tick_s
-        here, there = (self._reach((self.t + k) * step) for k in (1, 2))
-        # The poses of the next tick: those published where this robot can reach, those
-        # that say they drive where it can reach after, and every robot's first.
+        run = self.cfg.run
+        # The poses of the next tick: those published where this robot can reach, and those
+        # on `new`. One family of key expressions, none intersecting another (docs/
+        # benchmarks.md, "Why finer cells stall the hub"): whom to wait for comes with the
+        # tick (each robot's status says where it drives next; the clock lists it).
         self.coming = ({keys.pose_pattern(run, now=cells.NEW)}
-                       | {keys.pose_pattern(run, now=cells.chunk(c)) for c in here}
-                       | {keys.pose_pattern(run, nxt=cells.chunk(c)) for c in there})
+                       | {keys.pose_pattern(run, now=cells.chunk(c))
+                          for c in self._reach((self.t + 1) * self.p.tick_s)})
         self._follow(self.following | self.coming)
 
     def _follow(self, patterns: set[str]) -> None:
@@ -405,7 +394,7 @@ class PeerRobot(Robot):
                 "poses": sorted([n, k] for n, k in hist.items() if k),
                 "stale": self.stale_poses, "missed": self.missed,
                 "neighbours": [self.near_sum, self.near_ticks], "refused": self.refused_poses,
-                "late": self.late_poses, "tick_s": self.p.tick_s,
+                "tick_s": self.p.tick_s,
                 "wall_s": {"learning": round(learning, 4), "waiting": round(w["idle_s"], 4),
                            "bus": round(max(0.0, w["sample_s"] + w["reply_s"]
                                             - self.learning_s), 4)}}
@@ -541,7 +530,9 @@ class PeerRobot(Robot):
             t=self.t, accuracy=self.acc, macro_accuracy=self.macro,
             classes=self.student.known.tolist(), num_classes=self.C, kt_bytes=self.kt_bytes,
             sent_bytes=self.bus.ledger.sent["bytes"], exchanges=self.ended_ex,
-            encounters=self.ended_enc))
+            encounters=self.ended_enc,
+            # (all-to-all too: the same bytes either way, docs/fleet.md)
+            next_cell=cells.chunk(self._cell((self.t + 1) * self.p.tick_s))))
         self.ended_ex, self.ended_enc = [], []
 
     # ------------------------------------------------------------------ leaving
@@ -582,19 +573,16 @@ class PeerRobot(Robot):
     def _rejoin(self, tick: lv.Tick) -> None:
         """Back in the fleet after missing ticks (its host was cut off from the clock's): it
         resumes at its pose of this tick with what it knew, heard by everyone as a robot new
-        in the roster (its pose goes to `.../pose/new/...`), hearing everyone itself as on a
-        first tick; the ticks it missed count in no figure of its own."""
+        in the roster (it reported no status of the last tick, so the tick lists it `new` and
+        its pose goes to `.../pose/new/...`), hearing everyone itself as on a first tick; the
+        ticks it missed count in no figure of its own."""
         self.gone -= set(tick.roster)
         self.missed += tick.t - self.t - 1
         self.log(f"back at tick {tick.t} after missing {tick.t - self.t - 1} ticks")
         self._fold(self.t + 2)  # every tick it took part in
         self.pose_counts = {k: v for k, v in self.pose_counts.items() if k >= tick.t}
         self._fold_next = tick.t
-        self.fresh_t, self.my_next = tick.t, None
         self.roster_now, self.coming = None, set()
-        # (a pose of this tick may be in already: the clock's subscription and the poses'
-        # hand in their samples independently)
-        self.bound = {k: v for k, v in self.bound.items() if k >= tick.t}
 
 
 def _pose(p: lv.PoseReport) -> Pose:

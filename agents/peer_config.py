@@ -61,7 +61,7 @@ class EncounterParams(BaseModel):
         "spatial", description="spatial: poses on the keys of grid cells, each robot hears and "
         "waits for the cells its radio disc touches; all: every robot hears every robot's "
         "pose each tick")
-    cells_per_range: int = Field(1, ge=1, le=8, description="spatial discovery: grid cells per "
+    cells_per_range: int = Field(3, ge=1, le=8, description="spatial discovery: grid cells per "
                                  "range_m (the key's cell side is range_m / this)")
 
     @field_validator("policy")

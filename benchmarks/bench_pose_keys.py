@@ -2,7 +2,8 @@
 expressions it holds, and a living fleet's pose traffic replayed from its real trajectories.
 
     python -m benchmarks.bench_pose_keys [--robots 32] [--ticks 15] [--start 30]
-                                         [--offline N] [--json FILE]
+                                         [--schemes both:1 now:2 ...] [--offline N]
+                                         [--json FILE]
 
 Three parts, each against a baseline measured in the same run (the world is simulated):
 
@@ -14,11 +15,11 @@ Three parts, each against a baseline measured in the same run (the world is simu
    expression of one family intersects every one of the other).
 2. Replay: the robots' real tracks (`scenarios/fleet<N>.toml`'s world and sessions), one real
    client session per robot with its credential against a hub with the fleet's access control;
-   every tick each session moves its subscription exactly as agents/peer.py does and puts its
-   pose; the hub CPU of the moves and of the puts, per tick, and the poses delivered. Schemes:
-   today's (`both`: cells now and next, as agents/peer.py subscribes) at 1 cell per range (the
-   baseline) and 4, and `now` (only the cells now: the next cells would come with the clock's
-   tick, not on a second key family) at 2 and 4.
+   every tick each session moves its subscription as a robot does and puts its pose; the hub
+   CPU of the moves and of the puts, per tick, and the poses delivered. Schemes: the earlier
+   one (`both`: cells now and next, two key families) at 1 cell per range (the baseline), and
+   agents/peer.py's (`now`: only the cells now, one family; where robots drive next comes
+   with the clock's tick) at 1, 2 and 3 (`--schemes` picks others).
 3. `--offline N`: from the trajectories alone (no bus), poses a robot handles per tick over a
    whole fleet<N> run for both schemes at 1-5 cells per range, against all-to-all.
 """
@@ -173,7 +174,8 @@ class Geometry:
 
     def coming(self, r: str, t: int, scheme: str) -> set[str]:
         """The key expressions robot r holds for the poses of tick t + 1 (agents/peer.py
-        `_moved`: the cells now, and in `both` those that say where robots drive next)."""
+        `_moved`: the cells now; in the earlier `both` also those that say where robots drive
+        next)."""
         now = {f"fleet/{RUN}/*/pose/{cells.chunk(c)}/*" for c in self.reach[r][t + 1]}
         if scheme == "both":
             now |= {f"fleet/{RUN}/*/pose/*/{cells.chunk(c)}" for c in self.reach[r][t + 2]}
@@ -296,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks", type=int, default=15)
     ap.add_argument("--start", type=int, default=30, help="the first tick replayed (>= 1)")
     ap.add_argument("--offline", type=int, default=0, help="also count a whole fleet<N> run")
+    ap.add_argument("--schemes", nargs="+", default=["both:1", "now:1", "now:2", "now:3"],
+                    help="replayed scheme:cells_per_range pairs, the first the baseline")
     ap.add_argument("--json", default=None)
     ap.add_argument("--hub", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--one", nargs=2, help=argparse.SUPPRESS)
@@ -305,6 +309,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if a.start < 1:
         ap.error("--start must be >= 1 (tick 0: every robot is new)")
+    schemes = [tuple(x.split(":")) for x in a.schemes]
+    if any(len(x) != 2 or x[0] not in ("both", "now") or x[1] not in "12345678"
+           or len(x[1]) != 1 for x in schemes):
+        ap.error(f"--schemes takes both:K or now:K with K in 1..8, not {a.schemes}")
     if a.one:  # one scheme, in a process of its own (a fresh zenoh runtime for each)
         row = replay(tracks(a.robots, a.start + a.ticks), int(a.one[1]), a.one[0], a.start,
                      a.ticks)
@@ -314,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in out["declarations"]:
         print(json.dumps(r), flush=True)
     out["replay"] = []
-    for scheme, cpr in (("both", 1), ("both", 4), ("now", 2), ("now", 4)):
+    for scheme, cpr in schemes:
         done = subprocess.run(
             [sys.executable, "-m", "benchmarks.bench_pose_keys", "--one", scheme, str(cpr),
              "--robots", str(a.robots), "--ticks", str(a.ticks), "--start", str(a.start)],

@@ -5,8 +5,8 @@ touches (docs/protocol.md, "Poses on spatial keys").
 The radio is a disc: a robot within `range_m` of position p lies in a cell that meets the
 closed disc of radius `range_m` around p (`reach`), so no robot outside those cells can be in
 range. Finer cells follow the disc more closely (fewer robots heard) for more key
-expressions to subscribe to: at 4 cells per range about 67 cells, at 1 (the default) at most
-the 3 x 3 around.
+expressions to subscribe to: at 1 cell per range at most the 3 x 3 around, at 3 (the
+default) 41-45, at 4 about 67.
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@ import math
 import msgspec
 
 # CLOCK_ROBOT: the sender id of the world clock's ticks (a supervisor identity, protocol.keys)
+from protocol import cells
 from protocol.keys import CLOCK_ROBOT, check_id  # noqa: F401 - CLOCK_ROBOT is read from here
 from protocol.messages import MAX_CLASSES, Body, Count, register
 
@@ -41,12 +42,23 @@ def _classes(classes: list[int], num_classes: int) -> None:
         raise ValueError("classes must be distinct ids in [0, num_classes)")
 
 
+def _cell(value: str, what: str, new: bool) -> None:
+    if (new and value == cells.NEW) or cells.is_chunk(value):
+        return
+    raise ValueError(f"{what} must be a cell chunk <i>_<j>{' or new' if new else ''}, "
+                     f"not {value!r}")
+
+
 class Tick(Body):
-    """Clock -> everyone: virtual time `t_s` (tick `t`) has come for the robots of `roster`."""
+    """Clock -> everyone: virtual time `t_s` (tick `t`) has come for the robots of `roster`;
+    `cells[i]` is where `roster[i]` said, in its status of the last tick, it is at this one
+    (its grid cell, protocol.cells), or `new` if it said nothing (it joins or comes back):
+    whom a robot on spatial keys waits for (docs/fleet.md)."""
 
     t: Count
     t_s: float
     roster: list[str]  # robots taking part in this tick (alive and joined), sorted
+    cells: list[str]  # one per roster entry: a cell chunk or `new`
     last: bool  # the final tick: every open encounter ends with it
 
     def __post_init__(self) -> None:
@@ -57,6 +69,10 @@ class Tick(Body):
             raise ValueError(f"roster must hold at most {MAX_ROSTER} distinct robot ids")
         for r in self.roster:
             check_id(r, "roster entry")
+        if len(self.cells) != len(self.roster):
+            raise ValueError("cells must give one cell (or new) per roster entry")
+        for c in self.cells:
+            _cell(c, "a tick's cell", new=True)
 
 
 class PoseReport(Body):
@@ -126,7 +142,9 @@ class EncounterRecord(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
 class StatusReport(Body):
     """Robot -> everyone (the clock listens): done with tick `t`; its model's accuracy on the
-    test session, what it knows, its bytes so far, and what ended this tick."""
+    test session, what it knows, its bytes so far, what ended this tick, and the grid cell
+    (protocol.cells) it will be in at tick t + 1 (`next_cell`): the clock lists it in tick
+    t + 1, for the robots on spatial keys to know whom to wait for."""
 
     t: Count
     accuracy: float
@@ -137,8 +155,10 @@ class StatusReport(Body):
     sent_bytes: Count  # cumulative bytes of everything this robot sent
     exchanges: list[ExchangeRecord]  # exchanges that ended this tick
     encounters: list[EncounterRecord]  # encounters that ended this tick
+    next_cell: str  # a cell chunk <i>_<j>
 
     def __post_init__(self) -> None:
+        _cell(self.next_cell, "next_cell", new=False)
         for name in ("accuracy", "macro_accuracy"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):

@@ -105,7 +105,7 @@ def test_a_living_fleet_on_three_hosts_gives_exactly_the_one_box_numbers(hosts, 
     assert _comparable(fl) == _comparable(want)
     d = fl["discovery"]  # (poses handled: not compared, timing moves a few of them even on
     # one box: a robot drops what only the last tick needed only once the next begins)
-    assert d["late_poses"] == d["refused_poses"] == 0 and d["robots"] == 6
+    assert d["refused_poses"] == 0 and d["robots"] == 6
     led = res["ledger"]
     assert led["total_bytes"] == ref["ledger"]["total_bytes"]
     assert res["mcap"]["messages"] == led["total_messages"]

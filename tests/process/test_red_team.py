@@ -123,7 +123,7 @@ def test_a_living_fleet_is_not_moved_by_an_outsider(tmp_path):
     clean_res = json.loads((tmp_path / "clean" / "results.json").read_text())
     report = lv.StatusReport(t=1, accuracy=1.0, macro_accuracy=1.0, classes=[0],
                              num_classes=45, kt_bytes=0, sent_bytes=0, exchanges=[],
-                             encounters=[])
+                             encounters=[], next_cell="0_0")
 
     def attacks(s: zenoh.Session, run: str) -> list[bytes]:
         for t in range(0, 25):
@@ -134,7 +134,7 @@ def test_a_living_fleet_is_not_moved_by_an_outsider(tmp_path):
             _put(s, f"fleet/{run}/outsider/report", report, run, "zz-outsider", t)
             _put(s, f"fleet/{run}/outsider/report", report, run, "outsider", t)
         # 2. A tick from the future, as the clock (the hub drops it).
-        tick = lv.Tick(t=50000, t_s=250000.0, roster=["r00"], last=False)
+        tick = lv.Tick(t=50000, t_s=250000.0, roster=["r00"], cells=["new"], last=False)
         _put(s, f"fleet/{run}/clock/clock", tick, run, "clock", 50000)
         # 4. A shutdown of a robot, claiming to be the supervisor (the hub drops the query).
         return _shutdown(s, run, "r00")

@@ -4,11 +4,13 @@ robots' status reports, and the book of what they reported.
 Tick t (virtual time t * tick_s) is published to the robots of its roster; the next tick
 waits until each of them has published its status for t (its pose published, its own
 exchange answered) — so virtual time runs as fast as the robots compute, or at most
-`real_time_factor` virtual seconds per wall second. A robot whose liveliness token vanishes
-leaves the roster (the others drop it from their view on the same token); a robot that
-comes alive later (a joiner) enters the roster at the next tick, and so does one that left
-and whose token comes back (its host was cut off from the clock's and the link healed:
-docs/fleet.md, "Across hosts"), where it resumes.
+`real_time_factor` virtual seconds per wall second. Tick t + 1 lists with each robot of its
+roster the cell its status of t said it drives into (`new` for a robot without one: it joins
+or comes back), so that a robot knows whom to wait for (docs/fleet.md, "Poses on spatial
+keys"). A robot whose liveliness token vanishes leaves the roster (the others drop it from
+their view on the same token); a robot that comes alive later (a joiner) enters the roster at
+the next tick, and so does one that left and whose token comes back (its host was cut off
+from the clock's and the link healed: docs/fleet.md, "Across hosts"), where it resumes.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from bus_sim.bus import Bus
 from fleet.modes.living.report import Book
 from fleet.run.context import RunFailed
 from fleet.scenario.living import LivingConfig
-from protocol import keys
+from protocol import cells, keys
 from protocol import live as lv
 from protocol.envelope import Envelope
 
@@ -53,6 +55,7 @@ class Clock:
         self._left_at: dict[str, int] = {}  # robot -> the first tick it missed
         self._done_t = -1  # the last tick every robot of its roster reported (or left)
         self._status: dict[int, dict[str, lv.StatusReport]] = {}
+        self._reported: dict[str, lv.StatusReport] = {}  # the last tick's statuses
         self.t = -1
         self.wall_s = 0.0
 
@@ -112,11 +115,15 @@ class Clock:
             if not roster:  # nobody left to simulate: say why instead of ticking on
                 lost = ", ".join(f"{r} ({self.why(r)})" for r in sorted(gone)[:5])
                 raise RunFailed(f"tick {t}: every robot of the fleet is gone: {lost}")
-            self.bus.publish(keys.CLOCK, lv.Tick(t=t, t_s=t_s, roster=roster, last=last))
+            said = {r: s.next_cell for r, s in self._reported.items() if s.t == t - 1}
+            self.bus.publish(keys.CLOCK, lv.Tick(t=t, t_s=t_s, roster=roster,
+                                                 cells=[said.get(r, cells.NEW) for r in roster],
+                                                 last=last))
             if self.after is not None:
                 self.after(t, t_s)
             statuses = self._barrier(t, roster)
             self._done_t = t
+            self._reported = statuses
             self.book.tick(t, t_s, statuses, roster)
             self._status.pop(t, None)
             if self.on_tick is not None:

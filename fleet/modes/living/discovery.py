@@ -34,7 +34,6 @@ class Record(msgspec.Struct, forbid_unknown_fields=True):
     missed: int  # ticks between first_t and last_t it was cut off from (in no histogram)
     neighbours: tuple[int, int]  # the robots it waited for, summed over ticks; those ticks
     refused: int
-    late: int
     tick_s: float
     wall_s: WallSplit
 
@@ -42,7 +41,7 @@ class Record(msgspec.Struct, forbid_unknown_fields=True):
         flat = [v for pair in self.poses for v in pair]
         if self.mode not in ("spatial", "all") or self.last_t < self.first_t - 1 \
                 or self.ticks != max(0, self.last_t - self.first_t + 1 - self.missed) \
-                or min(flat + list(self.neighbours) + [self.refused, self.late, self.stale,
+                or min(flat + list(self.neighbours) + [self.refused, self.stale,
                                                        self.missed, 0]) < 0 \
                 or len({n for n, _ in self.poses}) != len(self.poses) \
                 or not self.tick_s > 0:
@@ -92,7 +91,6 @@ def summarize(records: list[Record]) -> dict[str, Any]:
         "poses_total": total + sum(r.stale for r in records),
         "neighbourhood_mean": round(near_sum / near_ticks, 2) if near_ticks else 0,
         "refused_poses": sum(r.refused for r in records),
-        "late_poses": sum(r.late for r in records),
         "wall_per_virtual_hour_s": wall}
 
 

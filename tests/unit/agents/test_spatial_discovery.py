@@ -1,7 +1,8 @@
 """Poses on spatial keys against all-to-all discovery, on one scenario and seed (in-process,
 real PeerRobots and the real clock): the same encounters, exchanges and learning, byte for
 byte the same bytes sent, with fewer pose messages handled; each robot waited only for the
-robots that could be in range."""
+robots the clock's tick lists in a cell its radio reaches, and followed one family of key
+expressions (`.../pose/<cell>/*`, none intersecting another)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ def both():
         f = LivingConfig(**BASE, discovery=mode)
         clock, robots = run_inprocess(f, None)
         out[mode] = (f, clock.book.section(), [r.discovery_record() for r in robots])
+        out[mode + " following"] = [set(r.following) if r.spatial else set() for r in robots]
     return out
 
 
@@ -58,7 +60,7 @@ def test_spatial_keys_handle_fewer_poses_and_wait_only_for_the_neighbourhood(bot
     for r in all_recs:  # all-to-all: every other robot's pose, every tick
         assert r["poses"] == [[5, f.ticks]] and r["neighbours"] == [5 * f.ticks, f.ticks]
     for r, a in zip(recs, all_recs, strict=True):
-        assert r["refused"] == r["late"] == r["stale"] == r["missed"] == 0
+        assert r["refused"] == r["stale"] == r["missed"] == 0
         # the first tick: everyone is new, everyone is heard; none more than everyone
         assert max(n for n, _ in r["poses"]) == 5 and sum(k for _, k in r["poses"]) == f.ticks
         assert r["neighbours"][1] == f.ticks and r["neighbours"][0] <= 5 * f.ticks
@@ -71,6 +73,11 @@ def test_spatial_keys_handle_fewer_poses_and_wait_only_for_the_neighbourhood(bot
     assert s["neighbourhood_mean"] < a["neighbourhood_mean"] == 5
     assert s["mode"] == ["spatial"] and set(s["wall_per_virtual_hour_s"]) == {
         "learning", "waiting", "bus"}
+    # one family: `fleet/<run>/*/pose/<cell or new>/*`, never `.../pose/*/<cell>`
+    for following in both["spatial following"]:
+        assert following and all(p.split("/")[-1] == "*" and p.split("/")[-2] != "*"
+                                 for p in following), following
+    assert both["all following"] == [set()] * 6
 
 
 def test_a_robot_keeps_its_pose_counts_bounded_and_the_summary_is_the_per_tick_one():
@@ -136,11 +143,77 @@ def test_a_pose_whose_key_is_not_where_it_is_is_refused_and_changes_nothing(tmp_
     other.publish(keys.POSE, body, key=keys.pose_key(RUN, "r01", elsewhere, here))
     while robot.bus.spin_once(timeout=0.1):
         pass
-    assert robot.refused_poses == 1 and robot.poses == {} and robot.bound == {}
+    assert robot.refused_poses == 1 and robot.poses == {}
     other.publish(keys.POSE, body, key=keys.pose_key(RUN, "r01", here, elsewhere))
     while robot.bus.spin_once(timeout=0.1):
         pass
     assert robot.refused_poses == 1 and robot.poses[0]["r01"] == body
-    assert robot.bound == {0: {"r01": cells.parse_chunk(elsewhere)}}
     for b in (robot.bus, other):
+        b.close()
+
+
+def test_a_robot_waits_for_whom_the_tick_lists_near_and_publishes_where_it_lists_it():
+    """Whom to wait for comes with the clock's tick (each robot's cell, from its status of
+    the last tick): those in a cell the robot's radio reaches and those listed `new`; its own
+    pose goes on the key of the cell the tick lists for it (`new` if none), its status says
+    its cell at the next tick, and it follows the cells it reaches then."""
+    from agents.peer import PeerRobot
+    from bus_sim.inbox_bus import InboxBus, InboxNetwork
+    from protocol import cells, keys
+    from protocol import live as lv
+    from recordings.ledger import Ledger
+    from tests.helpers.live import RUN
+
+    f = LivingConfig(**BASE)
+    cfg = configs(f, None)[0]
+    net = InboxNetwork()
+    robot = PeerRobot(cfg, InboxBus(RUN, cfg.robot, Ledger(cfg.robot, RUN, None), network=net))
+    spy = InboxBus(RUN, "r09", Ledger("r09", RUN, None), network=net)
+    keys_seen: list[str] = []
+    spy.follow(keys.POSE, lambda env, body, key: keys_seen.append(key), {lv.POSE},
+               [keys.pose_pattern(RUN)])
+    statuses: list[lv.StatusReport] = []
+    spy.subscribe(keys.REPORT, lambda env, body: statuses.append(body), {lv.STATUS})
+    robot.setup()
+    robot.register()
+    roster = ["r00", "r01", "r02", "r03"]
+
+    def spin() -> None:
+        for b in (robot.bus, spy, robot.bus):
+            while b.spin_once(timeout=0.1):
+                pass
+
+    robot.on_tick(None, lv.Tick(t=0, t_s=0.0, roster=roster, cells=["new"] * 4, last=False))
+    spin()
+    assert robot.expect == {"r01", "r02", "r03"}  # its first tick: everyone
+    assert keys_seen[-1].split("/")[4] == cells.NEW
+    side = f.range_m / f.cells_per_range
+    t_s = f.tick_s
+    mine = robot._cell(t_s)
+    near = sorted(robot._reach(t_s) - {mine})[0]
+    far = (mine[0] + 10 * f.cells_per_range, mine[1])
+    assert far not in robot._reach(t_s) and side > 0
+    robot.met_t = 0  # (its poses of tick 0 are not needed here: as if met)
+    robot._moved()
+    assert robot.coming == {keys.pose_pattern(RUN, now=cells.NEW)} | {
+        keys.pose_pattern(RUN, now=cells.chunk(c)) for c in robot._reach(t_s)}
+    robot.on_tick(None, lv.Tick(t=1, t_s=t_s, roster=roster, cells=[
+        cells.chunk(mine), cells.chunk(near), cells.chunk(far), "new"], last=False))
+    spin()
+    assert robot.expect == {"r01", "r03"}  # r02 is listed out of reach
+    assert robot.following == robot.coming
+    assert keys_seen[-1].split("/")[4] == cells.chunk(mine)
+    me = robot.poses[1][robot.me]
+    away = lv.PoseReport(t=1, x=me.x + 5 * f.range_m, y=me.y, heading=0.0, vx=0.0, vy=0.0,
+                         classes=[0], num_classes=robot.C, hops=[0])
+    robot.on_pose(SimpleNamespace(src="r01"), away)
+    assert robot.met_t == 0 and not statuses  # r03 still to come
+    robot.on_pose(SimpleNamespace(src="r03"), away)
+    spin()
+    assert robot.met_t == 1 and [s.t for s in statuses] == [1]
+    assert statuses[0].next_cell == cells.chunk(robot._cell(2 * t_s))
+    with pytest.raises(RuntimeError, match="as said last tick"):  # listed elsewhere
+        robot.on_tick(None, lv.Tick(t=2, t_s=2 * t_s, roster=roster, cells=[
+            cells.chunk(far), "new", "new", "new"], last=False))
+    for b in (robot.bus, spy):
         b.close()

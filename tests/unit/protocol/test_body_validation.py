@@ -74,7 +74,7 @@ EXAMPLES: dict[str, m.Body] = {
                                 service=True, host="h", pid=1, log_dir="/x",
                                 endpoints=["classes"],
                                 strategies=[StrategyInfo(name="rr", version="0.1.0")]),
-    lv.TICK: lv.Tick(t=3, t_s=15.0, roster=["r00", "r01"], last=False),
+    lv.TICK: lv.Tick(t=3, t_s=15.0, roster=["r00", "r01"], cells=["new", "-1_2"], last=False),
     lv.POSE: lv.PoseReport(t=3, x=1.0, y=-2.0, heading=0.5, vx=0.1, vy=0.0, classes=[1, 2],
                            hops=[0, 1], num_classes=4),
     lv.STATUS: lv.StatusReport(
@@ -85,7 +85,8 @@ EXAMPLES: dict[str, m.Body] = {
                                      p_enc_used="f16", pseudo_samples=20, bytes=10,
                                      messages=2)],
         encounters=[lv.EncounterRecord(peer="r01", start_t=1, end_t=3, start_s=5.0,
-                                       end_s=15.0, outcome="out of range")]),
+                                       end_s=15.0, outcome="out of range")],
+        next_cell="0_-3"),
 }
 
 
@@ -135,7 +136,11 @@ def test_out_of_range_values_are_invalid_body_not_rejected():
              (m.EVALUATE, "stage", 1, "stage-0"),
              ("status.reply", "role", "boss", "role"),
              ("status.reply", "plan", "xyz", "plan"),
-             (dsi.SESSION_REPORT, "encoding", "zip", "encoding")]
+             (dsi.SESSION_REPORT, "encoding", "zip", "encoding"),
+             (lv.TICK, "cells", ["new"], "one cell (or new) per roster entry"),
+             (lv.TICK, "cells", ["new", "1/2"], "cell chunk"),
+             (lv.STATUS, "next_cell", "new", "next_cell must be a cell chunk"),
+             (lv.STATUS, "next_cell", "3_x", "next_cell must be a cell chunk")]
     for kind, field, value, words in cases:
         with pytest.raises(ProtocolError) as e:
             decode(_raw(kind, {**_body(kind), field: value}))

@@ -206,7 +206,7 @@ def _pose(**f: float) -> Body:
 def _status(**f: float) -> Body:
     v = {"accuracy": 0.5, "macro_accuracy": 0.5, **f}
     return live.StatusReport(t=4, classes=[0, 1], num_classes=C, kt_bytes=10, sent_bytes=20,
-                             exchanges=[], encounters=[], **v)
+                             exchanges=[], encounters=[], next_cell="0_0", **v)
 
 
 SCALARS = [

@@ -40,7 +40,7 @@ def _status(t: int, robot: str, peer: str) -> lv.StatusReport:
                             messages=2)] if t % 3 == 0 else []
     return lv.StatusReport(t=t, accuracy=0.1 + t / 100, macro_accuracy=0.1, classes=[1, 2],
                            num_classes=4, kt_bytes=100 * t, sent_bytes=50 * t,
-                           encounters=enc, exchanges=ex)
+                           encounters=enc, exchanges=ex, next_cell=f"{t}_0")
 
 
 def test_a_spilled_book_reports_what_an_unspilled_one_does(tmp_path: Path) -> None:

@@ -1,7 +1,9 @@
 """The world clock's roster when a robot's token goes and comes back (a host cut off from the
 clock's and healed, docs/fleet.md "Across hosts"): it leaves the roster, is said to have left
 at the tick its token went, and is back in the roster from the first tick after its token
-returns — in-process, on the real Clock, with robots that report every tick they are in."""
+returns — in-process, on the real Clock, with robots that report every tick they are in. Each
+tick lists with every robot the cell its status of the last tick announced, and `new` for a
+robot that has none (the first tick, and the one it comes back at)."""
 
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ class Reporter:
     def __init__(self, net: InboxNetwork, robot: str) -> None:
         self.bus = InboxBus(RUN, robot, Ledger(robot, RUN, None), network=net)
         self.robot, self.ticks, self.stop = robot, [], False
+        self.listed: dict[int, dict[str, str]] = {}  # tick -> the tick's cells by robot
         self.bus.subscribe(keys.CLOCK, self.on_tick, {lv.TICK}, robot=lv.CLOCK_ROBOT)
         self.bus.declare_alive()
         self.thread = threading.Thread(target=self.loop, daemon=True)
@@ -31,9 +34,11 @@ class Reporter:
     def on_tick(self, env, tick: lv.Tick) -> None:
         if self.robot in tick.roster:
             self.ticks.append(tick.t)
+            self.listed[tick.t] = dict(zip(tick.roster, tick.cells, strict=True))
             self.bus.publish(keys.REPORT, lv.StatusReport(
                 t=tick.t, accuracy=0.5, macro_accuracy=0.5, classes=[0], num_classes=2,
-                kt_bytes=0, sent_bytes=0, exchanges=[], encounters=[]))
+                kt_bytes=0, sent_bytes=0, exchanges=[], encounters=[],
+                next_cell=f"{tick.t + 1}_{self.robot[-1]}"))
 
     def loop(self) -> None:
         while not self.stop:
@@ -71,3 +76,10 @@ def test_a_robot_whose_token_goes_and_comes_back_leaves_the_roster_and_rejoins_i
     assert robots["r02"].ticks == [0, 1, 2, *range(7, f.ticks)]
     assert [p["robots"] for p in book.timeline] == [2 if 3 <= t < 7 else 3
                                                     for t in range(f.ticks)]
+    # Where each said it drives next, as the next tick lists it: r02 is `new` when it is back
+    # (it reported no status of tick 6), and everyone on the first tick.
+    for t in range(f.ticks):
+        want = {r: "new" if t == 0 or (r == "r02" and t == 7) else f"{t}_{r[-1]}"
+                for r in rosters[t]}
+        assert robots["r00"].listed[t] == want, t
+    assert robots["r02"].listed[7] == robots["r00"].listed[7]
