@@ -102,7 +102,7 @@ def test_a_robot_keeps_its_pose_counts_bounded_and_the_summary_is_the_per_tick_o
             assert len(robot.pose_counts) <= 4
         robot.t = 399
         robot.near_sum, robot.near_ticks = 3 * 400, 400
-        robot.refused_poses = robot.late_poses = robot.learning_s = 0
+        robot.refused_poses = robot.learning_s = 0
         robot.p = SimpleNamespace(discovery="spatial", tick_s=5.0)
         robot.bus = SimpleNamespace(work={"query_s": 0.0, "idle_s": 0.0, "sample_s": 0.0,
                                           "reply_s": 0.0})
