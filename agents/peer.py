@@ -155,6 +155,8 @@ class PeerRobot(Robot):
         self._settle_vanished(tick)
         if self.t >= 0 and tick.t > self.t + 1:
             self._rejoin(tick)
+        elif self.t >= 0:
+            self._left_roster(tick)
         self.t, self.t_s, self.last = tick.t, tick.t_s, tick.last
         self.bus.stage = tick.t
         self.listed = dict(zip(tick.roster, tick.cells, strict=True))
@@ -569,6 +571,15 @@ class PeerRobot(Robot):
             if peer in self.open:
                 self._end(peer, "peer left", self.t + 1, (self.t + 1) * self.p.tick_s)
         self.vanished.clear()
+
+    def _left_roster(self, tick: lv.Tick) -> None:
+        """An encounter whose peer the clock dropped from this tick's roster ends `peer
+        left` at this tick, its first missed, even if the peer's token has not vanished here
+        yet: what the robot learns first, the tick or the token, must not move the tick (a
+        robot that meets nobody this tick reports it before a late token is handled)."""
+        roster = set(tick.roster)
+        for peer in sorted(p for p in self.open if p not in roster):
+            self._end(peer, "peer left", tick.t, tick.t_s)
 
     def _rejoin(self, tick: lv.Tick) -> None:
         """Back in the fleet after missing ticks (its host was cut off from the clock's): it
