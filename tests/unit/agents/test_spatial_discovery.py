@@ -217,3 +217,32 @@ def test_a_robot_waits_for_whom_the_tick_lists_near_and_publishes_where_it_lists
             cells.chunk(far), "new", "new", "new"], last=False))
     for b in (robot.bus, spy):
         b.close()
+
+
+def test_an_encounter_whose_peer_the_tick_drops_ends_at_that_tick_before_its_token_goes():
+    """The clock dropped the peer from this tick's roster (it left, or its host was cut off)
+    while its token is still up here: the encounter ends `peer left` at this tick, the one
+    the peer's side says too (docs/fleet.md, "Across hosts"), not when the token goes."""
+    from agents.peer import PeerRobot, _Open
+    from bus_sim.inbox_bus import InboxBus, InboxNetwork
+    from protocol import live as lv
+    from recordings.ledger import Ledger
+    from tests.helpers.live import RUN
+
+    f = LivingConfig(**BASE)
+    cfg = configs(f, None)[0]
+    net = InboxNetwork()
+    robot = PeerRobot(cfg, InboxBus(RUN, cfg.robot, Ledger(cfg.robot, RUN, None), network=net))
+    robot.setup()
+    robot.register()
+    robot.on_tick(None, lv.Tick(t=0, t_s=0.0, roster=["r00", "r01", "r02"],
+                                cells=["new"] * 3, last=False))
+    robot.open["r01"] = _Open(0, 0.0)
+    robot.open["r02"] = _Open(0, 0.0)
+    robot.met_t = robot.status_t = 0  # as if tick 0 was met and reported
+    robot.on_tick(None, lv.Tick(t=1, t_s=f.tick_s, roster=["r00", "r02"],
+                                cells=["new", "new"], last=False))
+    assert set(robot.open) == {"r02"}
+    assert [(e.peer, e.start_t, e.end_t, e.end_s, e.outcome) for e in robot.ended_enc] == [
+        ("r01", 0, 1, f.tick_s, "peer left")]
+    robot.bus.close()
