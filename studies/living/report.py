@@ -133,6 +133,7 @@ def _plots(groups: dict[Key, list[dict[str, Any]]], out: Path) -> list[Path]:
 
 
 def write_report(results: list[dict[str, Any]], out: Path, *, command: str) -> list[Path]:
+    commit = code_commit()  # before this report changes any file of the checkout
     out.mkdir(parents=True, exist_ok=True)
     if not results:
         return []
@@ -166,7 +167,7 @@ def write_report(results: list[dict[str, Any]], out: Path, *, command: str) -> l
         w.writerows(rows)
     # the runs may be older than the report (a study reuses finished runs): both are stated
     made_on = sorted({str(r.get("commit") or "not recorded") for r in results})
-    summary: dict[str, Any] = {"command": command, "commit": code_commit(),
+    summary: dict[str, Any] = {"command": command, "commit": commit,
                                "runs_commits": made_on,
                                "budgets_bytes": levels, "conditions": []}
     for (robots, policy, strategy, lrn), runs in groups.items():
