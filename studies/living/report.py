@@ -157,7 +157,7 @@ def write_report(results: list[dict[str, Any]], out: Path, *, command: str) -> l
                "of_pooled": _ref(r, "fractions", "of_pooled"),
                "of_contact": _ref(r, "fractions", "of_contact"),
                "raw_rows_bytes": _ref(r, "raw_rows_bytes"),
-               "wall_s": r["wall_seconds"]}
+               "wall_s": r["wall_seconds"], "commit": r.get("commit") or "not recorded"}
         for b in levels:
             row[f"top1_at_{int(b)}B"] = at_bytes(tl, b)[0]
         rows.append(row)
