@@ -248,11 +248,14 @@ def test_ctrl_c_cancels_the_plan_and_leaves_no_fleet(tmp_path) -> None:
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True, env=env, start_new_session=True)
     deadline = time.monotonic() + 300
+    # a fleet's supervisor (or a robot) of a run of the plan: it is running now. (Waiting for
+    # a robot only could miss every one at a load of 20 and interrupt a finished plan.)
     while time.monotonic() < deadline and client.poll() is None:
-        if [p for p, cmd in fleet_processes(str(tmp_path)) if "agents.run" in cmd]:
+        if fleet_processes(str(tmp_path)):
             break
-        time.sleep(0.3)
+        time.sleep(0.2)
     assert fleet_processes(str(tmp_path)), "no fleet started"
+    assert client.poll() is None, "the plan ended before the test could interrupt it"
     client.send_signal(signal.SIGINT)
     _, stderr = client.communicate(timeout=120)
     assert client.returncode == 130, stderr[-3000:]
