@@ -133,6 +133,7 @@ def _plots(groups: dict[Key, list[dict[str, Any]]], out: Path) -> list[Path]:
 
 
 def write_report(results: list[dict[str, Any]], out: Path, *, command: str) -> list[Path]:
+    commit = code_commit()  # before this report changes any file of the checkout
     out.mkdir(parents=True, exist_ok=True)
     if not results:
         return []
@@ -156,7 +157,7 @@ def write_report(results: list[dict[str, Any]], out: Path, *, command: str) -> l
                "of_pooled": _ref(r, "fractions", "of_pooled"),
                "of_contact": _ref(r, "fractions", "of_contact"),
                "raw_rows_bytes": _ref(r, "raw_rows_bytes"),
-               "wall_s": r["wall_seconds"]}
+               "wall_s": r["wall_seconds"], "commit": r.get("commit") or "not recorded"}
         for b in levels:
             row[f"top1_at_{int(b)}B"] = at_bytes(tl, b)[0]
         rows.append(row)
@@ -166,7 +167,7 @@ def write_report(results: list[dict[str, Any]], out: Path, *, command: str) -> l
         w.writerows(rows)
     # the runs may be older than the report (a study reuses finished runs): both are stated
     made_on = sorted({str(r.get("commit") or "not recorded") for r in results})
-    summary: dict[str, Any] = {"command": command, "commit": code_commit(),
+    summary: dict[str, Any] = {"command": command, "commit": commit,
                                "runs_commits": made_on,
                                "budgets_bytes": levels, "conditions": []}
     for (robots, policy, strategy, lrn), runs in groups.items():
