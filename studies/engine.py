@@ -142,6 +142,18 @@ class RunContext:
     plan: str
     record: dict[str, Any] = field(default_factory=dict)
 
+    def fleet_up(self, name: str, text: str) -> Path:
+        """`fleet up` of scenario `text` (written to scratch/`name`.toml) into scratch/`name`,
+        its log in scratch/fleet.log, its wall time in the record; the run folder (RunFailed
+        with the log's tail if it exits non-zero)."""
+        toml, out = self.scratch / f"{name}.toml", self.scratch / name
+        toml.write_text(text)
+        t0 = time.monotonic()
+        self.run([sys.executable, "-m", "fleet.cli.main", "up", str(toml), "--out", str(out),
+                  "--quiet"], "fleet.log")
+        self.record["wall_seconds"] = round(time.monotonic() - t0, 1)
+        return out
+
     def run(self, cmd: Sequence[str], log: str, *, check: bool = True) -> int:
         """Run `cmd` in the scratch directory (stdout and stderr to scratch/`log`) until it
         exits; its exit code. See `run_all`."""

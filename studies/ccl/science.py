@@ -223,12 +223,7 @@ def run_task(ctx: engine.RunContext, name: str, text: str, scenarios: list[int],
     """One run on an engine worker: `fleet up` of this scenario text in the scratch
     directory, then the stage references it does not know yet (`known`: scenario -> rows, from
     sibling runs); the files the reports read (KEPT) come back."""
-    toml, out = ctx.scratch / f"{name}.toml", ctx.scratch / name
-    toml.write_text(text)
-    t0 = time.monotonic()
-    ctx.run([sys.executable, "-m", "fleet.cli.main", "up", str(toml), "--out", str(out),
-             "--quiet"], "fleet.log")
-    ctx.record["wall_seconds"] = round(time.monotonic() - t0, 1)
+    out, toml = ctx.fleet_up(name, text), ctx.scratch / f"{name}.toml"
     todo = [j for j in scenarios if str(j) not in known]
     refs = dict(known)
     if todo:

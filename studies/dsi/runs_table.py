@@ -79,10 +79,7 @@ def row(s: dict) -> str:
 def run_task(ctx: engine.RunContext, name: str, text: str) -> dict[str, bytes]:
     """One DSI run on an engine worker: `fleet up`, then the privacy audit of its recording
     (which stays on the worker); what the table reads comes back."""
-    toml, out = ctx.scratch / f"{name}.toml", ctx.scratch / name
-    toml.write_text(text)
-    ctx.run([sys.executable, "-m", "fleet.cli.main", "up", str(toml), "--out", str(out),
-             "--quiet"], "fleet.log")
+    out = ctx.fleet_up(name, text)
     code = ctx.run([sys.executable, "-m", "fleet.replay.privacy", str(out / "fleet.mcap")],
                    "privacy.log", check=False)
     if code not in (0, 1):  # 1: violations, which the table shows; anything else: no audit

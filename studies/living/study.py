@@ -26,7 +26,6 @@ import functools
 import json
 import re
 import sys
-import time
 from pathlib import Path
 
 from fleet import scenario as scenario_mod
@@ -74,12 +73,7 @@ def finished(run_dir: Path, text: str) -> bool:
 def run_task(ctx: engine.RunContext, name: str, text: str) -> dict[str, bytes]:
     """One run on an engine worker: `fleet up` of this variant in the scratch directory; its
     results.json and scenario.toml come back (RunFailed with the log's tail unless ok)."""
-    path, out = ctx.scratch / f"{name}.toml", ctx.scratch / name
-    path.write_text(text)
-    t0 = time.monotonic()
-    ctx.run([sys.executable, "-m", "fleet.cli.main", "up", str(path), "--out", str(out),
-             "--quiet"], "fleet.log")
-    ctx.record["wall_seconds"] = round(time.monotonic() - t0, 1)
+    out = ctx.fleet_up(name, text)
     res = json.loads((out / "results.json").read_text())
     if res.get("status") != "ok":
         raise engine.RunFailed(f"{name}: fleet up wrote status {res.get('status')!r}",
